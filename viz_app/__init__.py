@@ -1,0 +1,1 @@
+"""Visualisation: Rerun streaming, projections, Dash dashboard."""
