@@ -1,0 +1,204 @@
+"""Maps as data: each task is a small TOML table (units per side, step limit, difficulty).
+
+The shipped series live in mcrr_core/maps/*.toml. A user adds maps without touching code: put a
+TOML file with the same shape in a folder named by the environment variable MCRR_MAP_PATH
+(colon-separated folders or files), or pass the file's path wherever a map name is expected
+(`--map path/to/my_maps.toml:my_map`, or a path to a file holding exactly one map).
+
+    series = "custom"                  # optional, default "custom"
+    [maps.4m_vs_2z]
+    allies = { marine = 4 }            # unit type -> count, in spawn order
+    enemies = { zealot = 2 }
+    limit = 80                         # episode step limit
+    difficulty = "Hard"                # optional, free text
+    paper_role = "unseen"              # optional: "source" | "unseen"
+    opponent = "attack_move"           # optional: "attack_move" (SMAC built-in AI) | "hold_position"
+"""
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from .layout import UNIT_TYPES
+
+PACKAGE_MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
+SERIES_ORDER = ("SZ", "M", "MMM")
+MAP_FIELDS = {"allies", "enemies", "limit", "difficulty", "paper_role", "width", "height", "series", "opponent"}
+OPPONENTS = ("attack_move", "hold_position")  # scripted enemy policies, see kernels.py
+
+
+class MapError(ValueError):
+    """A map name or map file that cannot be used; the message is one line."""
+
+
+@dataclass(frozen=True)
+class MapSpec:
+    name: str
+    series: str
+    allies: tuple[tuple[str, int], ...]     # (unit type, count) in spawn order
+    enemies: tuple[tuple[str, int], ...]
+    limit: int
+    difficulty: str = ""
+    paper_role: str | None = None           # "source" | "unseen" | None
+    width: float = 32.0
+    height: float = 32.0
+    opponent: str = "attack_move"           # the scripted enemy policy is part of the task
+    source_file: str = ""
+
+    @property
+    def ally_units(self) -> list[str]:
+        return [t for t, n in self.allies for _ in range(n)]
+
+    @property
+    def enemy_units(self) -> list[str]:
+        return [t for t, n in self.enemies for _ in range(n)]
+
+    @property
+    def n_agents(self) -> int:
+        return sum(n for _, n in self.allies)
+
+    @property
+    def n_enemies(self) -> int:
+        return sum(n for _, n in self.enemies)
+
+    @property
+    def agents_have_healer(self) -> bool:
+        return "medivac" in self.ally_units
+
+    @property
+    def n_target_slots(self) -> int:
+        # SMAC: on maps with medivacs the targeted slots are max(n_enemies, n_agents)
+        return max(self.n_enemies, self.n_agents) if self.agents_have_healer else self.n_enemies
+
+    @property
+    def n_actions(self) -> int:
+        return 6 + self.n_target_slots
+
+    def describe_side(self, side: str) -> str:
+        groups = self.allies if side == "allies" else self.enemies
+        return ", ".join(f"{n} {t}{'s' if n > 1 else ''}" for t, n in groups)
+
+
+def _parse_side(raw, where: str) -> tuple[tuple[str, int], ...]:
+    if not isinstance(raw, dict) or not raw:
+        raise MapError(f"{where}: expected a table of unit type -> count, e.g. {{ marine = 3 }}")
+    side = []
+    for unit, count in raw.items():
+        if unit not in UNIT_TYPES:
+            raise MapError(f"{where}.{unit}: unknown unit type; expected one of {', '.join(UNIT_TYPES)}")
+        if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+            raise MapError(f"{where}.{unit}: expected a non-negative integer count, got {count!r}")
+        if count:
+            side.append((unit, count))
+    if not side:
+        raise MapError(f"{where}: a side needs at least one unit")
+    return tuple(side)
+
+
+def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
+    where = f"{source}: maps.{name}"
+    if not isinstance(table, dict):
+        raise MapError(f"{where}: expected a table with allies, enemies and limit")
+    unknown = sorted(set(table) - MAP_FIELDS)
+    if unknown:
+        raise MapError(f"{where}.{unknown[0]}: unknown field; expected one of {', '.join(sorted(MAP_FIELDS))}")
+    for field in ("allies", "enemies", "limit"):
+        if field not in table:
+            raise MapError(f"{where}.{field}: missing required field")
+    limit = table["limit"]
+    if not isinstance(limit, int) or isinstance(limit, bool) or limit <= 0:
+        raise MapError(f"{where}.limit: expected a positive integer number of steps, got {limit!r}")
+    role = table.get("paper_role")
+    if role not in (None, "source", "unseen"):
+        raise MapError(f"{where}.paper_role: expected \"source\" or \"unseen\", got {role!r}")
+    opponent = table.get("opponent", "attack_move")
+    if opponent not in OPPONENTS:
+        raise MapError(f"{where}.opponent: expected one of {', '.join(OPPONENTS)}, got {opponent!r}")
+    size = {}
+    for field in ("width", "height"):
+        value = table.get(field, 32.0)
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not 16 <= value <= 256:
+            raise MapError(f"{where}.{field}: expected a number between 16 and 256, got {value!r}")
+        size[field] = float(value)
+    spec = MapSpec(
+        name=name, series=str(table.get("series", series)),
+        allies=_parse_side(table["allies"], f"{where}.allies"),
+        enemies=_parse_side(table["enemies"], f"{where}.enemies"),
+        limit=limit, difficulty=str(table.get("difficulty", "")), paper_role=role, opponent=opponent,
+        source_file=source, **size,
+    )
+    if spec.n_agents + spec.n_enemies > 64:
+        raise MapError(f"{where}: at most 64 units per map, got {spec.n_agents + spec.n_enemies}")
+    return spec
+
+
+def load_map_file(path: str | Path) -> dict[str, MapSpec]:
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise MapError(f"{path}: map file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise MapError(f"{path}: not valid TOML ({e})") from None
+    maps = raw.get("maps")
+    if not isinstance(maps, dict) or not maps:
+        raise MapError(f"{path}: maps: expected at least one [maps.NAME] table")
+    series = raw.get("series", "custom")
+    if not isinstance(series, str):
+        raise MapError(f"{path}: series: expected a string, got {series!r}")
+    return {name: parse_map_table(name, table, series, str(path)) for name, table in maps.items()}
+
+
+def _user_map_files() -> list[Path]:
+    files = []
+    for entry in filter(None, os.environ.get("MCRR_MAP_PATH", "").split(os.pathsep)):
+        p = Path(entry)
+        files.extend(sorted(p.glob("*.toml")) if p.is_dir() else [p])
+    return files
+
+
+@lru_cache(maxsize=None)
+def _registry(user_path_key: str) -> dict[str, MapSpec]:
+    registry: dict[str, MapSpec] = {}
+    for path in sorted(PACKAGE_MAPS_DIR.glob("*.toml")) + _user_map_files():
+        registry.update(load_map_file(path))
+    return registry
+
+
+def all_maps() -> dict[str, MapSpec]:
+    return _registry(os.environ.get("MCRR_MAP_PATH", ""))
+
+
+def get_map(name: str | MapSpec) -> MapSpec:
+    """A map by name, by `file.toml:name`, or by the path of a file holding one map."""
+    if isinstance(name, MapSpec):
+        return name
+    registry = all_maps()
+    if name in registry:
+        return registry[name]
+    file_part, _, map_part = name.rpartition(":") if name.count(":") == 1 else ("", "", name)
+    if file_part.endswith(".toml"):
+        maps = load_map_file(file_part)
+        if map_part not in maps:
+            raise MapError(f"{file_part}: no map named {map_part!r}; it has {', '.join(maps)}")
+        return maps[map_part]
+    if name.endswith(".toml"):
+        maps = load_map_file(name)
+        if len(maps) != 1:
+            raise MapError(f"{name}: holds {len(maps)} maps; name one as {name}:MAP")
+        return next(iter(maps.values()))
+    close = sorted(m for m in registry if m.lower().startswith(name.lower()[:2]))[:6]
+    hint = f" (similar: {', '.join(close)})" if close else ""
+    raise MapError(f"unknown map {name!r}{hint}; `mcrr maps` lists them, or give a .toml map file")
+
+
+def maps_of_series(series: str) -> list[MapSpec]:
+    series_maps = [m for m in all_maps().values() if m.series == series]
+    if not series_maps:
+        known = sorted({m.series for m in all_maps().values()})
+        raise MapError(f"unknown series {series!r}; expected one of {', '.join(known)}")
+    return series_maps
