@@ -257,6 +257,22 @@ class CombatEnv:
                     shield_max=self.units.shield_max.astype(np.float32),
                     type_id=self.units.type_id.copy(), team=self.units.team.copy())
 
+    def place(self, positions=None, **fields) -> Observation:
+        """Set unit state by hand (scenarios, tests) and recompute observations.
+
+        positions: [U, 2] or [B, U, 2]; fields: any of hp, shield, energy, cooldown, alive,
+        since_damage as [U] or [B, U] arrays.
+        """
+        if positions is not None:
+            self.pos[:] = np.asarray(positions, dtype=np.float64)
+            self.move_point[:] = self.pos
+        for name, value in fields.items():
+            if name not in ("hp", "shield", "energy", "cooldown", "alive", "since_damage"):
+                raise ValueError(f"place(): unknown field {name!r}")
+            getattr(self, name)[:] = value
+        self._obs = self._observe()
+        return self._obs
+
     @property
     def max_reward(self) -> float:
         return self._max_reward
