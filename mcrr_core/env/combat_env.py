@@ -257,6 +257,18 @@ class CombatEnv:
                     shield_max=self.units.shield_max.astype(np.float32),
                     type_id=self.units.type_id.copy(), team=self.units.team.copy())
 
+    STATE_FIELDS = ("pos", "hp", "shield", "energy", "cooldown", "alive", "since_damage", "order",
+                    "target", "move_point", "steps", "last_action", "episode_return")
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """The whole mutable simulation state (with rng_state()) for exact resumption."""
+        return {k: getattr(self, k).copy() for k in self.STATE_FIELDS}
+
+    def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        for k in self.STATE_FIELDS:
+            getattr(self, k)[:] = arrays[k]
+        self._obs = self._observe()
+
     def place(self, positions=None, **fields) -> Observation:
         """Set unit state by hand (scenarios, tests) and recompute observations.
 

@@ -12,11 +12,15 @@ from .layout import ENT_HEALTH, MOVE_E, N_BASIC_ACTIONS, STOP
 from .combat_env import Observation
 
 
-def random_legal(obs: Observation, rng: np.random.Generator) -> np.ndarray:
-    """[B, N] uniformly random legal actions."""
-    score = rng.random(obs.avail_actions.shape) * obs.avail_actions
-    score[~obs.avail_actions] = -1.0
+def random_legal_actions(avail: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """avail [B, N, A] bool -> [B, N] uniformly random legal actions."""
+    score = rng.random(avail.shape)
+    score[~avail] = -1.0
     return score.argmax(-1)
+
+
+def random_legal(obs: Observation, rng: np.random.Generator) -> np.ndarray:
+    return random_legal_actions(obs.avail_actions, rng)
 
 
 def focus_fire(obs: Observation, slot_entity: np.ndarray) -> np.ndarray:

@@ -1,0 +1,114 @@
+"""Collects whole episodes from a batched simulator with an epsilon-greedy MCRR policy.
+
+The B copies run continuously (the simulator resets finished copies itself); each copy writes
+its current episode into a staging slot and hands it to the replay buffer when it ends.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..env.combat_env import CombatEnv, Observation
+from ..env.scripted import random_legal, random_legal_actions
+from .episode_buffer import EpisodeBuffer
+from .model import MCRRModel
+
+
+def obs_tensors(obs: Observation) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(v) for k, v in obs.arrays().items()}
+
+
+def epsilon_greedy(q: torch.Tensor, avail: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+    """q [B, N, A], avail [B, N, A] bool -> actions [B, N] int64."""
+    q = q.masked_fill(~torch.from_numpy(avail), -torch.inf)
+    greedy = q.argmax(-1).numpy()
+    if epsilon <= 0:
+        return greedy
+    random_actions = random_legal_actions(avail, rng)
+    explore = rng.random(greedy.shape) < epsilon
+    return np.where(explore, random_actions, greedy)
+
+
+class EpisodeCollector:
+    def __init__(self, env: CombatEnv, rng: np.random.Generator):
+        self.env = env
+        self.rng = rng
+        B, T = env.batch_size, env.limit
+        example = env._empty_obs().arrays()
+        self.stage_obs = {k: np.zeros((B, T + 1) + v.shape[1:], v.dtype) for k, v in example.items()}
+        self.stage_actions = np.zeros((B, T, env.n_agents), np.int64)
+        self.stage_reward = np.zeros((B, T), np.float32)
+        self.t = np.zeros(B, np.int64)
+        self.hidden: torch.Tensor | None = None
+        self.slot_entity = torch.from_numpy(env.slot_entity)
+        self.rows = np.arange(B)
+        self._write_obs(env.reset(), self.rows)
+
+    def _write_obs(self, obs: Observation, rows: np.ndarray) -> None:
+        for k, v in obs.arrays().items():
+            self.stage_obs[k][rows, self.t[rows]] = v[rows]
+
+    @torch.no_grad()
+    def collect(self, model: MCRRModel | None, z_task: torch.Tensor | None, epsilon: float,
+                n_episodes: int, buffer: EpisodeBuffer | None = None) -> dict:
+        """Run until n_episodes episodes have finished; returns their stats.
+        model None: uniformly random legal actions (the exploratory policy)."""
+        env = self.env
+        won, returns, lengths = [], [], []
+        steps = 0
+        while len(won) < n_episodes:
+            obs = env.last_obs
+            if model is None:
+                actions = random_legal(obs, self.rng)
+            else:
+                out = model.agent_step(obs_tensors(obs), self.slot_entity, z_task, self.hidden)
+                actions = epsilon_greedy(out.q, obs.avail_actions, epsilon, self.rng)
+                self.hidden = out.hidden
+            res = env.step(actions)
+            steps += env.batch_size
+            self.stage_actions[self.rows, self.t] = actions
+            self.stage_reward[self.rows, self.t] = res.reward
+            self.t += 1
+            done = res.done
+            if done.any():
+                self._write_obs(res.final_obs, self.rows[done])
+                for b in np.nonzero(done)[0]:
+                    length = int(self.t[b])
+                    if buffer is not None:
+                        buffer.add({k: v[b] for k, v in self.stage_obs.items()}, self.stage_actions[b],
+                                   self.stage_reward[b], bool(res.terminated[b]), bool(res.won[b]), length)
+                    won.append(bool(res.won[b]))
+                    returns.append(float(res.episode_return[b]))
+                    lengths.append(length)
+                self.t[done] = 0
+                if self.hidden is not None:
+                    self.hidden[torch.from_numpy(done)] = 0.0
+            self._write_obs(res.obs, self.rows)
+        return {"episodes": len(won), "env_steps": steps, "win_rate": float(np.mean(won)),
+                "return": float(np.mean(returns)), "length": float(np.mean(lengths))}
+
+
+@torch.no_grad()
+def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | None) -> dict:
+    """Each of the env's B copies plays one greedy episode from a fresh reset."""
+    obs = env.reset()
+    slot_entity = torch.from_numpy(env.slot_entity)
+    B = env.batch_size
+    finished = np.zeros(B, bool)
+    won = np.zeros(B, bool)
+    ret = np.zeros(B)
+    length = np.zeros(B, np.int64)
+    hidden = None
+    while not finished.all():
+        out = model.agent_step(obs_tensors(obs), slot_entity, z_task, hidden)
+        hidden = out.hidden
+        actions = epsilon_greedy(out.q, obs.avail_actions, 0.0, None)
+        res = env.step(actions)
+        newly = res.done & ~finished
+        won[newly] = res.won[newly]
+        ret[newly] = res.episode_return[newly]
+        length[newly] = res.episode_length[newly]
+        finished |= res.done
+        obs = res.obs
+    return {"win_rate": float(won.mean()), "return": float(ret.mean()), "length": float(length.mean()),
+            "episodes": int(B)}

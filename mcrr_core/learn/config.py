@@ -1,0 +1,156 @@
+"""Run configuration as data: TOML files under configs/ map onto these dataclasses.
+
+Every field has a default; a config file only names what it changes. Unknown sections or
+fields, and values of the wrong type, are refused with a one-line error naming the field.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
+from pathlib import Path
+
+VARIANTS = ("mcrr", "no_role", "mattar", "qmix")
+
+
+@dataclass(frozen=True)
+class VariantFlags:
+    """What each variant keeps (MCRR.md's table); one code path, these flags choose."""
+    role_encoder: bool     # role encoder + contrastive loss + k-means
+    role_in_q: bool        # z_i^t is an input of the individual Q-network
+    role_in_mixer: bool    # z_i^t indexes the mixer's attention (the paper's "w/o Role" drops it)
+    task_rep: bool         # task representations (MATTAR stage)
+
+    @staticmethod
+    def of(variant: str) -> "VariantFlags":
+        table = {"mcrr": (True, True, True, True), "no_role": (True, True, False, True),
+                 "mattar": (False, False, False, True), "qmix": (False, False, False, False)}
+        if variant not in table:
+            raise ValueError(f"run.variant: expected one of {', '.join(VARIANTS)}, got {variant!r}")
+        return VariantFlags(*table[variant])
+
+
+@dataclass
+class RunSection:
+    name: str = "run"
+    variant: str = "mcrr"               # mcrr | no_role | mattar | qmix
+    series: str = "M"                   # task series: SZ | M | MMM (or a custom map file's)
+    source_tasks: list[str] = field(default_factory=lambda: ["3m"])
+    unseen_tasks: list[str] = field(default_factory=list)   # empty: the series' paper-unseen maps
+    seed: int = 0
+    total_env_steps: int = 300_000      # env steps over all source tasks together
+    threads: int = 2                    # torch intra-op threads
+
+
+@dataclass
+class ModelSection:
+    hidden: int = 64                    # GRU / embedding width (pymarl/ACORM)
+    heads: int = 4                      # entity-attention heads of the agent network
+    role_dim: int = 32                  # z_i^t width (ACORM)
+    task_dim: int = 8                   # task representation width (>= number of source tasks)
+    mixer_embed: int = 32               # mixer token / hypernetwork width
+    mixer_heads: int = 1
+
+
+@dataclass
+class TrainSection:
+    envs_per_task: int = 8              # simulator copies collecting for each task
+    episodes_per_iteration: int = 8     # episodes collected per task between two updates (pymarl)
+    batch_episodes: int = 32            # episodes per TD update
+    buffer_episodes: int = 5000         # replay capacity per task
+    lr: float = 5e-4                    # Adam
+    gamma: float = 0.99
+    grad_clip: float = 10.0
+    target_update_iterations: int = 200
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_anneal_steps: int = 50_000      # per task
+    role_interval: int = 10             # T_d: contrastive update (fresh k-means) every T_d TD updates;
+                                        # ACORM uses 200 over runs of millions of steps
+    role_updates: int = 1               # contrastive optimiser steps each time
+    n_clusters: int = 3                 # K
+    momentum_tau: float = 0.005         # ACORM's soft update: key = tau*online + (1-tau)*key
+    eval_interval_steps: int = 10_000   # env steps (all tasks) between greedy evaluations
+    eval_episodes: int = 32
+    save_interval_steps: int = 50_000
+    save_buffers: bool = True           # replay buffers in resumable checkpoints (not in shipped ones)
+
+
+@dataclass
+class TaskRepSection:
+    explore_steps: int = 50_000         # exploratory env steps per source task (random policy)
+    explainer_iterations: int = 2_000   # explainer updates (one per source task each)
+    explainer_batch: int = 512          # transitions per explainer update
+    explainer_lr: float = 1e-3
+    transfer_steps: int = 50_000        # env steps of an unseen task used to fit its weights
+    transfer_iterations: int = 500
+    transfer_lr: float = 0.05
+
+
+@dataclass
+class TrainConfig:
+    run: RunSection = field(default_factory=RunSection)
+    model: ModelSection = field(default_factory=ModelSection)
+    train: TrainSection = field(default_factory=TrainSection)
+    task_rep: TaskRepSection = field(default_factory=TaskRepSection)
+
+    @property
+    def flags(self) -> VariantFlags:
+        return VariantFlags.of(self.run.variant)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def validate(self) -> "TrainConfig":
+        VariantFlags.of(self.run.variant)
+        if not self.run.source_tasks:
+            raise ValueError("run.source_tasks: expected at least one task")
+        if self.flags.task_rep and self.model.task_dim < len(self.run.source_tasks):
+            raise ValueError(f"model.task_dim: must be >= the number of source tasks "
+                             f"({len(self.run.source_tasks)}) for orthogonal representations")
+        if self.run.variant == "qmix" and len(self.run.source_tasks) != 1:
+            raise ValueError("run.variant: qmix is the single-task reference; give one source task")
+        return self
+
+
+def _build(cls, raw: dict, where: str):
+    if not isinstance(raw, dict):
+        raise ValueError(f"{where}: expected a table")
+    known = {f.name: f for f in fields(cls)}
+    kwargs = {}
+    for key, value in raw.items():
+        if key not in known:
+            raise ValueError(f"{where}.{key}: unknown field; expected one of {', '.join(known)}")
+        f = known[key]
+        default = f.default_factory() if f.default_factory is not MISSING else f.default
+        if is_dataclass(default):
+            kwargs[key] = _build(type(default), value, f"{where}.{key}" if where else key)
+            continue
+        expected = type(default)
+        ok = isinstance(value, expected) and not (expected is int and isinstance(value, bool))
+        if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            value, ok = float(value), True
+        if expected is list:
+            ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
+        if not ok:
+            raise ValueError(f"{where}.{key}: expected {expected.__name__}, got {value!r}".lstrip("."))
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def config_from_dict(raw: dict, where: str = "") -> TrainConfig:
+    return _build(TrainConfig, raw, where).validate()
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: config file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML ({e})") from None
+    try:
+        return config_from_dict(raw)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None

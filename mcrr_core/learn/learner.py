@@ -1,0 +1,92 @@
+"""One learning update: QMIX TD loss on a task's batch, and every T_d updates the contrastive
+role loss (k-means on the agent embeddings) followed by the momentum-encoder update."""
+from __future__ import annotations
+
+import copy
+
+import torch
+
+from ..nets import contrastive_role_loss, kmeans_labels
+from .config import TrainSection
+from .episode_buffer import EpisodeBatch
+from .model import MCRRModel
+from .td_loss import double_q_next, masked_td_loss, td_targets
+
+
+def _slice_time(obs: dict[str, torch.Tensor], start: int, stop: int | None) -> dict[str, torch.Tensor]:
+    return {k: v[:, start:stop] for k, v in obs.items()}
+
+
+class Learner:
+    def __init__(self, model: MCRRModel, cfg: TrainSection, seed: int = 0):
+        self.model = model
+        self.cfg = cfg
+        self.target = copy.deepcopy(model)
+        self.target.requires_grad_(False)
+        role_params = set()
+        if model.role is not None:
+            role_params = {id(p) for p in model.role.parameters()}
+        main = [p for p in model.parameters() if p.requires_grad and id(p) not in role_params]
+        # the role encoder's own parameters are also trained by the TD loss through Q and mixer
+        td_params = main + ([p for p in model.role.encoder.parameters()] if model.role is not None else [])
+        self.optimizer = torch.optim.Adam(td_params, lr=cfg.lr)
+        self.td_params = td_params
+        self.role_optimizer = None
+        if model.role is not None:
+            self.role_params = [p for p in model.role.parameters() if p.requires_grad]
+            self.role_optimizer = torch.optim.Adam(self.role_params, lr=cfg.lr)
+        self.updates = 0
+        self.seed = seed
+
+    def update(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None) -> dict:
+        """One TD update on one task's batch (+ contrastive every role_interval updates)."""
+        model, cfg = self.model, self.cfg
+        obs = batch.obs                                    # [B, T+1, ...]
+        online = model.agent_sequence(obs, slot_entity, z_task)
+        with torch.no_grad():
+            target = self.target.agent_sequence(obs, slot_entity, z_task)
+        avail = obs["avail_actions"]
+        q_chosen = torch.gather(online.q[:, :-1], -1, batch.actions.unsqueeze(-1)).squeeze(-1)  # [B,T,N]
+        obs_now = _slice_time(obs, 0, -1)
+        obs_next = _slice_time(obs, 1, None)
+        q_tot, _ = model.mix(q_chosen, obs_now, None if online.role is None else online.role[:, :-1])
+        with torch.no_grad():
+            q_next = double_q_next(online.q[:, 1:].detach(), target.q[:, 1:], avail[:, 1:])
+            q_tot_next, _ = self.target.mix(q_next, obs_next,
+                                            None if target.role is None else target.role[:, 1:])
+            y = td_targets(batch.reward, batch.terminated, q_tot_next, cfg.gamma)
+        td = masked_td_loss(q_tot, y, batch.filled)
+        self.optimizer.zero_grad(set_to_none=True)
+        td.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.td_params, cfg.grad_clip)
+        self.optimizer.step()
+        self.updates += 1
+        stats = {"td_loss": float(td.detach()), "grad_norm": float(grad_norm),
+                 "q_tot": float((q_tot.detach() * batch.filled).sum() / batch.filled.sum())}
+        if self.role_optimizer is not None and self.updates % cfg.role_interval == 0:
+            stats["role_loss"] = self.contrastive_update(online.embedding.detach(), obs, batch.filled)
+        if self.updates % cfg.target_update_iterations == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        return stats
+
+    def contrastive_update(self, embedding: torch.Tensor, obs: dict[str, torch.Tensor],
+                           filled: torch.Tensor) -> float:
+        """k-means per (episode, step) over its living agents' embeddings e [B, T+1, N, H], then
+        L_role on the online role encoder against the momentum keys (ACORM; see role_encoder.py)."""
+        B, T1, N, H = embedding.shape
+        step_valid = torch.cat([filled, torch.zeros_like(filled[:, :1])], dim=1) > 0   # [B, T+1]
+        rows = step_valid.unsqueeze(-1) & obs["ally_alive"]                          # [B, T+1, N]
+        group = torch.arange(B * T1).reshape(B, T1, 1).expand(B, T1, N)[rows]
+        e = embedding[rows]                                                          # [M, H]
+        labels = kmeans_labels(e, self.cfg.n_clusters, seed=self.seed + self.updates, group=group)
+        role = self.model.role
+        loss_value = 0.0
+        for _ in range(self.cfg.role_updates):
+            loss = contrastive_role_loss(role(e), role.keys(e), labels, role.W, group=group)
+            self.role_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.role_params, self.cfg.grad_clip)
+            self.role_optimizer.step()
+            role.momentum_update(self.cfg.momentum_tau)
+            loss_value = float(loss.detach())
+        return loss_value

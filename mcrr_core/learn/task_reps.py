@@ -1,0 +1,94 @@
+"""The task-representation stage (Algorithm A1, lines 1-13) and transfer to unseen tasks.
+
+Exploratory data (uniformly random legal actions) from each task fills an episode buffer;
+random (episode, step) transitions of it train the representation explainer with the source
+tasks' fixed orthogonal representations, and later fit an unseen task's simplex weights.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from ..env.combat_env import CombatEnv
+from ..nets.forward_model import EntityForwardModel, TransitionBatch, encode_actions
+from .collector import EpisodeCollector
+from .config import TrainConfig
+from .episode_buffer import EpisodeBuffer
+from .model import own_input
+from .task_transfer import fit_simplex_weights, orthogonal_task_representations, train_explainer_step
+
+
+class TransitionSource:
+    """Exploratory transitions of one task, sampled as TransitionBatch."""
+
+    def __init__(self, map_name: str, steps: int, seed: int, envs: int = 32):
+        env = CombatEnv(map_name, batch_size=envs, seed=seed)
+        self.slot_entity = torch.from_numpy(env.slot_entity)
+        self.n_entities = env.n_entities
+        self.buffer = EpisodeBuffer(env, capacity=max(64, steps // 8))
+        collector = EpisodeCollector(env, np.random.default_rng(seed))
+        self.env_steps = 0
+        while self.env_steps < steps:
+            self.env_steps += collector.collect(None, None, 1.0, envs, self.buffer)["env_steps"]
+        b = self.buffer
+        self.index = np.array([(k, t) for k in range(b.size) for t in range(b.length[k])])
+
+    def sample(self, n: int, rng: np.random.Generator) -> TransitionBatch:
+        pick = self.index[rng.integers(len(self.index), size=n)]
+        k, t = pick[:, 0], pick[:, 1]
+        b = self.buffer
+
+        def at(name, dt=0):
+            arr = b.obs[name][k, t + dt]
+            return torch.from_numpy(arr.astype(np.float32) if arr.dtype == np.float16 else arr)
+        now = {name: at(name) for name in b.obs}
+        actions = torch.from_numpy(b.actions[k, t].astype(np.int64))
+        action_basic, action_target = encode_actions(actions, self.slot_entity, self.n_entities)
+        return TransitionBatch(
+            own_in=own_input(now), entities=now["obs_entities"], entity_mask=now["obs_entity_mask"],
+            action_basic=action_basic, action_target=action_target, state_env=now["state_env"],
+            state_ally=now["state_ally"], state_enemy=now["state_enemy"], ally_alive=now["ally_alive"],
+            enemy_alive=now["enemy_alive"], next_own=at("obs_own", 1), next_entities=at("obs_entities", 1),
+            next_state_ally=at("state_ally", 1), next_state_enemy=at("state_enemy", 1),
+            reward=torch.from_numpy(b.reward[k, t]))
+
+
+def train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwardModel, torch.Tensor, dict]:
+    """Stage 1: orthogonal source representations [K, task_dim] and the trained explainer."""
+    tr, seed = cfg.task_rep, cfg.run.seed
+    tasks = cfg.run.source_tasks
+    reps = orthogonal_task_representations(len(tasks), cfg.model.task_dim, seed=seed)
+    start = time.perf_counter()
+    sources = {}
+    for k, task in enumerate(tasks):
+        sources[k] = TransitionSource(task, tr.explore_steps, seed + 1000 * k)
+        log(f"task representations: {tr.explore_steps} exploratory steps of {task} collected "
+            f"({time.perf_counter() - start:.0f} s)")
+    torch.manual_seed(seed)
+    model = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+    opt = torch.optim.Adam(model.parameters(), lr=tr.explainer_lr)
+    rng = np.random.default_rng(seed)
+    losses = {}
+    for it in range(tr.explainer_iterations):
+        batches = {k: src.sample(tr.explainer_batch, rng) for k, src in sources.items()}
+        losses = train_explainer_step(model, opt, batches, reps)
+        if (it + 1) % max(1, tr.explainer_iterations // 5) == 0:
+            log(f"task representations: explainer iteration {it + 1}/{tr.explainer_iterations}, "
+                f"forward-model loss {losses['total']:.4f}")
+    return model, reps, {"explainer_loss": losses.get("total"), "seconds": time.perf_counter() - start}
+
+
+def fit_unseen_task(model: EntityForwardModel, reps: torch.Tensor, task: str, cfg: TrainConfig, seed: int = 0,
+                    log=print) -> tuple[torch.Tensor, torch.Tensor, list[float]]:
+    """z_new = sum_i w_i z_i with w on the simplex, explainer frozen (MATTAR transfer)."""
+    tr = cfg.task_rep
+    log(f"transfer: collecting {tr.transfer_steps} exploratory steps of {task}")
+    source = TransitionSource(task, tr.transfer_steps, seed + 7)
+    rng = np.random.default_rng(seed)
+    batches = [source.sample(tr.explainer_batch, rng) for _ in range(min(tr.transfer_iterations, 200))]
+    log(f"transfer: fitting simplex weights for {task} ({tr.transfer_iterations} steps)")
+    weights, z_new, history = fit_simplex_weights(model, reps, batches, steps=tr.transfer_iterations,
+                                                  lr=tr.transfer_lr, seed=seed)
+    return weights, z_new, history

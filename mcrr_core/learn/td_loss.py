@@ -1,0 +1,30 @@
+"""QMIX's TD loss on Q_tot with double Q, padding masks and truncation-aware bootstrapping."""
+from __future__ import annotations
+
+import torch
+
+
+def double_q_next(q_online_next: torch.Tensor, q_target_next: torch.Tensor,
+                  avail_next: torch.Tensor) -> torch.Tensor:
+    """Per-agent Q of the next step: argmax by the online net, value by the target net.
+
+    q_*_next [B, T, N, A], avail_next [B, T, N, A] bool -> [B, T, N].
+    """
+    best = q_online_next.masked_fill(~avail_next, -torch.inf).argmax(-1, keepdim=True)
+    return torch.gather(q_target_next, -1, best).squeeze(-1)
+
+
+def td_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next: torch.Tensor,
+               gamma: float) -> torch.Tensor:
+    """y_t = r_t + gamma * (1 - terminated_t) * Q_tot^target(s_{t+1}).
+
+    A time-out is not terminal (terminated_t = 0), so it bootstraps from the observation after
+    the last step. All [B, T].
+    """
+    return reward + gamma * (1.0 - terminated) * q_tot_target_next
+
+
+def masked_td_loss(q_tot: torch.Tensor, targets: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
+    """Mean squared TD error over real (filled) steps; padding contributes nothing. [B, T] -> []."""
+    err = (q_tot - targets.detach()) * filled
+    return (err ** 2).sum() / filled.sum().clamp_min(1.0)

@@ -1,0 +1,284 @@
+"""Multi-task MCRR training (Algorithm A1): task-representation stage, then per iteration and
+per source task: collect episodes into the task's buffer, one TD update on a batch of that task
+(+ the contrastive role update every T_d updates). Evaluates, logs metrics.jsonl, checkpoints,
+and resumes exactly from a checkpoint (buffers, simulators, partial episodes and RNGs included).
+
+Run directory OUT/:
+    resume/        full state for `mcrr train --resume` (weights, optimisers, buffers, ...)
+    model/         the trained model alone (config, weights, task representations, metrics,
+                   provenance); this is what `evaluate`, `transfer` and `replay` read
+    metrics.jsonl  one JSON object per evaluation
+"""
+from __future__ import annotations
+
+import json
+import resource
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import checkpoint as ckpt
+from ..atomic_io import append_jsonl
+from ..env.combat_env import CombatEnv
+from ..env.maps import get_map
+from .collector import EpisodeCollector, evaluate_greedy
+from .config import TrainConfig, config_from_dict
+from .episode_buffer import EpisodeBuffer
+from .learner import Learner
+from .model import MCRRModel
+from .task_reps import train_task_representations
+
+
+def cpu_seconds() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+class TaskSlot:
+    """Everything one source task owns during training."""
+
+    def __init__(self, index: int, name: str, cfg: TrainConfig):
+        self.index, self.name = index, name
+        seed = cfg.run.seed * 7919 + 101 * index
+        self.env = CombatEnv(name, batch_size=cfg.train.envs_per_task, seed=seed)
+        self.collector = EpisodeCollector(self.env, np.random.default_rng(seed + 1))
+        self.buffer = EpisodeBuffer(self.env, cfg.train.buffer_episodes)
+        self.slot_entity = torch.from_numpy(self.env.slot_entity)
+        self.env_steps = 0
+        self.recent_wins: deque = deque(maxlen=64)
+
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        c = self.collector
+        out = {f"env.{k}": torch.from_numpy(v) for k, v in self.env.state_arrays().items()}
+        out.update({f"stage.{k}": torch.from_numpy(v.copy()) for k, v in c.stage_obs.items()})
+        out.update({"stage.actions": torch.from_numpy(c.stage_actions.copy()),
+                    "stage.reward": torch.from_numpy(c.stage_reward.copy()),
+                    "stage.t": torch.from_numpy(c.t.copy())})
+        if c.hidden is not None:
+            out["stage.hidden"] = c.hidden.clone()
+        return out
+
+    def load_state_tensors(self, t: dict[str, torch.Tensor]) -> None:
+        c = self.collector
+        self.env.load_state_arrays({k[4:]: v.numpy() for k, v in t.items() if k.startswith("env.")})
+        for k in c.stage_obs:
+            c.stage_obs[k][:] = t[f"stage.{k}"].numpy()
+        c.stage_actions[:] = t["stage.actions"].numpy()
+        c.stage_reward[:] = t["stage.reward"].numpy()
+        c.t[:] = t["stage.t"].numpy()
+        c.hidden = t["stage.hidden"].clone() if "stage.hidden" in t else None
+
+
+def epsilon(cfg: TrainConfig, task_steps: int) -> float:
+    tc = cfg.train
+    frac = min(1.0, task_steps / max(1, tc.eps_anneal_steps))
+    return tc.eps_start + frac * (tc.eps_end - tc.eps_start)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, out_dir: str | Path, log=print, command: list[str] | None = None):
+        self.cfg = cfg
+        self.out = Path(out_dir)
+        self.log = log
+        self.command = command
+        torch.set_num_threads(cfg.run.threads)
+        torch.manual_seed(cfg.run.seed)
+        self.model = MCRRModel(cfg.model, cfg.flags)
+        self.learner = Learner(self.model, cfg.train, seed=cfg.run.seed)
+        self.tasks = [TaskSlot(k, name, cfg) for k, name in enumerate(cfg.run.source_tasks)]
+        self.series = get_map(cfg.run.source_tasks[0]).series
+        self.rng = np.random.default_rng(cfg.run.seed + 17)
+        self.task_reps: torch.Tensor | None = None    # [K, task_dim] or None (qmix)
+        self.forward_model = None
+        self.env_steps = 0
+        self.iterations = 0
+        self.evaluations = 0
+        self.next_eval = 0
+        self.next_save = cfg.train.save_interval_steps
+        self.wall_time = 0.0
+        self.cpu_time = 0.0
+        self.last_eval: dict = {}
+        self.last_losses: dict = {}
+
+    # ------------------------------------------------------------------ stages
+    def task_rep(self, k: int) -> torch.Tensor | None:
+        return None if self.task_reps is None else self.task_reps[k]
+
+    def prepare_task_representations(self) -> None:
+        if not self.cfg.flags.task_rep or self.task_reps is not None:
+            return
+        self.forward_model, self.task_reps, info = train_task_representations(self.cfg, log=self.log)
+        self.log(f"task representations ready ({info['seconds']:.0f} s, explainer loss "
+                 f"{info['explainer_loss']:.4f})")
+
+    def evaluate(self) -> dict:
+        tc = self.cfg.train
+        results = {}
+        for slot in self.tasks:
+            env = CombatEnv(slot.name, batch_size=tc.eval_episodes,
+                            seed=10_000 + self.cfg.run.seed * 100 + self.evaluations)
+            results[slot.name] = evaluate_greedy(self.model, env, self.task_rep(slot.index))
+        self.evaluations += 1
+        return results
+
+    def train(self) -> Path:
+        cfg, tc = self.cfg, self.cfg.train
+        start_wall, start_cpu = time.perf_counter(), cpu_seconds()
+        base_wall, base_cpu = self.wall_time, self.cpu_time
+        self.prepare_task_representations()
+        self.out.mkdir(parents=True, exist_ok=True)
+        total = cfg.run.total_env_steps
+        last_print = 0.0
+        steps_at_print, time_at_print = self.env_steps, time.perf_counter()
+        while self.env_steps < total:
+            for slot in self.tasks:
+                stats = slot.collector.collect(self.model, self.task_rep(slot.index),
+                                               epsilon(cfg, slot.env_steps), tc.episodes_per_iteration,
+                                               slot.buffer)
+                slot.env_steps += stats["env_steps"]
+                self.env_steps += stats["env_steps"]
+                slot.recent_wins.append(stats["win_rate"])
+                if slot.buffer.size >= tc.batch_episodes:
+                    batch = slot.buffer.batch(slot.buffer.sample_indices(tc.batch_episodes, self.rng))
+                    self.last_losses = self.learner.update(batch, slot.slot_entity, self.task_rep(slot.index))
+            self.iterations += 1
+            self.wall_time = base_wall + time.perf_counter() - start_wall
+            self.cpu_time = base_cpu + cpu_seconds() - start_cpu
+            if self.env_steps >= self.next_eval or self.env_steps >= total:
+                self.record_evaluation()
+                self.next_eval += tc.eval_interval_steps
+            now = time.perf_counter()
+            if now - last_print > 10 or self.env_steps >= total:
+                rate = (self.env_steps - steps_at_print) / max(1e-9, now - time_at_print)
+                steps_at_print, time_at_print, last_print = self.env_steps, now, now
+                self.print_progress(rate)
+            if self.env_steps >= self.next_save and self.env_steps < total:
+                self.save_resume()
+                self.next_save += tc.save_interval_steps
+        self.save_resume()
+        return self.save_model()
+
+    def record_evaluation(self) -> None:
+        results = self.evaluate()
+        self.last_eval = results
+        record = {"env_steps": self.env_steps, "iterations": self.iterations,
+                  "updates": self.learner.updates, "wall_s": round(self.wall_time, 2),
+                  "env_steps_per_s": round(self.env_steps / max(1e-9, self.wall_time), 1),
+                  "eval": results, "losses": self.last_losses,
+                  "task_steps": {s.name: s.env_steps for s in self.tasks}}
+        append_jsonl(self.out / "metrics.jsonl", record)
+
+    def print_progress(self, rate: float) -> None:
+        total = self.cfg.run.total_env_steps
+        eta = (total - self.env_steps) / max(rate, 1e-9)
+        wins = " ".join(f"{s.name}:{np.mean(s.recent_wins) if s.recent_wins else 0:.2f}" for s in self.tasks)
+        greedy = " ".join(f"{k}:{v['win_rate']:.2f}" for k, v in self.last_eval.items())
+        td = self.last_losses.get("td_loss")
+        self.log(f"step {self.env_steps:,}/{total:,} | {rate:,.0f} env steps/s | "
+                 f"{self.iterations} it | recent win {wins} | greedy {greedy} | "
+                 f"td {td if td is None else round(td, 4)} | ETA {eta / 60:.1f} min")
+
+    # ------------------------------------------------------------------ checkpoints
+    def _task_reps_record(self) -> dict:
+        if self.task_reps is None:
+            return {}
+        return {name: {"z": self.task_reps[k].tolist(), "weights": None, "kind": "source"}
+                for k, name in enumerate(self.cfg.run.source_tasks)}
+
+    def _config_record(self) -> dict:
+        return {"format": "mcrr-run-config", "train_config": self.cfg.to_dict(), "series": self.series,
+                "source_tasks": list(self.cfg.run.source_tasks)}
+
+    def _provenance(self) -> dict:
+        return ckpt.make_provenance(seeds={"run": self.cfg.run.seed},
+                                    steps={"env_steps": self.env_steps, "iterations": self.iterations,
+                                           "updates": self.learner.updates,
+                                           **{f"env_steps/{s.name}": s.env_steps for s in self.tasks}},
+                                    wall_time_s=self.wall_time, cpu_time_s=self.cpu_time,
+                                    evaluation=self.last_eval, command=self.command)
+
+    def _model_weights(self) -> dict[str, torch.Tensor]:
+        w = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        if self.forward_model is not None:
+            w.update({f"explainer.{k}": v for k, v in self.forward_model.state_dict().items()})
+        return w
+
+    def save_model(self) -> Path:
+        path = self.out / "model"
+        metrics = self.out / "metrics.jsonl"
+        ckpt.save_checkpoint(path, config=self._config_record(), weights=self._model_weights(),
+                             task_reps=self._task_reps_record(), provenance=self._provenance(),
+                             metrics_jsonl=metrics if metrics.exists() else None)
+        self.log(f"saved model checkpoint {path}")
+        return path
+
+    def save_resume(self) -> Path:
+        path = self.out / "resume"
+        weights = self._model_weights()
+        weights.update({f"target.{k}": v for k, v in self.learner.target.state_dict().items()})
+        optim = {"td": self.learner.optimizer.state_dict()}
+        if self.learner.role_optimizer is not None:
+            optim["role"] = self.learner.role_optimizer.state_dict()
+        extra = {f"task{s.index}_state": s.state_tensors() for s in self.tasks}
+        if self.cfg.train.save_buffers:
+            extra.update({f"task{s.index}_buffer": s.buffer.state_tensors() for s in self.tasks})
+        generators = {"trainer": self.rng}
+        for s in self.tasks:
+            generators[f"env{s.index}"] = s.env.rng
+            generators[f"collector{s.index}"] = s.collector.rng
+        train_state = {
+            "env_steps": self.env_steps, "iterations": self.iterations, "evaluations": self.evaluations,
+            "next_eval": self.next_eval, "next_save": self.next_save, "updates": self.learner.updates,
+            "wall_time": self.wall_time, "cpu_time": self.cpu_time, "last_eval": self.last_eval,
+            "task_env_steps": [s.env_steps for s in self.tasks],
+            "recent_wins": [list(s.recent_wins) for s in self.tasks],
+            "buffers_saved": self.cfg.train.save_buffers,
+            "rng": ckpt.capture_rng_state(generators)}
+        ckpt.save_checkpoint(path, config=self._config_record(), weights=weights,
+                             task_reps=self._task_reps_record(), train_state=train_state,
+                             optimizer_state=optim, provenance=self._provenance(), extra_tensors=extra)
+        return path
+
+    @classmethod
+    def resume(cls, out_dir: str | Path, log=print, command=None) -> "Trainer":
+        path = Path(out_dir) / "resume"
+        c = ckpt.load_checkpoint(path)
+        if c.train_state is None:
+            raise ckpt.CheckpointError(f"{path}: train_state.json missing; not a resumable checkpoint")
+        cfg = config_from_dict(c.config["train_config"])
+        self = cls(cfg, out_dir, log=log, command=command)
+        model_w = {k[6:]: v for k, v in c.weights.items() if k.startswith("model.")}
+        target_w = {k[7:]: v for k, v in c.weights.items() if k.startswith("target.")}
+        ckpt.load_weights_into(self.model, model_w)
+        ckpt.load_weights_into(self.learner.target, target_w)
+        if c.task_reps:
+            self.task_reps = torch.tensor([c.task_reps[t]["z"] for t in cfg.run.source_tasks])
+            from ..nets.forward_model import EntityForwardModel
+            self.forward_model = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+            ckpt.load_weights_into(self.forward_model,
+                                   {k[10:]: v for k, v in c.weights.items() if k.startswith("explainer.")})
+        self.learner.optimizer.load_state_dict(c.optimizer_state["td"])
+        if self.learner.role_optimizer is not None:
+            self.learner.role_optimizer.load_state_dict(c.optimizer_state["role"])
+        ts = c.train_state
+        for s in self.tasks:
+            s.load_state_tensors(c.extra_tensors[f"task{s.index}_state"])
+            if ts["buffers_saved"]:
+                s.buffer.load_state_tensors(c.extra_tensors[f"task{s.index}_buffer"])
+            s.env_steps = ts["task_env_steps"][s.index]
+            s.recent_wins.extend(ts["recent_wins"][s.index])
+        for key in ("env_steps", "iterations", "evaluations", "next_eval", "next_save", "wall_time",
+                    "cpu_time", "last_eval"):
+            setattr(self, key, ts[key])
+        self.learner.updates = ts["updates"]
+        generators = {"trainer": self.rng}
+        for s in self.tasks:
+            generators[f"env{s.index}"] = s.env.rng
+            generators[f"collector{s.index}"] = s.collector.rng
+        ckpt.restore_rng_state(ts["rng"], generators)
+        log(f"resumed {path} at step {self.env_steps:,} (iteration {self.iterations})"
+            + ("" if ts["buffers_saved"] else "; replay buffers were not saved and start empty"))
+        return self
