@@ -1,0 +1,1 @@
+"""Learning: losses, training loops and task transfer."""
