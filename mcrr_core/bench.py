@@ -22,7 +22,9 @@ def print_rows(rows: list[dict], as_json: bool) -> None:
 
 
 def _fmt(v) -> str:
-    return f"{v:,.1f}" if isinstance(v, float) else str(v)
+    if isinstance(v, float):
+        return f"{v:,.1f}" if abs(v) >= 100 else f"{v:.4g}"
+    return str(v)
 
 
 def bench_env(map_name: str, batch: int, steps: int, seed: int = 0) -> dict:
@@ -43,3 +45,48 @@ def bench_env(map_name: str, batch: int, steps: int, seed: int = 0) -> dict:
     elapsed = time.perf_counter() - start
     return {"bench": "env", "map": env.map.name, "batch": batch,
             "env_steps_per_s": round(n_calls * batch / elapsed, 1)}
+
+
+def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> dict:
+    """End-to-end training throughput at the default ratio: per iteration, collect
+    episodes_per_iteration (8) episodes with 8 simulator copies, then one TD update on a batch
+    of 32 episodes (+ the contrastive update every T_d). Exploration at epsilon 0.5."""
+    import torch
+    from .learn.config import RunSection, TrainConfig
+    from .learn.learner import Learner
+    from .learn.model import MCRRModel
+    from .learn.trainer import TaskSlot
+    cfg = TrainConfig(run=RunSection(variant=variant, source_tasks=[map_name], seed=seed)).validate()
+    cfg.train.buffer_episodes = 256
+    torch.set_num_threads(cfg.run.threads)
+    torch.manual_seed(seed)
+    model = MCRRModel(cfg.model, cfg.flags)
+    learner = Learner(model, cfg.train, seed=seed)
+    slot = TaskSlot(0, map_name, cfg)
+    z = torch.eye(cfg.model.task_dim)[0] if cfg.flags.task_rep else None
+    rng = np.random.default_rng(seed)
+    tc = cfg.train
+    while slot.buffer.size < tc.batch_episodes:
+        slot.collector.collect(model, z, 1.0, tc.episodes_per_iteration, slot.buffer)
+
+    def iteration():
+        stats = slot.collector.collect(model, z, 0.5, tc.episodes_per_iteration, slot.buffer)
+        batch = slot.buffer.batch(slot.buffer.sample_indices(tc.batch_episodes, rng))
+        t0 = time.perf_counter()
+        learner.update(batch, slot.slot_entity, z)
+        return stats["env_steps"], time.perf_counter() - t0, stats["length"]
+
+    for _ in range(3):
+        iteration()
+    start = time.perf_counter()
+    steps = update_time = lengths = 0.0
+    for _ in range(iterations):
+        s, u, length = iteration()
+        steps += s
+        update_time += u
+        lengths += length
+    elapsed = time.perf_counter() - start
+    return {"bench": "train", "variant": variant, "map": map_name, "iterations": iterations,
+            "env_steps_per_s": round(steps / elapsed, 1), "iterations_per_s": round(iterations / elapsed, 2),
+            "s_per_iteration": round(elapsed / iterations, 4),
+            "update_s": round(update_time / iterations, 4), "mean_episode_length": round(lengths / iterations, 1)}

@@ -1,0 +1,45 @@
+"""Greedy evaluation and zero-shot transfer of a trained checkpoint."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..env.combat_env import CombatEnv
+from .collector import evaluate_greedy
+from .loading import LoadedModel, save_fitted_task_reps
+from .task_reps import fit_unseen_task
+
+
+def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seeds=(0,)) -> dict:
+    """Win rate over `episodes` greedy episodes for each seed; mean and spread over seeds."""
+    z = loaded.task_rep(task)
+    per_seed = []
+    for seed in seeds:
+        env = CombatEnv(task, batch_size=episodes, seed=50_000 + seed)
+        per_seed.append(evaluate_greedy(loaded.model, env, z))
+    wins = np.array([r["win_rate"] for r in per_seed])
+    return {"checkpoint": str(loaded.path), "variant": loaded.cfg.run.variant, "task": task,
+            "kind": loaded.task_kind(task), "win_rate": float(wins.mean()), "win_rate_std": float(wins.std()),
+            "return": float(np.mean([r["return"] for r in per_seed])),
+            "length": float(np.mean([r["length"] for r in per_seed])),
+            "episodes": episodes, "seeds": list(seeds), "per_seed": per_seed}
+
+
+def transfer_tasks(loaded: LoadedModel, tasks: list[str], seed: int = 0, log=print) -> dict[str, dict]:
+    """Fit z_new = sum_i w_i z_i for each unseen task and store it in the checkpoint."""
+    if not loaded.cfg.flags.task_rep:
+        raise ValueError(f"{loaded.path}: variant {loaded.cfg.run.variant} has no task representations to transfer")
+    if loaded.forward_model is None:
+        raise ValueError(f"{loaded.path}: checkpoint has no representation explainer weights")
+    import torch
+    sources = loaded.source_tasks
+    reps = torch.tensor([loaded.checkpoint.task_reps[t]["z"] for t in sources], dtype=torch.float32)
+    fitted = {}
+    for task in tasks:
+        loaded.check_task(task)
+        if task in sources:
+            raise ValueError(f"{task} is a source task of {loaded.path}; transfer fits unseen tasks")
+        weights, z_new, history = fit_unseen_task(loaded.forward_model, reps, task, loaded.cfg, seed=seed, log=log)
+        fitted[task] = {"z": z_new.tolist(), "weights": {s: float(w) for s, w in zip(sources, weights)},
+                        "kind": "fitted", "fit_loss": history[-1] if history else None}
+    save_fitted_task_reps(loaded, fitted)
+    return fitted

@@ -1,0 +1,104 @@
+"""Open a trained checkpoint: rebuild the networks from its config, pick a task's representation."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from .. import checkpoint as ckpt
+from ..env.maps import MapError, get_map, maps_of_series
+from ..nets.forward_model import EntityForwardModel
+from .config import TrainConfig, config_from_dict
+from .model import MCRRModel
+
+
+@dataclass
+class LoadedModel:
+    path: Path
+    checkpoint: ckpt.Checkpoint
+    cfg: TrainConfig
+    model: MCRRModel
+    series: str
+    forward_model: EntityForwardModel | None
+
+    @property
+    def name(self) -> str:
+        return self.path.parent.name if self.path.name in ("model", "resume") else self.path.name
+
+    @property
+    def source_tasks(self) -> list[str]:
+        return list(self.cfg.run.source_tasks)
+
+    @property
+    def series_tasks(self) -> list[str]:
+        return [m.name for m in maps_of_series(self.series)] if self.series != "custom" else self.source_tasks
+
+    def check_task(self, task: str) -> None:
+        try:
+            spec = get_map(task)
+        except MapError as e:
+            raise MapError(f"{e}") from None
+        if spec.name not in self.source_tasks and spec.series != self.series:
+            raise MapError(f"task {task!r} (series {spec.series}) is outside checkpoint {self.path}'s "
+                           f"series {self.series}; its tasks: {', '.join(self.series_tasks)}")
+
+    def task_kind(self, task: str) -> str:
+        return "source" if task in self.source_tasks else "unseen"
+
+    def has_task_rep(self, task: str) -> bool:
+        return not self.cfg.flags.task_rep or task in self.checkpoint.task_reps
+
+    def task_rep(self, task: str) -> torch.Tensor | None:
+        """z_task for a source or fitted unseen task; None for variants without task representations."""
+        self.check_task(task)
+        if not self.cfg.flags.task_rep:
+            return None
+        entry = self.checkpoint.task_reps.get(task)
+        if entry is None:
+            raise ValueError(f"{self.path}: no task representation for unseen task {task!r}; "
+                             f"run `mcrr transfer {self.path} --task {task}` first")
+        return torch.tensor(entry["z"], dtype=torch.float32)
+
+
+def resolve_checkpoint_dir(path: str | Path) -> Path:
+    """A run directory means its model/ checkpoint (or resume/ while training runs)."""
+    p = Path(path)
+    for sub in ("model", "resume"):
+        if (p / sub / "manifest.json").exists() and not (p / "manifest.json").exists():
+            return p / sub
+    return p
+
+
+def load_trained(path: str | Path) -> LoadedModel:
+    p = resolve_checkpoint_dir(path)
+    c = ckpt.load_checkpoint(p)
+    if c.config.get("format") != "mcrr-run-config" or "train_config" not in c.config:
+        raise ckpt.CheckpointError(f"{p / 'config.json'}: format: expected 'mcrr-run-config' with a train_config")
+    try:
+        cfg = config_from_dict(c.config["train_config"])
+    except ValueError as e:
+        raise ckpt.CheckpointError(f"{p / 'config.json'}: train_config.{e}") from None
+    model = MCRRModel(cfg.model, cfg.flags)
+    ckpt.load_weights_into(model, {k[6:]: v for k, v in c.weights.items() if k.startswith("model.")})
+    model.eval()
+    fm = None
+    explainer = {k[10:]: v for k, v in c.weights.items() if k.startswith("explainer.")}
+    if explainer:
+        fm = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+        ckpt.load_weights_into(fm, explainer)
+    return LoadedModel(path=p, checkpoint=c, cfg=cfg, model=model, series=c.config.get("series", "custom"),
+                       forward_model=fm)
+
+
+def save_fitted_task_reps(loaded: LoadedModel, fitted: dict[str, dict]) -> None:
+    """Store fitted unseen-task representations in the checkpoint (atomic re-save)."""
+    c = loaded.checkpoint
+    task_reps = dict(c.task_reps)
+    task_reps.update(fitted)
+    metrics = loaded.path / "metrics.jsonl"      # read into memory before the directory swap
+    ckpt.save_checkpoint(loaded.path, config=c.config, weights=c.weights, task_reps=task_reps,
+                         train_state=c.train_state, optimizer_state=c.optimizer_state,
+                         provenance=c.provenance, extra_tensors=c.extra_tensors or None,
+                         metrics_jsonl=metrics if metrics.exists() else None)
+    c.task_reps = task_reps
