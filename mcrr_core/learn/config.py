@@ -60,7 +60,8 @@ class TrainSection:
     lr: float = 5e-4                    # Adam
     gamma: float = 0.99
     grad_clip: float = 10.0
-    target_update_iterations: int = 200
+    target_update_iterations: int = 25  # TD updates between target-network copies; pymarl's 200 is
+                                        # counted in episodes (= 25 updates at 8 episodes each)
     eps_start: float = 1.0
     eps_end: float = 0.05
     eps_anneal_steps: int = 50_000      # per task

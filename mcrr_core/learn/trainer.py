@@ -124,7 +124,8 @@ class Trainer:
         self.evaluations += 1
         return results
 
-    def train(self) -> Path:
+    def train(self, stop_after_iterations: int | None = None) -> Path:
+        """Train to run.total_env_steps (or pause after a number of iterations: saves resume/)."""
         cfg, tc = self.cfg, self.cfg.train
         start_wall, start_cpu = time.perf_counter(), cpu_seconds()
         base_wall, base_cpu = self.wall_time, self.cpu_time
@@ -158,6 +159,8 @@ class Trainer:
             if self.env_steps >= self.next_save and self.env_steps < total:
                 self.save_resume()
                 self.next_save += tc.save_interval_steps
+            if stop_after_iterations is not None and self.iterations >= stop_after_iterations:
+                return self.save_resume()
         self.save_resume()
         return self.save_model()
 

@@ -1,0 +1,30 @@
+"""QMIX's TD target on a hand-made batch: masks, terminal steps and time-out bootstrapping."""
+import pytest
+import torch
+
+from mcrr_core.learn.td_loss import double_q_next, masked_td_loss, td_targets
+
+
+def test_td_targets_terminal_truncated_and_padding():
+    gamma = 0.5
+    # episode 0: 3 steps, ends terminal (a win); episode 1: 2 steps then padding, time-out
+    reward = torch.tensor([[1.0, 2.0, 3.0], [0.5, 0.25, 0.0]])
+    terminated = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])   # time-out is not terminal
+    filled = torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, 0.0]])
+    q_next = torch.tensor([[10.0, 20.0, 30.0], [4.0, 8.0, 99.0]])
+    y = td_targets(reward, terminated, q_next, gamma)
+    expected = torch.tensor([[1 + 0.5 * 10, 2 + 0.5 * 20, 3.0],        # terminal: no bootstrap
+                             [0.5 + 0.5 * 4, 0.25 + 0.5 * 8, 99 * 0.5]])  # last real step bootstraps
+    assert torch.allclose(y, expected)
+    q_tot = torch.tensor([[6.0, 12.0, 2.0], [2.5, 4.25, -1000.0]])
+    # errors: 0, 0, -1 | 0, 0, (padding ignored)
+    assert masked_td_loss(q_tot, y, filled).item() == pytest.approx((1.0 ** 2) / 5)
+
+
+def test_double_q_picks_with_online_and_values_with_target():
+    online = torch.tensor([[[[1.0, 5.0, 3.0]]]])          # online argmax: action 1 ...
+    target = torch.tensor([[[[7.0, 2.0, 9.0]]]])
+    avail = torch.tensor([[[[True, True, True]]]])
+    assert double_q_next(online, target, avail).item() == 2.0   # ... valued by the target net
+    avail = torch.tensor([[[[True, False, True]]]])             # unavailable actions are never picked
+    assert double_q_next(online, target, avail).item() == 9.0

@@ -1,0 +1,192 @@
+"""The learning core end to end on tiny runs: every variant trains, resume is exact, the TD
+loss falls, checkpoints round-trip, and bad checkpoints fail with one clear line."""
+import copy
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from mcrr_core import checkpoint as ckpt
+from mcrr_core.env.maps import MapError
+from mcrr_core.learn.config import config_from_dict, load_config
+from mcrr_core.learn.evaluation import evaluate_checkpoint
+from mcrr_core.learn.loading import load_trained
+from mcrr_core.learn.trainer import Trainer
+
+
+def tiny_config(variant="mcrr", tasks=("3m", "4m"), steps=1500, **train):
+    return config_from_dict({
+        "run": {"name": f"t-{variant}", "variant": variant, "source_tasks": list(tasks), "seed": 3,
+                "total_env_steps": steps, "threads": 1},
+        "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
+        "train": {"envs_per_task": 4, "episodes_per_iteration": 4, "batch_episodes": 4,
+                  "buffer_episodes": 64, "eps_anneal_steps": 1000, "role_interval": 2,
+                  "target_update_iterations": 5, "eval_interval_steps": 1000, "eval_episodes": 4,
+                  "save_interval_steps": 100_000, **train},
+        "task_rep": {"explore_steps": 300, "explainer_iterations": 3, "explainer_batch": 32,
+                     "transfer_steps": 300, "transfer_iterations": 3}})
+
+
+def quiet(*_):
+    pass
+
+
+@pytest.mark.parametrize("variant,tasks", [("mcrr", ("3m", "4m")), ("no_role", ("3m", "4m")),
+                                           ("mattar", ("3m", "4m")), ("qmix", ("3m",))])
+def test_each_variant_trains_and_evaluates(tmp_path, variant, tasks):
+    trainer = Trainer(tiny_config(variant, tasks, steps=800), tmp_path, log=quiet)
+    path = trainer.train()
+    assert trainer.learner.updates > 0 and np.isfinite(trainer.last_losses["td_loss"])
+    loaded = load_trained(path)
+    assert loaded.cfg.run.variant == variant
+    result = evaluate_checkpoint(loaded, "3m", episodes=4)
+    assert 0.0 <= result["win_rate"] <= 1.0
+    records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert records and set(records[-1]["eval"]) == set(tasks)
+
+
+def test_mcrr_runs_the_contrastive_update():
+    from mcrr_core.learn.trainer import Trainer as T
+    trainer = T(tiny_config("mcrr", steps=600), "/nonexistent-unused", log=quiet)
+    trainer.prepare_task_representations()
+    slot = trainer.tasks[0]
+    slot.collector.collect(trainer.model, trainer.task_rep(0), 1.0, 8, slot.buffer)
+    batch = slot.buffer.batch(np.arange(4))
+    w_before = trainer.model.role.W.detach().clone()
+    key_before = [p.clone() for p in trainer.model.role.key_encoder.parameters()]
+    trainer.learner.updates = 1        # the next update is a multiple of role_interval = 2
+    stats = trainer.learner.update(batch, slot.slot_entity, trainer.task_rep(0))
+    assert "role_loss" in stats and np.isfinite(stats["role_loss"])
+    assert not torch.equal(w_before, trainer.model.role.W)
+    assert any(not torch.equal(a, b) for a, b in zip(key_before, trainer.model.role.key_encoder.parameters()))
+
+
+def test_resume_equals_an_uninterrupted_run(tmp_path):
+    cfg = tiny_config("mcrr", steps=1200)
+    straight = Trainer(cfg, tmp_path / "a", log=quiet)
+    straight.train()
+    paused = Trainer(copy.deepcopy(cfg), tmp_path / "b", log=quiet)
+    paused.train(stop_after_iterations=3)
+    resumed = Trainer.resume(tmp_path / "b", log=quiet)
+    assert resumed.iterations == 3
+    resumed.train()
+    assert resumed.env_steps == straight.env_steps
+    for (k, a), (_, b) in zip(straight.model.state_dict().items(), resumed.model.state_dict().items()):
+        assert torch.equal(a, b), k
+    assert straight.last_eval == resumed.last_eval
+
+
+def test_model_checkpoint_round_trip_is_exact(tmp_path):
+    trainer = Trainer(tiny_config("mcrr", steps=400), tmp_path, log=quiet)
+    path = trainer.train()
+    loaded = load_trained(path)
+    for k, v in trainer.model.state_dict().items():
+        assert torch.equal(v, loaded.model.state_dict()[k]), k
+    assert torch.equal(loaded.task_rep("3m"), trainer.task_reps[0])
+    prov = loaded.checkpoint.provenance
+    assert prov["steps"]["env_steps"] == trainer.env_steps and prov["cpu_time_s"] > 0
+
+
+def test_td_loss_falls_against_a_fixed_target(tmp_path):
+    cfg = tiny_config("mcrr", tasks=("3m",), steps=2500, target_update_iterations=10**9, batch_episodes=16,
+                      lr=2e-3)
+    trainer = Trainer(cfg, tmp_path, log=quiet)
+    trainer.prepare_task_representations()
+    slot = trainer.tasks[0]
+    slot.collector.collect(None, None, 1.0, 32, slot.buffer)
+    held = slot.buffer.batch(np.arange(32))
+
+    def td_on_held():
+        model, learner = trainer.model, trainer.learner
+        with torch.no_grad():
+            saved = copy.deepcopy(model.state_dict())
+            opt_state = copy.deepcopy(learner.optimizer.state_dict())
+            updates = learner.updates
+        learner.cfg.lr, lr = 0.0, learner.cfg.lr
+        for g in learner.optimizer.param_groups:
+            g["lr"] = 0.0
+        loss = learner.update(held, slot.slot_entity, trainer.task_rep(0))["td_loss"]
+        model.load_state_dict(saved)
+        learner.optimizer.load_state_dict(opt_state)
+        learner.updates = updates
+        for g in learner.optimizer.param_groups:
+            g["lr"] = lr
+        learner.cfg.lr = lr
+        return loss
+
+    before = td_on_held()
+    trainer.train()
+    after = td_on_held()
+    assert after < 0.75 * before, (before, after)
+
+
+def test_bad_checkpoints_fail_with_one_clear_line(tmp_path):
+    trainer = Trainer(tiny_config("mcrr", steps=300), tmp_path / "run", log=quiet)
+    good = trainer.train()
+    # damaged weights
+    bad = tmp_path / "damaged"
+    shutil.copytree(good, bad)
+    data = bytearray((bad / "weights.safetensors").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (bad / "weights.safetensors").write_bytes(bytes(data))
+    with pytest.raises(ckpt.CheckpointError, match="weights.safetensors") as e:
+        load_trained(bad)
+    assert "\n" not in str(e.value)
+    # truncated
+    (bad / "weights.safetensors").write_bytes(bytes(data[:100]))
+    with pytest.raises(ckpt.CheckpointError, match="weights.safetensors"):
+        load_trained(bad)
+    # foreign directory
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "model.pt").write_bytes(b"\x80\x04not ours")
+    with pytest.raises(ckpt.CheckpointError, match="not an mcrr checkpoint"):
+        load_trained(foreign)
+    # version mismatch
+    vm = tmp_path / "version"
+    shutil.copytree(good, vm)
+    manifest = json.loads((vm / "manifest.json").read_text())
+    manifest["format_version"] = 99
+    (vm / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ckpt.CheckpointError, match="99"):
+        load_trained(vm)
+    # a task outside the checkpoint's series, and an unseen task never fitted
+    loaded = load_trained(good)
+    with pytest.raises(MapError, match="outside checkpoint .* series M"):
+        loaded.task_rep("2s3z")
+    with pytest.raises(ValueError, match="run `mcrr transfer"):
+        loaded.task_rep("8m")
+
+
+def test_transfer_stores_simplex_weights(tmp_path):
+    from mcrr_core.learn.evaluation import transfer_tasks
+    trainer = Trainer(tiny_config("mcrr", steps=300), tmp_path, log=quiet)
+    path = trainer.train()
+    fitted = transfer_tasks(load_trained(path), ["5m"], log=quiet)
+    w = fitted["5m"]["weights"]
+    assert set(w) == {"3m", "4m"} and abs(sum(w.values()) - 1) < 1e-5 and min(w.values()) >= 0
+    again = load_trained(path)
+    assert again.checkpoint.task_reps["5m"]["kind"] == "fitted"
+    assert torch.allclose(again.task_rep("5m"), torch.tensor(fitted["5m"]["z"]))
+
+
+def test_config_errors_name_the_field(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('[train]\nlr = "fast"\n')
+    with pytest.raises(ValueError, match=r"c.toml: train.lr: expected float"):
+        load_config(f)
+    f.write_text('[run]\nvariant = "maddpg"\n')
+    with pytest.raises(ValueError, match=r"run.variant: expected one of mcrr, no_role, mattar, qmix"):
+        load_config(f)
+    f.write_text('[tarin]\n')
+    with pytest.raises(ValueError, match=r"tarin: unknown field"):
+        load_config(f)
+
+
+def test_shipped_configs_load():
+    from pathlib import Path
+    for path in sorted(Path("configs").glob("*.toml")):
+        cfg = load_config(path)
+        assert cfg.run.source_tasks
