@@ -1,0 +1,23 @@
+"""A freshly initialised (untrained) checkpoint: for tests, benchmarks and tool development."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .config import config_from_dict
+from .task_transfer import orthogonal_task_representations
+from .trainer import Trainer
+
+
+def save_untrained_checkpoint(out_dir: str | Path, variant: str = "mcrr", source_tasks=("2s3z", "3s5z"),
+                              seed: int = 0, **model) -> Path:
+    """Writes OUT/model/ with random weights and orthogonal source representations."""
+    cfg = config_from_dict({"run": {"name": Path(out_dir).name, "variant": variant,
+                                    "source_tasks": list(source_tasks), "seed": seed, "total_env_steps": 0},
+                            "model": model})
+    trainer = Trainer(cfg, out_dir, log=lambda *_: None)
+    if cfg.flags.task_rep:
+        from ..nets.forward_model import EntityForwardModel
+        trainer.task_reps = orthogonal_task_representations(len(source_tasks), cfg.model.task_dim, seed)
+        trainer.forward_model = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    return trainer.save_model()

@@ -1,0 +1,1 @@
+"""Replays of trained checkpoints: per-step traces of units, roles, clusters and attention."""
