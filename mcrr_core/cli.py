@@ -50,30 +50,38 @@ def cmd_play(args) -> int:
             return 0
 
 
-def cmd_bench(args) -> int:
-    from .bench import bench_env, print_rows
-    if args.what == "env":
-        rows = []
-        for map_name in args.map:
-            for batch in args.batch:
-                rows.append(bench_env(map_name, batch, args.steps, args.seed))
-                if args.json:
-                    print_rows(rows[-1:], True)
-        if not args.json:
-            print_rows(rows, False)
+def cmd_bench_env(args) -> list[dict]:
+    from .bench import bench_env
+    return [bench_env(m, b, args.steps, args.seed) for m in (args.map or ["2s3z"]) for b in args.batch]
+
+
+def cmd_bench_train(args) -> list[dict]:
+    from .bench import bench_train
+    return [bench_train(v, m, args.iterations, args.seed) for m in (args.map or ["3m"]) for v in args.variant]
+
+
+def add_bench_env_arguments(s) -> None:
+    s.add_argument("--map", action="append", help="map name (repeatable); default 2s3z")
+    s.add_argument("--batch", type=_int_list, default=[1, 64], help="comma-separated batch sizes")
+    s.add_argument("--steps", type=int, default=20000, help="env steps (copies x calls) per measurement")
+    s.add_argument("--seed", type=int, default=0)
+
+
+def add_bench_train_arguments(s) -> None:
+    s.add_argument("--map", action="append", help="map name (repeatable); default 3m")
+    s.add_argument("--variant", type=lambda t: t.split(","), default=["mcrr", "no_role", "mattar", "qmix"],
+                   help="comma-separated variants")
+    s.add_argument("--iterations", type=int, default=20, help="timed iterations")
+    s.add_argument("--seed", type=int, default=0)
+
+
+def run_benchmark(run):
+    def cmd(args) -> int:
+        from .bench import print_rows
+        rows = run(args)
+        print_rows(rows, args.json)
         return 0
-    if args.what == "train":
-        from .bench import bench_train
-        rows = []
-        for map_name in (args.map or ["3m"]):
-            for variant in args.variant:
-                rows.append(bench_train(variant, map_name, args.iterations, args.seed))
-                if args.json:
-                    print_rows(rows[-1:], True)
-        if not args.json:
-            print_rows(rows, False)
-        return 0
-    raise SystemExit(f"mcrr bench: unknown benchmark {args.what!r}")
+    return cmd
 
 
 def cmd_train(args) -> int:
@@ -129,6 +137,33 @@ def cmd_transfer(args) -> int:
     return 0
 
 
+def cmd_replay(args) -> int:
+    from .plugins import collect
+    from .replay.runner import default_out_dir, replay_checkpoint
+    from .learn.loading import load_trained
+    loaded = load_trained(args.checkpoint)
+    sinks, closers = [], []
+    if args.rrd or args.connect or args.spawn:
+        factories = collect("REPLAY_SINKS")
+        if "rerun" not in factories:
+            raise SystemExit("mcrr replay: the Rerun stream needs viz_app (pip install -e .)")
+        out_dir = Path(args.out) if args.out else default_out_dir(loaded, args.task, args.seed)
+        if args.rrd == "auto":
+            args.rrd = str(out_dir / "replay.rrd")
+        sink, close = factories["rerun"](args)
+        sinks.append(sink)
+        closers.append(close)
+    try:
+        replay_checkpoint(loaded, args.task, episodes=args.episodes, seed=args.seed, epsilon=args.epsilon,
+                          out_dir=args.out, sinks=sinks)
+    finally:
+        for close in closers:
+            close()
+    if args.rrd:
+        print(f"Rerun recording: {args.rrd}  (open with: rerun {args.rrd})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mcrr", description="MCRR role studio: train, transfer and look inside MCRR.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -164,24 +199,43 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=cmd_transfer)
 
-    s = sub.add_parser("bench", help="throughput benchmarks")
-    s.add_argument("what", choices=["env", "train"])
-    s.add_argument("--map", action="append", help="map name (repeatable); default 2s3z")
-    s.add_argument("--batch", type=_int_list, default=[1, 64], help="comma-separated batch sizes")
-    s.add_argument("--steps", type=int, default=20000, help="env steps (copies x calls) per measurement")
+    s = sub.add_parser("replay", help="replay a checkpoint on a task: traces (+ Rerun stream or .rrd)")
+    s.add_argument("checkpoint")
+    s.add_argument("--task", required=True)
+    s.add_argument("--episodes", type=int, default=1)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--variant", type=lambda t: t.split(","), default=["mcrr", "no_role", "mattar", "qmix"],
-                   help="train: comma-separated variants")
-    s.add_argument("--iterations", type=int, default=20, help="train: timed iterations")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(func=cmd_bench)
+    s.add_argument("--epsilon", type=float, default=0.0, help="exploration during the replay (0 = greedy)")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--rrd", nargs="?", const="auto", help="write a Rerun .rrd (default: next to the traces)")
+    g.add_argument("--connect", help="stream to a running Rerun viewer (gRPC URL)")
+    g.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
+    s.add_argument("--out", help="trace folder (default recordings/<checkpoint>-<task>-s<seed>)")
+    s.set_defaults(func=cmd_replay)
+
+    s = sub.add_parser("bench", help="throughput benchmarks (a table, or JSON lines with --json)")
+    bench = s.add_subparsers(dest="what", required=True)
+    from .plugins import collect
+    benchmarks = {"env": (add_bench_env_arguments, cmd_bench_env),
+                  "train": (add_bench_train_arguments, cmd_bench_train), **collect("BENCHMARKS")}
+    for name, (add_arguments, run) in benchmarks.items():
+        b = bench.add_parser(name)
+        add_arguments(b)
+        b.add_argument("--json", action="store_true", help="one JSON object per line")
+        b.set_defaults(func=run_benchmark(run))
+    add_plugin_commands(sub)
     return p
+
+
+def add_plugin_commands(sub) -> None:
+    from .plugins import collect
+    for name, (help_text, add_arguments, run) in collect("COMMANDS").items():
+        s = sub.add_parser(name, help=help_text)
+        add_arguments(s)
+        s.set_defaults(func=run)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "map", None) is None and args.command == "bench":
-        args.map = ["2s3z"] if args.what == "env" else ["3m"]
     from .env.maps import MapError
     try:
         return args.func(args)

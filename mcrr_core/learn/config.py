@@ -39,6 +39,8 @@ class RunSection:
     seed: int = 0
     total_env_steps: int = 300_000      # env steps over all source tasks together
     threads: int = 2                    # torch intra-op threads
+    init_from: str = ""                 # fine-tuning: start from this checkpoint's weights, with the
+                                        # (fitted) task representations it holds for source_tasks
 
 
 @dataclass

@@ -107,7 +107,29 @@ class Trainer:
     def task_rep(self, k: int) -> torch.Tensor | None:
         return None if self.task_reps is None else self.task_reps[k]
 
+    def initialise_from_checkpoint(self) -> None:
+        """Role-aided initialisation (paper Figure 2): weights and task representations of a
+        trained checkpoint; an unseen task without a fitted representation is fitted first."""
+        from .evaluation import transfer_tasks
+        from .loading import load_trained
+        init = load_trained(self.cfg.run.init_from)
+        if init.cfg.run.variant != self.cfg.run.variant or init.cfg.model != self.cfg.model:
+            raise ValueError(f"run.init_from: {init.path} is a {init.cfg.run.variant} model with other "
+                             f"network sizes; fine-tuning needs the same variant and [model] section")
+        self.model.load_state_dict(init.model.state_dict())
+        self.learner.target.load_state_dict(init.model.state_dict())
+        if self.cfg.flags.task_rep:
+            missing = [t for t in self.cfg.run.source_tasks if not init.has_task_rep(t)]
+            if missing:
+                transfer_tasks(init, missing, log=self.log)
+            self.task_reps = torch.stack([init.task_rep(t) for t in self.cfg.run.source_tasks])
+            self.forward_model = init.forward_model
+        self.log(f"initialised from {init.path} ({init.cfg.run.variant}, trained on "
+                 f"{', '.join(init.source_tasks)})")
+
     def prepare_task_representations(self) -> None:
+        if self.cfg.run.init_from and self.env_steps == 0 and self.iterations == 0 and self.task_reps is None:
+            self.initialise_from_checkpoint()
         if not self.cfg.flags.task_rep or self.task_reps is not None:
             return
         self.forward_model, self.task_reps, info = train_task_representations(self.cfg, log=self.log)

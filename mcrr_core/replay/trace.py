@@ -144,17 +144,22 @@ def save_trace(trace: Trace, path: str | Path) -> Path:
     return path
 
 
-def _read_header_bytes(data: bytes, where: str) -> dict:
+def _read_header_bytes(data: bytes, where: str, file_size: int | None = None) -> dict:
     if len(data) < 8:
         raise TraceError(f"{where}: truncated (only {len(data)} bytes)")
     n = int.from_bytes(data[:8], "little")
     if n <= 0 or 8 + n > len(data):
         raise TraceError(f"{where}: truncated or not a safetensors file (header of {n} bytes, file {len(data)})")
     try:
-        meta = json.loads(data[8:8 + n]).get("__metadata__") or {}
-        return json.loads(meta[HEADER_KEY])
+        table = json.loads(data[8:8 + n])
+        meta = table.get("__metadata__") or {}
+        header = json.loads(meta[HEADER_KEY])
     except (ValueError, KeyError, TypeError, AttributeError):
         raise TraceError(f"{where}: not an mcrr trace (no {HEADER_KEY!r} header)") from None
+    body = max((v["data_offsets"][1] for k, v in table.items() if k != "__metadata__"), default=0)
+    if file_size is not None and file_size < 8 + n + body:
+        raise TraceError(f"{where}: truncated ({file_size} bytes, expected {8 + n + body})")
+    return header
 
 
 def read_header(path: str | Path) -> dict:
@@ -167,7 +172,7 @@ def read_header(path: str | Path) -> dict:
             data = head + f.read(min(n, 50_000_000))
     except OSError as e:
         raise TraceError(f"{path}: cannot read ({e.strerror})") from None
-    header = _read_header_bytes(data, str(path))
+    header = _read_header_bytes(data, str(path), path.stat().st_size)
     if header.get("format") != TRACE_FORMAT:
         raise TraceError(f"{path}: not an mcrr trace (format {header.get('format')!r})")
     if header.get("version") != TRACE_VERSION:
@@ -182,7 +187,7 @@ def load_trace(path: str | Path) -> Trace:
         data = path.read_bytes()
     except OSError as e:
         raise TraceError(f"{path}: cannot read ({e.strerror})") from None
-    header = _read_header_bytes(data, str(path))
+    header = _read_header_bytes(data, str(path), len(data))
     try:
         arrays = st_load(data)
     except (SafetensorError, ValueError) as e:
