@@ -94,6 +94,7 @@ class Trainer:
         self.task_reps: torch.Tensor | None = None    # [K, task_dim] or None (qmix)
         self.forward_model = None
         self.env_steps = 0
+        self.episodes = 0
         self.iterations = 0
         self.evaluations = 0
         self.next_eval = 0
@@ -155,13 +156,14 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         total = cfg.run.total_env_steps
         last_print = 0.0
-        steps_at_print, time_at_print = self.env_steps, time.perf_counter()
+        steps_at_print, episodes_at_print, time_at_print = self.env_steps, self.episodes, time.perf_counter()
         while self.env_steps < total:
             for slot in self.tasks:
                 stats = slot.collector.collect(self.model, self.task_rep(slot.index),
                                                epsilon(cfg, slot.env_steps), tc.episodes_per_iteration,
                                                slot.buffer)
                 slot.env_steps += stats["env_steps"]
+                self.episodes += stats["episodes"]
                 self.env_steps += stats["env_steps"]
                 slot.recent_wins.append(stats["win_rate"])
                 if slot.buffer.size >= tc.batch_episodes:
@@ -175,9 +177,11 @@ class Trainer:
                 self.next_eval += tc.eval_interval_steps
             now = time.perf_counter()
             if now - last_print > 10 or self.env_steps >= total:
-                rate = (self.env_steps - steps_at_print) / max(1e-9, now - time_at_print)
-                steps_at_print, time_at_print, last_print = self.env_steps, now, now
-                self.print_progress(rate)
+                span = max(1e-9, now - time_at_print)
+                rate = (self.env_steps - steps_at_print) / span
+                episode_rate = (self.episodes - episodes_at_print) / span
+                steps_at_print, episodes_at_print, time_at_print, last_print = self.env_steps, self.episodes, now, now
+                self.print_progress(rate, episode_rate)
             if self.env_steps >= self.next_save and self.env_steps < total:
                 self.save_resume()
                 self.next_save += tc.save_interval_steps
@@ -196,13 +200,13 @@ class Trainer:
                   "task_steps": {s.name: s.env_steps for s in self.tasks}}
         append_jsonl(self.out / "metrics.jsonl", record)
 
-    def print_progress(self, rate: float) -> None:
+    def print_progress(self, rate: float, episode_rate: float) -> None:
         total = self.cfg.run.total_env_steps
         eta = (total - self.env_steps) / max(rate, 1e-9)
         wins = " ".join(f"{s.name}:{np.mean(s.recent_wins) if s.recent_wins else 0:.2f}" for s in self.tasks)
         greedy = " ".join(f"{k}:{v['win_rate']:.2f}" for k, v in self.last_eval.items())
         td = self.last_losses.get("td_loss")
-        self.log(f"step {self.env_steps:,}/{total:,} | {rate:,.0f} env steps/s | "
+        self.log(f"step {self.env_steps:,}/{total:,} | {rate:,.0f} env steps/s, {episode_rate:.1f} episodes/s | "
                  f"{self.iterations} it | recent win {wins} | greedy {greedy} | "
                  f"td {td if td is None else round(td, 4)} | ETA {eta / 60:.1f} min")
 
@@ -255,7 +259,8 @@ class Trainer:
             generators[f"env{s.index}"] = s.env.rng
             generators[f"collector{s.index}"] = s.collector.rng
         train_state = {
-            "env_steps": self.env_steps, "iterations": self.iterations, "evaluations": self.evaluations,
+            "env_steps": self.env_steps, "episodes": self.episodes, "iterations": self.iterations,
+            "evaluations": self.evaluations,
             "next_eval": self.next_eval, "next_save": self.next_save, "updates": self.learner.updates,
             "wall_time": self.wall_time, "cpu_time": self.cpu_time, "last_eval": self.last_eval,
             "task_env_steps": [s.env_steps for s in self.tasks],
@@ -295,7 +300,7 @@ class Trainer:
                 s.buffer.load_state_tensors(c.extra_tensors[f"task{s.index}_buffer"])
             s.env_steps = ts["task_env_steps"][s.index]
             s.recent_wins.extend(ts["recent_wins"][s.index])
-        for key in ("env_steps", "iterations", "evaluations", "next_eval", "next_save", "wall_time",
+        for key in ("env_steps", "episodes", "iterations", "evaluations", "next_eval", "next_save", "wall_time",
                     "cpu_time", "last_eval"):
             setattr(self, key, ts[key])
         self.learner.updates = ts["updates"]
