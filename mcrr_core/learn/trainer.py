@@ -184,6 +184,7 @@ class Trainer:
                 self.print_progress(rate, episode_rate)
             if self.env_steps >= self.next_save and self.env_steps < total:
                 self.save_resume()
+                self.save_model()
                 self.next_save += tc.save_interval_steps
             if stop_after_iterations is not None and self.iterations >= stop_after_iterations:
                 return self.save_resume()
