@@ -6,14 +6,18 @@ import sys
 from pathlib import Path
 
 
-def _int_list(text: str) -> list[int]:
+def _int_list(text: str, minimum: int = 1) -> list[int]:
     try:
         values = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    if not values or min(values) < minimum:
+        raise argparse.ArgumentTypeError(f"expected integers >= {minimum}, got {text!r}")
     return values
+
+
+def _seed_list(text: str) -> list[int]:
+    return _int_list(text, minimum=0)
 
 
 def cmd_maps(args) -> int:
@@ -164,6 +168,19 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from .report import build_tables, evaluate_runs, to_markdown, write_csv
+    results = evaluate_runs(args.runs, episodes=args.episodes, seeds=args.seeds, cache_path=args.cache)
+    tables = build_tables(results)
+    md = to_markdown(tables)
+    print(md)
+    if args.markdown:
+        Path(args.markdown).write_text(md)
+    if args.csv:
+        write_csv(tables, args.csv)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mcrr", description="MCRR role studio: train, transfer and look inside MCRR.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -189,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("checkpoint")
     s.add_argument("--task", action="append", required=True)
     s.add_argument("--episodes", type=int, default=32)
-    s.add_argument("--seeds", type=_int_list, default=[0], help="evaluation seeds, comma-separated")
+    s.add_argument("--seeds", type=_seed_list, default=[0], help="evaluation seeds, comma-separated")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_evaluate)
 
@@ -211,6 +228,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
     s.add_argument("--out", help="trace folder (default recordings/<checkpoint>-<task>-s<seed>)")
     s.set_defaults(func=cmd_replay)
+
+    s = sub.add_parser("report", help="win-rate table in the paper's layout, beside the paper's numbers")
+    s.add_argument("runs", nargs="+", help="checkpoints or run directories")
+    s.add_argument("--episodes", type=int, default=32)
+    s.add_argument("--seeds", type=_seed_list, default=[0, 1, 2], help="evaluation seeds")
+    s.add_argument("--cache", default="reports/eval-cache.json", help="stored evaluations (JSON)")
+    s.add_argument("--markdown", help="also write the Markdown table here")
+    s.add_argument("--csv", help="also write the table as CSV")
+    s.set_defaults(func=cmd_report)
 
     s = sub.add_parser("bench", help="throughput benchmarks (a table, or JSON lines with --json)")
     bench = s.add_subparsers(dest="what", required=True)

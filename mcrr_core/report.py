@@ -1,0 +1,124 @@
+"""`mcrr report RUN_DIRS...`: win rates of checkpoints on every source and unseen task of their
+series, in the layout of the paper's Tables 1-3, with the paper's numbers beside ours.
+
+Evaluations are cached in a JSON file keyed by the checkpoint's weights hash, task, episodes
+and seeds, so a report re-reads what it already measured.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .atomic_io import write_json_atomic
+from .env.maps import maps_of_series
+from .learn.evaluation import evaluate_checkpoint
+from .learn.loading import load_trained
+
+PAPER_TABLES = Path(__file__).with_name("data") / "paper_tables.csv"
+PAPER_COLUMN = {"mcrr": "Our", "no_role": "w/o Role", "mattar": "MATTAR"}
+METHOD_ORDER = ("mcrr", "no_role", "mattar", "qmix")
+
+
+def paper_numbers() -> dict[tuple[str, str], dict[str, str]]:
+    """(series, task) -> {paper column: 'mean±spread'}; from the paper's tables (transcribed)."""
+    rows = [line for line in PAPER_TABLES.read_text().splitlines() if not line.startswith("#")]
+    return {(r["series"], r["task"]): r for r in csv.DictReader(rows)}
+
+
+def _cache_key(loaded, task, episodes, seeds) -> str:
+    sha = loaded.checkpoint.manifest.get("files", {}).get("weights.safetensors", {}).get("sha256", "")
+    return f"{sha}:{task}:{episodes}:{','.join(map(str, seeds))}"
+
+
+def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=print) -> list[dict]:
+    cache = {}
+    if cache_path and Path(cache_path).exists():
+        cache = json.loads(Path(cache_path).read_text())
+    results = []
+    for run in run_dirs:
+        loaded = load_trained(run)
+        tasks = [m.name for m in maps_of_series(loaded.series)]
+        for task in tasks:
+            kind = loaded.task_kind(task)
+            row = {"checkpoint": str(loaded.path), "name": loaded.name, "variant": loaded.cfg.run.variant,
+                   "series": loaded.series, "task": task, "kind": kind}
+            if not loaded.has_task_rep(task):
+                results.append(dict(row, win_rate=None, win_rate_std=None, note="not fitted (mcrr transfer)"))
+                continue
+            key = _cache_key(loaded, task, episodes, seeds)
+            if key not in cache:
+                log(f"evaluating {loaded.name} on {task} ({episodes} episodes x {len(seeds)} seeds)")
+                r = evaluate_checkpoint(loaded, task, episodes=episodes, seeds=seeds)
+                cache[key] = {"win_rate": r["win_rate"], "win_rate_std": r["win_rate_std"], "return": r["return"]}
+                if cache_path:
+                    Path(cache_path).parent.mkdir(parents=True, exist_ok=True)
+                    write_json_atomic(cache_path, cache)
+            results.append(dict(row, **cache[key]))
+    return results
+
+
+def _fmt(mean, std) -> str:
+    return "n/a" if mean is None else f"{mean:.2f}±{std:.2f}"
+
+
+def build_tables(results: list[dict]) -> dict[str, list[dict]]:
+    """series -> rows (one per task: split, task, then per method ours and paper)."""
+    paper = paper_numbers()
+    tables = {}
+    for series in sorted({r["series"] for r in results}):
+        rs = [r for r in results if r["series"] == series]
+        methods = [m for m in METHOD_ORDER if any(r["variant"] == m for r in rs)]
+        # several runs of one variant (seeds): mean of their means, spread over runs
+        rows = []
+        task_order = [m.name for m in maps_of_series(series)]
+        kinds = {r["task"]: r["kind"] for r in rs}
+        for split in ("source", "unseen"):
+            for task in [t for t in task_order if kinds.get(t) == split]:
+                row = {"series": series, "split": split, "task": task}
+                for m in methods:
+                    vals = [r for r in rs if r["variant"] == m and r["task"] == task and r["win_rate"] is not None]
+                    if not vals:
+                        row[m] = "n/a"
+                    elif len(vals) == 1:
+                        row[m] = _fmt(vals[0]["win_rate"], vals[0]["win_rate_std"])
+                    else:
+                        means = np.array([v["win_rate"] for v in vals])
+                        row[m] = _fmt(means.mean(), means.std()) + f" ({len(vals)} runs)"
+                    col = PAPER_COLUMN.get(m)
+                    ref = paper.get((series, task), {})
+                    value = ref.get(col, "-") if col else "-"
+                    if value != "-" and ref.get("split") != split:
+                        value += f" (paper: {ref.get('split')})"
+                    row[f"{m} (paper)"] = value
+                rows.append(row)
+        tables[series] = rows
+    return tables
+
+
+def to_markdown(tables: dict[str, list[dict]]) -> str:
+    out = []
+    for series, rows in tables.items():
+        if not rows:
+            continue
+        cols = list(rows[0])
+        out.append(f"### {series} series\n")
+        out.append("| " + " | ".join(cols) + " |")
+        out.append("|" + "---|" * len(cols))
+        for r in rows:
+            out.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def write_csv(tables: dict[str, list[dict]], path: str | Path) -> None:
+    rows = [r for rs in tables.values() for r in rs]
+    cols = []
+    for r in rows:
+        cols += [c for c in r if c not in cols]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
