@@ -1,0 +1,453 @@
+"""Plotly figures of one recording (or several), built as plain dicts from a RecordingView.
+
+Plain dicts (not graph_objects) keep a step change cheap: no validation, few traces, arrays
+sliced from what `data.load_view` precomputed. Every figure that has a time axis carries the
+current-step marker as its first shape, so a step change can move it with a dash Patch.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import theme as th
+from .data import RecordingView
+
+COLOUR_MODES = {"cluster": "role cluster", "type": "unit type", "agent": "agent", "alive": "alive"}
+
+
+# ------------------------------------------------------------------ colours of points
+def categories(view: RecordingView, t: np.ndarray, i: np.ndarray, mode: str):
+    """Category name and colour for each (step t, agent i) point, and the legend order."""
+    t = np.asarray(t)
+    i = np.asarray(i)
+    if mode == "type":
+        names = np.array(view.type_names[: view.N], dtype=object)[i]
+        order = [n for n in th.UNIT_TYPE_COLOUR if n in set(names)] + sorted(set(names) - set(th.UNIT_TYPE_COLOUR))
+        colours = {n: th.UNIT_TYPE_COLOUR.get(n, th.MUTED) for n in order}
+    elif mode == "agent":
+        names = np.array([f"agent {k}" for k in range(view.N)], dtype=object)[i]
+        order = [f"agent {k}" for k in range(view.N)]
+        colours = {f"agent {k}": th.AGENTS[k % len(th.AGENTS)] for k in range(view.N)}
+    elif mode == "alive":
+        alive = view.agent_alive[t, i]
+        names = np.where(alive, "alive", "dead").astype(object)
+        order, colours = ["alive", "dead"], {"alive": "#06d6a0", "dead": th.DEAD}
+    else:
+        c = view.cluster[t, i]
+        names = np.array([f"role {k}" if k >= 0 else "dead" for k in np.ravel(c)], dtype=object).reshape(np.shape(c))
+        order = [f"role {k}" for k in range(view.n_clusters)] + ["dead"]
+        colours = {f"role {k}": th.CLUSTER[k % len(th.CLUSTER)] for k in range(view.n_clusters)}
+        colours["dead"] = th.DEAD
+    return names, colours, order
+
+
+def _axis_range(extent, which):
+    return [extent[0], extent[1]] if which == "x" else [extent[2], extent[3]]
+
+
+def step_marker(step: int, yref: str = "paper") -> dict:
+    return {"type": "line", "xref": "x", "yref": yref, "x0": step, "x1": step, "y0": 0, "y1": 1,
+            "line": {"color": th.ACCENT, "width": 1.5}, "layer": "above"}
+
+
+# ------------------------------------------------------------------ role evolution
+def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = "cluster", trail: int = 0,
+                extent=None, highlight: int | None = None, method: str = "PCA", note: str = "",
+                height: int = 470) -> dict:
+    """Agents' role embeddings at `step` in the fitted 2-D space, with trails of the last k steps."""
+    covered = coords.shape[0]
+    s = int(min(max(step, 0), covered - 1))
+    N = view.N
+    agents = np.arange(N)
+    data = []
+    if trail > 0 and s > 0:
+        t0 = max(0, s - int(trail))
+        seg = coords[t0:s + 1]                                   # [k+1, N, 2]
+        k1 = seg.shape[0]
+        xs = np.full((N, k1 + 1), np.nan)
+        ys = np.full((N, k1 + 1), np.nan)
+        xs[:, :k1], ys[:, :k1] = seg[:, :, 0].T, seg[:, :, 1].T
+        data.append({"type": "scatter", "mode": "lines", "x": xs.ravel(), "y": ys.ravel(),
+                     "line": {"color": "rgba(230,237,243,0.18)", "width": 1.2}, "hoverinfo": "skip",
+                     "showlegend": False, "name": "trail"})
+        tt = np.repeat(np.arange(t0, s), N)
+        ii = np.tile(agents, s - t0)
+        names, colours, _ = categories(view, tt, ii, mode)
+        age = (s - tt) / max(1, s - t0)
+        data.append({"type": "scatter", "mode": "markers", "x": coords[tt, ii, 0], "y": coords[tt, ii, 1],
+                     "marker": {"size": 5, "color": [colours[n] for n in names], "opacity": (0.75 - 0.6 * age)},
+                     "hovertext": view.hover[tt, ii], "hoverinfo": "text", "showlegend": False, "name": "trail"})
+    tt = np.full(N, s)
+    names, colours, order = categories(view, tt, agents, mode)
+    sizes = np.array([th.UNIT_TYPE_SIZE.get(view.type_names[i], 12) for i in range(N)]) + 2
+    for cat in order:
+        m = names == cat
+        if not m.any():
+            continue
+        idx = agents[m]
+        dead = ~view.agent_alive[s, idx]
+        data.append({"type": "scatter", "mode": "markers+text", "name": cat,
+                     "x": coords[s, idx, 0], "y": coords[s, idx, 1], "text": [str(k) for k in idx],
+                     "textposition": "middle center", "textfont": {"size": 9, "color": "#0d1117"},
+                     "marker": {"size": sizes[idx], "color": colours[cat], "opacity": np.where(dead, 0.45, 1.0),
+                                "line": {"width": 1, "color": "#0d1117"}},
+                     "hovertext": view.hover[s, idx], "hoverinfo": "text"})
+    if highlight is not None and 0 <= highlight < N:
+        data.append({"type": "scatter", "mode": "markers", "x": [coords[s, highlight, 0]],
+                     "y": [coords[s, highlight, 1]], "hoverinfo": "skip", "showlegend": False, "name": "selected",
+                     "marker": {"size": sizes[highlight] + 10, "color": "rgba(0,0,0,0)",
+                                "line": {"width": 2, "color": th.ACCENT}}})
+    extent = extent or (float(coords[..., 0].min()), float(coords[..., 0].max()),
+                        float(coords[..., 1].min()), float(coords[..., 1].max()))
+    title = f"Role evolution · {method} of {view.points_kind} · step {s}"
+    lay = th.layout(title, height=height, uirevision=f"role-{view.path}-{method}",
+                    xaxis=th.axis(range=_axis_range(extent, "x"), showticklabels=False, title={"text": ""}),
+                    yaxis=th.axis(range=_axis_range(extent, "y"), showticklabels=False),
+                    legend={"orientation": "h", "y": -0.02, "x": 0, "yanchor": "top",
+                            "font": {"color": th.MUTED, "size": 11}, "bgcolor": "rgba(0,0,0,0)"},
+                    margin={"l": 16, "r": 16, "t": 40, "b": 40})
+    if note:
+        lay["annotations"] = [{"text": note, "showarrow": False, "xref": "paper", "yref": "paper", "x": 1, "y": 1.0,
+                               "xanchor": "right", "yanchor": "bottom", "font": {"color": th.ACCENT, "size": 11}}]
+    return {"data": data, "layout": lay}
+
+
+def stage_steps(T: int) -> list[tuple[str, int, int, int]]:
+    """Figure 3's early / middle / late stages: (name, first step, last step, shown step)."""
+    if T <= 0:
+        return []
+    b = [0, T // 3, (2 * T) // 3, T]
+    out = []
+    for k, name in enumerate(("early", "middle", "late")):
+        lo, hi = b[k], max(b[k], b[k + 1] - 1)
+        shown = {0: lo + (hi - lo) // 5, 1: (lo + hi) // 2, 2: hi}[k]
+        out.append((name, lo, hi, min(shown, T - 1)))
+    return out
+
+
+def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", extent=None, method: str = "t-SNE",
+            height: int = 430) -> dict:
+    """The paper's Figure 3: role embeddings at the start, middle and end of the episode.
+
+    Each panel shows the stage's points faintly and the agents' numbers at one step of it,
+    with a dashed circle around each role cluster (as in the paper).
+    """
+    T = coords.shape[0]
+    data, shapes, annotations = [], [], []
+    extent = extent or (float(coords[..., 0].min()), float(coords[..., 0].max()),
+                        float(coords[..., 1].min()), float(coords[..., 1].max()))
+    gap = 0.03
+    w = (1 - 2 * gap) / 3
+    lay = th.layout(f"Role evolution in three stages · {method} · {view.label}", height=height,
+                    margin={"l": 16, "r": 16, "t": 64, "b": 36},
+                    legend={"orientation": "h", "y": -0.02, "x": 0, "yanchor": "top",
+                            "font": {"color": th.MUTED, "size": 11}})
+    seen = set()
+    agents = np.arange(view.N)
+    for k, (name, lo, hi, shown) in enumerate(stage_steps(T)):
+        ax = "" if k == 0 else str(k + 1)
+        lay[f"xaxis{ax}"] = th.axis(domain=[k * (w + gap), k * (w + gap) + w], range=_axis_range(extent, "x"),
+                                    showticklabels=False, anchor=f"y{ax}")
+        lay[f"yaxis{ax}"] = th.axis(range=_axis_range(extent, "y"), showticklabels=False, anchor=f"x{ax}")
+        tt = np.repeat(np.arange(lo, hi + 1), view.N)
+        ii = np.tile(agents, hi - lo + 1)
+        names, colours, order = categories(view, tt, ii, mode)
+        for cat in order:
+            m = names == cat
+            if m.any():
+                data.append({"type": "scatter", "mode": "markers", "xaxis": f"x{ax}", "yaxis": f"y{ax}",
+                             "x": coords[tt[m], ii[m], 0], "y": coords[tt[m], ii[m], 1], "name": cat,
+                             "legendgroup": cat, "showlegend": False, "hovertext": view.hover[tt[m], ii[m]],
+                             "hoverinfo": "text", "marker": {"size": 4, "color": colours[cat], "opacity": 0.22}})
+        sn, _, _ = categories(view, np.full(view.N, shown), agents, mode)
+        for cat in order:
+            m = sn == cat
+            if not m.any():
+                continue
+            idx = agents[m]
+            data.append({"type": "scatter", "mode": "markers+text", "xaxis": f"x{ax}", "yaxis": f"y{ax}",
+                         "x": coords[shown, idx, 0], "y": coords[shown, idx, 1], "name": cat, "legendgroup": cat,
+                         "showlegend": cat not in seen, "text": [str(i) for i in idx],
+                         "textposition": "top center", "textfont": {"size": 12, "color": colours[cat]},
+                         "hovertext": view.hover[shown, idx], "hoverinfo": "text",
+                         "marker": {"size": 9, "color": colours[cat], "line": {"width": 1, "color": "#0d1117"}}})
+            seen.add(cat)
+        for c in range(view.n_clusters):  # dashed circles around the role clusters at the shown step
+            m = view.cluster[shown] == c
+            if m.sum() < 2:
+                continue
+            pts = coords[shown, m]
+            ctr = pts.mean(axis=0)
+            r = float(np.linalg.norm(pts - ctr, axis=1).max()) * 1.15 + 0.02 * (extent[1] - extent[0])
+            shapes.append({"type": "circle", "xref": f"x{ax}", "yref": f"y{ax}", "x0": ctr[0] - r, "x1": ctr[0] + r,
+                           "y0": ctr[1] - r, "y1": ctr[1] + r, "layer": "below",
+                           "line": {"dash": "dash", "width": 1.2, "color": th.CLUSTER[c % len(th.CLUSTER)]}})
+        annotations.append({"text": f"({'abc'[k]}) {name} · steps {lo}–{hi} · numbers at step {shown}",
+                            "showarrow": False, "xref": "paper", "yref": "paper",
+                            "x": k * (w + gap), "y": 1.01, "xanchor": "left", "yanchor": "bottom",
+                            "font": {"size": 12, "color": th.MUTED}})
+    lay["shapes"] = shapes
+    lay["annotations"] = annotations
+    return {"data": data, "layout": lay}
+
+
+# ------------------------------------------------------------------ map
+def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = None, agent: int | None = None,
+               show_dead: bool = False, height: int = 470, top_k: int = 8) -> dict:
+    """Units at `step` (the state before the step's actions): role colours, type sizes, hp bars,
+    attack/heal lines from unit_target, and optionally `agent`'s attention drawn as lines."""
+    t = int(min(max(step, 0), view.pos.shape[0] - 1))
+    tc = min(t, view.T - 1)
+    pos, alive, N = view.pos[t], view.alive[t], view.N
+    U = pos.shape[0]
+    show = alive | show_dead
+    data = []
+    # attacks and heals (drawn under the units)
+    tgt = view.target[t]
+    segs = {"ally": ([], []), "enemy": ([], []), "heal": ([], [])}
+    for u in np.nonzero(alive & (tgt >= 0) & (tgt < U))[0]:
+        v = int(tgt[u])
+        heal = (u < N) == (v < N)
+        kind = "heal" if heal else ("ally" if u < N else "enemy")
+        xs, ys = segs[kind]
+        xs += [pos[u, 0], pos[v, 0], None]
+        ys += [pos[u, 1], pos[v, 1], None]
+    for kind, colour, dash_ in (("ally", "rgba(76,201,240,0.45)", "solid"), ("enemy", "rgba(255,107,107,0.45)", "solid"),
+                                ("heal", "rgba(63,185,80,0.7)", "dot")):
+        xs, ys = segs[kind]
+        if xs:
+            data.append({"type": "scatter", "mode": "lines", "x": xs, "y": ys, "hoverinfo": "skip",
+                         "name": {"ally": "ally attacks", "enemy": "enemy attacks", "heal": "heals"}[kind],
+                         "line": {"color": colour, "width": 1.3, "dash": dash_}})
+    # the selected agent's attention, one line per strongly attended entity
+    if attention is not None and agent is not None and 0 <= agent < N and alive[agent]:
+        w = np.asarray(attention, dtype=float)
+        order = [e for e in np.argsort(-w)[:top_k] if w[e] >= 0.02]
+        mx, my, mt = [], [], []
+        for e in order:
+            v = int(view.ent_unit[agent, e])
+            data.append({"type": "scatter", "mode": "lines", "x": [pos[agent, 0], pos[v, 0]],
+                         "y": [pos[agent, 1], pos[v, 1]], "hoverinfo": "skip", "showlegend": False,
+                         "name": "attention", "line": {"color": "rgba(240,180,41,0.75)", "width": 1 + 14 * float(w[e])}})
+            mx.append((pos[agent, 0] + pos[v, 0]) / 2)
+            my.append((pos[agent, 1] + pos[v, 1]) / 2)
+            mt.append(f"agent {agent} → {view.entity_names[agent][e]}<br>attention {w[e]:.3f}")
+        if mx:
+            data.append({"type": "scatter", "mode": "markers", "x": mx, "y": my, "hovertext": mt, "hoverinfo": "text",
+                         "name": f"attention of agent {agent}", "marker": {"size": 6, "color": th.ACCENT, "symbol": "circle"}})
+    # health bars
+    idx = np.nonzero(show)[0]
+    bx, by, fx, fy = [], [], [], []
+    for u in idx:
+        if not alive[u]:
+            continue
+        x, y = float(pos[u, 0]), float(pos[u, 1]) + 0.8
+        bx += [x - 0.5, x + 0.5, None]
+        by += [y, y, None]
+        fx += [x - 0.5, x - 0.5 + float(view.hp_frac[t, u]), None]
+        fy += [y, y, None]
+    if bx:
+        data.append({"type": "scatter", "mode": "lines", "x": bx, "y": by, "hoverinfo": "skip", "showlegend": False,
+                     "name": "hp", "line": {"color": th.HP_BG, "width": 3}})
+        data.append({"type": "scatter", "mode": "lines", "x": fx, "y": fy, "hoverinfo": "skip", "showlegend": False,
+                     "name": "hp", "line": {"color": th.HP_OK, "width": 3}})
+    # units
+    def hover(u):
+        tgt_u = int(tgt[u])
+        line = f"<br>→ {view.unit_labels[tgt_u]}" if alive[u] and 0 <= tgt_u < U else ""
+        c = f"<br>role cluster {int(view.cluster[tc, u])}" if u < N and view.cluster[tc, u] >= 0 else ""
+        state = f"hp {view.hp[t, u]:.0f}/{view.hp_max[u]:.0f}" if alive[u] else "dead"
+        return f"<b>{view.unit_labels[u]}</b><br>{state}{c}{line}"
+
+    ally = idx[idx < N]
+    if len(ally):
+        colours = [th.CLUSTER[int(view.cluster[tc, u]) % len(th.CLUSTER)] if alive[u] and view.cluster[tc, u] >= 0
+                   else th.DEAD for u in ally]
+        data.append({"type": "scatter", "mode": "markers+text", "name": "agents", "x": pos[ally, 0], "y": pos[ally, 1],
+                     "text": [str(u) for u in ally], "textfont": {"size": 9, "color": "#0d1117"},
+                     "textposition": "middle center",
+                     "hovertext": [hover(u) for u in ally], "hoverinfo": "text",
+                     "marker": {"size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) for u in ally],
+                                "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in ally],
+                                "color": colours, "opacity": [1.0 if alive[u] else 0.35 for u in ally],
+                                "line": {"width": [2.5 if u == agent else 1 for u in ally],
+                                         "color": [th.ACCENT if u == agent else "#0d1117" for u in ally]}}})
+    enemy = idx[idx >= N]
+    if len(enemy):
+        data.append({"type": "scatter", "mode": "markers", "name": "enemies", "x": pos[enemy, 0], "y": pos[enemy, 1],
+                     "hovertext": [hover(u) for u in enemy], "hoverinfo": "text",
+                     "marker": {"size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) for u in enemy],
+                                "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in enemy],
+                                "color": th.ENEMY, "opacity": [0.9 if alive[u] else 0.3 for u in enemy],
+                                "line": {"width": 1.5, "color": th.ENEMY_EDGE}}})
+    ex = view.map_extent
+    n_alive = int(alive[:N].sum()), int(alive[N:].sum())
+    lay = th.layout(f"Map · step {t} · {n_alive[0]} vs {n_alive[1]} alive", height=height,
+                    uirevision=f"map-{view.path}",
+                    xaxis=th.axis(range=[ex[0], ex[1]], showticklabels=False, showgrid=False, zeroline=False),
+                    yaxis=th.axis(range=[ex[2], ex[3]], showticklabels=False, showgrid=False, zeroline=False,
+                                  scaleanchor="x", scaleratio=1),
+                    legend={"orientation": "h", "y": -0.02, "x": 0, "yanchor": "top",
+                            "font": {"color": th.MUTED, "size": 11}},
+                    margin={"l": 16, "r": 16, "t": 40, "b": 40}, plot_bgcolor="#10151c")
+    return {"data": data, "layout": lay}
+
+
+# ------------------------------------------------------------------ cluster timeline
+def timeline_figure(view: RecordingView, step: int, height: int = 330) -> dict:
+    """Agents x steps heatmap of the per-step role cluster, and the cluster quality per step."""
+    K = view.n_clusters
+    z = view.cluster.T + 1.5                            # [N, T]; band 0 = dead, band k+1 = role k
+    n = K + 1
+    scale = []
+    for v in range(n):
+        colour = th.DEAD if v == 0 else th.CLUSTER[(v - 1) % len(th.CLUSTER)]
+        scale += [[v / n, colour], [(v + 1) / n, colour]]
+    labels = [view.agent_label(i) for i in range(view.N)]
+    hover = np.array([[f"{labels[i]}<br>step {t}<br>" + (f"role cluster {int(view.cluster[t, i])}"
+                                                          if view.cluster[t, i] >= 0 else "dead")
+                       for t in range(view.T)] for i in range(view.N)], dtype=object)
+    q = np.where(np.isfinite(view.quality), view.quality, None)
+    data = [
+        {"type": "heatmap", "z": z, "x": np.arange(view.T), "y": labels, "colorscale": scale, "zmin": 0,
+         "zmax": n, "hovertext": hover, "hoverinfo": "text", "xgap": 0, "ygap": 1, "name": "clusters",
+         "colorbar": {"tickvals": [v + 0.5 for v in range(n)], "ticktext": ["dead"] + [f"role {k}" for k in range(K)],
+                      "len": 0.72, "y": 1, "yanchor": "top", "thickness": 12, "outlinewidth": 0,
+                      "tickfont": {"color": th.MUTED, "size": 11}}},
+        {"type": "scatter", "mode": "lines", "x": np.arange(view.T), "y": q, "yaxis": "y2", "name": "silhouette",
+         "line": {"color": th.ACCENT, "width": 1.6}, "connectgaps": False,
+         "hovertemplate": "step %{x}<br>silhouette %{y:.3f}<extra></extra>"},
+    ]
+    lay = th.layout("Cluster timeline · role cluster of each agent per step", height=height,
+                    margin={"l": 120, "r": 16, "t": 40, "b": 36}, showlegend=False,
+                    xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False, anchor="y2"),
+                    yaxis=th.axis(domain=[0.34, 1.0], autorange="reversed", showgrid=False,
+                                  tickfont={"size": 10, "color": th.MUTED}),
+                    yaxis2=th.axis(domain=[0.0, 0.26], anchor="x", nticks=3, title={"text": ""}),
+                    annotations=[{"text": "silhouette", "xref": "paper", "yref": "paper", "x": 0, "y": 0.27,
+                                  "xanchor": "right", "yanchor": "bottom", "showarrow": False,
+                                  "font": {"size": 11, "color": th.ACCENT}}],
+                    shapes=[step_marker(step)])
+    return {"data": data, "layout": lay}
+
+
+# ------------------------------------------------------------------ attention
+def head_weights(arr_heads: np.ndarray, mean: np.ndarray, head) -> np.ndarray:
+    """Select 'mean' (precomputed mean over heads) or one head from [..., heads, E]."""
+    if head in (None, "mean", "all"):
+        return mean
+    return arr_heads[..., int(head), :]
+
+
+def _head_label(view, head) -> str:
+    if head in (None, "mean", "all"):
+        return f"mean over {view.n_heads} heads"
+    return f"head {int(head)}"
+
+
+def attention_heatmap(view: RecordingView, agent: int, head="mean", step: int = 0, height: int = 380) -> dict:
+    """Entity attention of one agent through the episode: entities x steps."""
+    w = head_weights(view.ent_att[:, agent], view.ent_att_mean[:, agent], head)   # [T, E]
+    names = view.entity_names[agent]
+    data = [{"type": "heatmap", "z": w.T, "x": np.arange(view.T), "y": names, "colorscale": th.ATTENTION_SCALE,
+             "zmin": 0, "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1, "name": "attention",
+             "hovertemplate": "step %{x}<br>%{y}<br>attention %{z:.3f}<extra></extra>",
+             "colorbar": {"thickness": 12, "outlinewidth": 0, "tickfont": {"color": th.MUTED, "size": 11}}}]
+    lay = th.layout(f"Entity attention · {view.agent_label(agent)} · {_head_label(view, head)}", height=height,
+                    margin={"l": 130, "r": 16, "t": 40, "b": 36},
+                    xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False),
+                    yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
+                    shapes=[step_marker(step)])
+    return {"data": data, "layout": lay}
+
+
+def mixer_heatmap(view: RecordingView, agent: int, step: int = 0, height: int = 380) -> dict:
+    w = view.mixer_att[:, agent]                                                # [T, X]
+    data = [{"type": "heatmap", "z": w.T, "x": np.arange(view.T), "y": view.mixer_names,
+             "colorscale": th.ATTENTION_SCALE, "zmin": 0, "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1,
+             "hovertemplate": "step %{x}<br>%{y}<br>mixer attention %{z:.3f}<extra></extra>", "name": "mixer",
+             "colorbar": {"thickness": 12, "outlinewidth": 0, "tickfont": {"color": th.MUTED, "size": 11}}}]
+    lay = th.layout(f"Mixer attention · query {view.agent_label(agent)} over state tokens", height=height,
+                    margin={"l": 130, "r": 16, "t": 40, "b": 36},
+                    xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False),
+                    yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
+                    shapes=[step_marker(step)])
+    return {"data": data, "layout": lay}
+
+
+def _bars(names, series, title, height, alive_mask=None, xmax=None):
+    data = []
+    for label, w, colour in series:
+        op = np.where(alive_mask, 1.0, 0.3) if alive_mask is not None else 1.0
+        data.append({"type": "bar", "orientation": "h", "x": np.asarray(w), "y": names, "name": label,
+                     "marker": {"color": colour, "opacity": op},
+                     "hovertemplate": "%{y}<br>" + label + ": %{x:.3f}<extra></extra>"})
+    lay = th.layout(title, height=height, barmode="group", bargap=0.25,
+                    margin={"l": 130, "r": 16, "t": 40, "b": 36}, showlegend=len(series) > 1,
+                    xaxis=th.axis(range=[0, xmax] if xmax else None, title={"text": "weight"}),
+                    yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
+                    legend={"orientation": "h", "y": -0.12, "font": {"color": th.MUTED, "size": 10}})
+    return {"data": data, "layout": lay}
+
+
+def attention_bars(view: RecordingView, agent: int, head="mean", step: int = 0, height: int = 380) -> dict:
+    s = int(min(max(step, 0), view.T - 1))
+    names = view.entity_names[agent]
+    alive = view.alive[min(s, view.alive.shape[0] - 1), view.ent_unit[agent]]
+    if head == "all":
+        series = [(f"head {h}", view.ent_att[s, agent, h], th.AGENTS[h % len(th.AGENTS)]) for h in range(view.n_heads)]
+        xmax = float(view.ent_att[s, agent].max()) * 1.1
+    else:
+        w = head_weights(view.ent_att[s, agent], view.ent_att_mean[s, agent], head)
+        series = [(_head_label(view, head), w, th.ACCENT)]
+        xmax = None
+    return _bars(names, series, f"At step {s} · {view.agent_label(agent)} · {_head_label(view, head)}"
+                 if head != "all" else f"At step {s} · {view.agent_label(agent)} · all heads",
+                 height, alive_mask=alive, xmax=xmax)
+
+
+def mixer_bars(view: RecordingView, agent: int, step: int = 0, height: int = 380) -> dict:
+    s = int(min(max(step, 0), view.T - 1))
+    alive = np.concatenate([[True], view.alive[s]])
+    return _bars(view.mixer_names, [("mixer attention", view.mixer_att[s, agent], "#4cc9f0")],
+                 f"Mixer at step {s} · query {view.agent_label(agent)}", height, alive_mask=alive)
+
+
+# ------------------------------------------------------------------ cross-task comparison
+def compare_figure(views: list[RecordingView], coords: list[np.ndarray], mode: str = "task", method: str = "PCA",
+                   extent=None, alive_only: bool = False, height: int = 560) -> dict:
+    """Several recordings in one joint projection, every step, coloured by task, checkpoint or cluster."""
+    data = []
+    keys = {"task": lambda v: v.task, "checkpoint": lambda v: v.checkpoint, "recording": lambda v: v.label}
+    groups: dict[str, str] = {}
+    for r, (v, c) in enumerate(zip(views, coords)):
+        T, N = c.shape[:2]
+        tt = np.repeat(np.arange(T), N)
+        ii = np.tile(np.arange(N), T)
+        keep = v.agent_alive[tt, ii] if alive_only else np.ones(len(tt), bool)
+        tt, ii = tt[keep], ii[keep]
+        symbol = th.RECORDING_SYMBOLS[r % len(th.RECORDING_SYMBOLS)]
+        hover = np.array([v.label + "<br>" + h for h in v.hover[tt, ii]], dtype=object)
+        kind = v.header.get("task_kind", "")
+        if mode == "cluster":
+            names, colours, order = categories(v, tt, ii, "cluster")
+            for cat in order:
+                m = names == cat
+                if m.any():
+                    data.append({"type": "scatter", "mode": "markers", "name": f"{cat} · {v.task}",
+                                 "legendgroup": v.label, "x": c[tt[m], ii[m], 0], "y": c[tt[m], ii[m], 1],
+                                 "hovertext": hover[m], "hoverinfo": "text",
+                                 "marker": {"size": 5, "symbol": symbol, "color": colours[cat], "opacity": 0.6}})
+        else:
+            g = keys.get(mode, keys["task"])(v)
+            colour = groups.setdefault(g, th.TASKS[len(groups) % len(th.TASKS)])
+            data.append({"type": "scatter", "mode": "markers", "name": f"{v.task} ({kind}) · {v.checkpoint} · s{v.header.get('seed')}",
+                         "x": c[tt, ii, 0], "y": c[tt, ii, 1], "hovertext": hover, "hoverinfo": "text",
+                         "marker": {"size": 5, "symbol": symbol, "color": colour, "opacity": 0.55}})
+    xr = [extent[0], extent[1]] if extent else None
+    yr = [extent[2], extent[3]] if extent else None
+    lay = th.layout(f"Cross-task comparison · one {method} fit over {len(views)} recordings", height=height,
+                    xaxis=th.axis(range=xr, showticklabels=False), yaxis=th.axis(range=yr, showticklabels=False),
+                    legend={"orientation": "v", "x": 1.0, "xanchor": "right", "y": 1, "bgcolor": "rgba(21,27,35,0.8)",
+                            "font": {"color": th.TEXT, "size": 11}},
+                    margin={"l": 16, "r": 16, "t": 40, "b": 16}, uirevision="compare")
+    return {"data": data, "layout": lay}
