@@ -15,44 +15,55 @@ from ..env.combat_env import CombatEnv
 from ..nets.forward_model import EntityForwardModel, TransitionBatch, encode_actions
 from .collector import EpisodeCollector
 from .config import TrainConfig
-from .episode_buffer import EpisodeBuffer
 from .model import own_input
 from .task_transfer import fit_simplex_weights, orthogonal_task_representations, train_explainer_step
 
 
 class TransitionSource:
-    """Exploratory transitions of one task, sampled as TransitionBatch."""
+    """Exploratory transitions of one task, stored compactly (no padding), sampled as TransitionBatch."""
 
     def __init__(self, map_name: str, steps: int, seed: int, envs: int = 32):
         env = CombatEnv(map_name, batch_size=envs, seed=seed)
         self.slot_entity = torch.from_numpy(env.slot_entity)
         self.n_entities = env.n_entities
-        self.buffer = EpisodeBuffer(env, capacity=max(64, steps // 8))
+        self._episodes: list[tuple] = []
         collector = EpisodeCollector(env, np.random.default_rng(seed))
         self.env_steps = 0
         while self.env_steps < steps:
-            self.env_steps += collector.collect(None, None, 1.0, envs, self.buffer)["env_steps"]
-        b = self.buffer
-        self.index = np.array([(k, t) for k in range(b.size) for t in range(b.length[k])])
+            self.env_steps += collector.collect(None, None, 1.0, envs, self)["env_steps"]
+        names = list(self._episodes[0][0])
+        # obs at t and t+1 of every step, concatenated over episodes
+        self.now = {k: np.concatenate([ep[0][k][:-1] for ep in self._episodes]) for k in names}
+        self.next = {k: np.concatenate([ep[0][k][1:] for ep in self._episodes])
+                     for k in ("obs_own", "obs_entities", "state_ally", "state_enemy")}
+        self.actions = np.concatenate([ep[1] for ep in self._episodes])
+        self.reward = np.concatenate([ep[2] for ep in self._episodes])
+        self.size = len(self.reward)
+        del self._episodes
+
+    def add(self, obs, actions, reward, terminated, won, length) -> None:
+        """Episode sink for EpisodeCollector: keeps the real steps only (entities in float16)."""
+        self._episodes.append(({k: (v[: length + 1].astype(np.float16) if k == "obs_entities"
+                                    else v[: length + 1].copy()) for k, v in obs.items()},
+                               actions[:length].copy(), reward[:length].copy()))
 
     def sample(self, n: int, rng: np.random.Generator) -> TransitionBatch:
-        pick = self.index[rng.integers(len(self.index), size=n)]
-        k, t = pick[:, 0], pick[:, 1]
-        b = self.buffer
+        idx = rng.integers(self.size, size=n)
 
-        def at(name, dt=0):
-            arr = b.obs[name][k, t + dt]
+        def pick(arrays, name):
+            arr = arrays[name][idx]
             return torch.from_numpy(arr.astype(np.float32) if arr.dtype == np.float16 else arr)
-        now = {name: at(name) for name in b.obs}
-        actions = torch.from_numpy(b.actions[k, t].astype(np.int64))
+        now = {name: pick(self.now, name) for name in self.now}
+        actions = torch.from_numpy(self.actions[idx].astype(np.int64))
         action_basic, action_target = encode_actions(actions, self.slot_entity, self.n_entities)
         return TransitionBatch(
             own_in=own_input(now), entities=now["obs_entities"], entity_mask=now["obs_entity_mask"],
             action_basic=action_basic, action_target=action_target, state_env=now["state_env"],
             state_ally=now["state_ally"], state_enemy=now["state_enemy"], ally_alive=now["ally_alive"],
-            enemy_alive=now["enemy_alive"], next_own=at("obs_own", 1), next_entities=at("obs_entities", 1),
-            next_state_ally=at("state_ally", 1), next_state_enemy=at("state_enemy", 1),
-            reward=torch.from_numpy(b.reward[k, t]))
+            enemy_alive=now["enemy_alive"], next_own=pick(self.next, "obs_own"),
+            next_entities=pick(self.next, "obs_entities"), next_state_ally=pick(self.next, "state_ally"),
+            next_state_enemy=pick(self.next, "state_enemy"),
+            reward=torch.from_numpy(self.reward[idx]))
 
 
 def train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwardModel, torch.Tensor, dict]:
