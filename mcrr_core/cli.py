@@ -93,9 +93,11 @@ def cmd_train(args) -> int:
     from .learn.trainer import Trainer
     if args.resume:
         out = args.out or _default_out(args.config)
-        trainer = Trainer.resume(out, command=sys.argv)
+        trainer = Trainer.resume(out, command=sys.argv, threads=args.threads)
     else:
         cfg = load_config(args.config)
+        if args.threads:
+            cfg.run.threads = args.threads
         out = Path(args.out) if args.out else Path("runs") / cfg.run.name
         if (out / "resume" / "manifest.json").exists():
             raise SystemExit(f"mcrr train: {out} already holds a run; use --resume to continue it "
@@ -200,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="configs/*.toml")
     s.add_argument("--out", help="run directory (default runs/<run.name>)")
     s.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    s.add_argument("--threads", type=int, help="torch threads (overrides run.threads; use 1 when runs share cores)")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("evaluate", help="greedy win rate and return of a checkpoint on tasks")

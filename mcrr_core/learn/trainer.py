@@ -274,12 +274,14 @@ class Trainer:
         return path
 
     @classmethod
-    def resume(cls, out_dir: str | Path, log=print, command=None) -> "Trainer":
+    def resume(cls, out_dir: str | Path, log=print, command=None, threads: int | None = None) -> "Trainer":
         path = Path(out_dir) / "resume"
         c = ckpt.load_checkpoint(path)
         if c.train_state is None:
             raise ckpt.CheckpointError(f"{path}: train_state.json missing; not a resumable checkpoint")
         cfg = config_from_dict(c.config["train_config"])
+        if threads:
+            cfg.run.threads = threads      # a runtime setting; the run's results do not depend on it
         self = cls(cfg, out_dir, log=log, command=command)
         model_w = {k[6:]: v for k, v in c.weights.items() if k.startswith("model.")}
         target_w = {k[7:]: v for k, v in c.weights.items() if k.startswith("target.")}
@@ -301,9 +303,10 @@ class Trainer:
                 s.buffer.load_state_tensors(c.extra_tensors[f"task{s.index}_buffer"])
             s.env_steps = ts["task_env_steps"][s.index]
             s.recent_wins.extend(ts["recent_wins"][s.index])
-        for key in ("env_steps", "episodes", "iterations", "evaluations", "next_eval", "next_save", "wall_time",
+        for key in ("env_steps", "iterations", "evaluations", "next_eval", "next_save", "wall_time",
                     "cpu_time", "last_eval"):
             setattr(self, key, ts[key])
+        self.episodes = ts.get("episodes", 0)    # not recorded by the first checkpoints
         self.learner.updates = ts["updates"]
         generators = {"trainer": self.rng}
         for s in self.tasks:
