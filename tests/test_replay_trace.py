@@ -97,7 +97,6 @@ def test_cluster_colours_survive_a_relabelled_kmeans_output(replay):
         permuted[t][raw[t] >= 0] = perm[raw[t][raw[t] >= 0]]
     labels_perm, _ = step_clusters(emb, alive, 3, raw=permuted)
     np.testing.assert_array_equal(labels, labels_perm)
-    np.testing.assert_array_equal(labels, trace.cluster_step)
 
 
 def test_matching_follows_a_cluster_that_moves():

@@ -19,7 +19,7 @@ from ..env.layout import UNIT_TYPES
 from ..learn.collector import epsilon_greedy, obs_tensors
 from ..learn.evaluation import transfer_tasks
 from ..learn.loading import LoadedModel, load_trained
-from .role_clusters import episode_clusters, step_clusters
+from .role_clusters import episode_clusters, raw_step_labels, step_clusters
 from .trace import TRACE_FORMAT, TRACE_SUFFIX, TRACE_VERSION, Trace, save_trace
 
 TraceSink = Callable[[Trace], None]
@@ -52,6 +52,7 @@ class EpisodeRecorder:
     def __init__(self, env: CombatEnv, header: dict):
         self.env, self.header = env, header
         self.units: list[dict] = []
+        self.raw_labels = np.zeros((0, env.n_agents), np.int64)   # k-means per step, computed once
         self.steps: dict[str, list] = {k: [] for k in (
             "action", "avail", "q", "q_chosen", "embedding", "role", "entity_attention",
             "mixer_attention", "reward", "q_tot", "unit_target")}
@@ -71,8 +72,15 @@ class EpisodeRecorder:
         alive_units = np.stack([x["alive"][0] for x in u]).astype(np.uint8)
         emb = np.stack(self.steps["embedding"]).astype(np.float32) if T else np.zeros((0, N, 0), np.float32)
         alive_agents = alive_units[:T, :N].astype(bool)
-        labels, quality = step_clusters(emb, alive_agents, k, seed) if T else (np.zeros((0, N)), np.zeros(0))
-        ep_labels = episode_clusters(emb, alive_agents, k, seed) if T else np.zeros((0, N))
+        done = len(self.raw_labels)
+        if T > done:   # live rewrites only cluster the new steps
+            new = raw_step_labels(emb[done:], alive_agents[done:], k, seed + done)
+            self.raw_labels = np.concatenate([self.raw_labels, new])
+        labels, quality = step_clusters(emb, alive_agents, k, raw=self.raw_labels)
+        if status == "complete" and T:
+            ep_labels = episode_clusters(emb, alive_agents, k, seed)
+        else:          # the episode-wide clustering is made once, when the episode is complete
+            ep_labels = np.full((T, N), -1)
         q = np.stack(self.steps["q"]).astype(np.float32)
         avail = np.stack(self.steps["avail"]).astype(np.uint8)
         arrays = {
