@@ -16,6 +16,14 @@ def _int_list(text: str, minimum: int = 1) -> list[int]:
     return values
 
 
+def use_threads(n: int | None = None) -> None:
+    """Inference commands run small batches: one torch thread is fastest, and on a busy machine
+    two threads spin against each other (MCRR_THREADS overrides)."""
+    import os
+    import torch
+    torch.set_num_threads(n or int(os.environ.get("MCRR_THREADS", "1")))
+
+
 def _seed_list(text: str) -> list[int]:
     return _int_list(text, minimum=0)
 
@@ -116,6 +124,7 @@ def _default_out(config_path):
 
 
 def cmd_evaluate(args) -> int:
+    use_threads()
     import json
     from .learn.evaluation import evaluate_checkpoint
     from .learn.loading import load_trained
@@ -132,6 +141,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_transfer(args) -> int:
+    use_threads()
     from .learn.evaluation import transfer_tasks
     from .learn.loading import load_trained
     loaded = load_trained(args.checkpoint)
@@ -144,6 +154,7 @@ def cmd_transfer(args) -> int:
 
 
 def cmd_replay(args) -> int:
+    use_threads()
     from .plugins import collect
     from .replay.runner import default_out_dir, replay_checkpoint
     from .learn.loading import load_trained
@@ -171,6 +182,7 @@ def cmd_replay(args) -> int:
 
 
 def cmd_report(args) -> int:
+    use_threads()
     from .report import build_tables, evaluate_runs, to_markdown, write_csv
     results = evaluate_runs(args.runs, episodes=args.episodes, seeds=args.seeds, cache_path=args.cache)
     tables = build_tables(results)

@@ -35,6 +35,8 @@ def run(args) -> int:
     from mcrr_core.replay.runner import replay_checkpoint
     from viz_app.rerun_stream import make_rerun_sink
 
+    from mcrr_core.cli import use_threads
+    use_threads()
     start = time.perf_counter()
     path = pick_checkpoint(args.checkpoint)
     if path is None:

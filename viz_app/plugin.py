@@ -22,6 +22,32 @@ def _run_replay_bench(args) -> list[dict]:
     return run(args)
 
 
-COMMANDS: dict = {}
+def _add_dashboard_arguments(p) -> None:
+    p.add_argument("--recordings", default="recordings", help="root folder of the traces it may read")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    p.add_argument("--port", type=int, default=8050)
+
+
+def _run_dashboard(args) -> int:
+    from .dashboard.app import run_dashboard
+    print(f"dashboard: http://{args.host}:{args.port}/  (reading {args.recordings}; Ctrl-C to stop)", flush=True)
+    run_dashboard(args.recordings, host=args.host, port=args.port)
+    return 0
+
+
+def _add_demo_arguments(p) -> None:
+    from .demo import add_arguments
+    add_arguments(p)
+
+
+def _run_demo(args) -> int:
+    from .demo import run
+    return run(args)
+
+
+COMMANDS = {
+    "dashboard": ("the role-analysis web app (Dash) over recorded traces", _add_dashboard_arguments, _run_dashboard),
+    "demo": ("the embedded default: shipped checkpoint -> replays (+ .rrd) -> dashboard", _add_demo_arguments, _run_demo),
+}
 BENCHMARKS = {"replay": (_add_replay_bench_arguments, _run_replay_bench)}
 REPLAY_SINKS = {"rerun": rerun_sink_factory}

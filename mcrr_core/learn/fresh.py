@@ -14,7 +14,10 @@ def save_untrained_checkpoint(out_dir: str | Path, variant: str = "mcrr", source
     cfg = config_from_dict({"run": {"name": Path(out_dir).name, "variant": variant,
                                     "source_tasks": list(source_tasks), "seed": seed, "total_env_steps": 0},
                             "model": model})
+    import torch
+    threads = torch.get_num_threads()
     trainer = Trainer(cfg, out_dir, log=lambda *_: None)
+    torch.set_num_threads(threads)     # Trainer sets run.threads; leave the caller's setting alone
     if cfg.flags.task_rep:
         from ..nets.forward_model import EntityForwardModel
         trainer.task_reps = orthogonal_task_representations(len(source_tasks), cfg.model.task_dim, seed)

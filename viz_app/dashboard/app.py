@@ -185,7 +185,8 @@ def refresh_recordings(root, n_intervals, selected, prev_sig):
     signature, error lines, summary, selection (pruned; first recording picked on first load),
     live badge. Unchanged listing -> no_update everywhere."""
     rows = scan_recordings(root)
-    sig = [[r.id, r.mtime_ns, r.status, r.error or ""] for r in rows]
+    # mtimes as strings: nanosecond integers exceed what JSON numbers keep exactly in the browser
+    sig = [[r.id, str(r.mtime_ns), r.status, r.error or ""] for r in rows]
     if prev_sig is not None and sig == prev_sig:
         return (no_update,) * 6
     options = [{"label": _row_label(r), "value": r.id, "disabled": bool(r.error)} for r in rows]
@@ -207,7 +208,7 @@ def selection_version(root, selected, sig, prev):
     ids, stamps, errors = [], [], []
     for rid in selected or []:
         try:
-            stamps.append(list(file_stamp(resolve_id(root, rid))))
+            stamps.append("%d:%d" % file_stamp(resolve_id(root, rid)))   # a string survives JSON exactly
             ids.append(rid)
         except (UnsafePath, OSError) as e:
             errors.append(_short(root, e))

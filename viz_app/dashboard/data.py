@@ -225,13 +225,6 @@ def _build_view(path: Path, stamp) -> RecordingView:
     lo, hi = np.nanmin(xy, axis=0), np.nanmax(xy, axis=0)
     pad = 0.08 * max(float((hi - lo).max()), 1.0) + 1.0
     map_extent = (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
-    size = h.get("map") if isinstance(h.get("map"), dict) else {}
-    try:  # the whole battlefield when the header gives it (and the units stay on it)
-        W, Hm = float(size["width"]), float(size["height"])
-        if 0 < W and 0 < Hm and lo.min() >= -1 and hi[0] <= W + 1 and hi[1] <= Hm + 1:
-            map_extent = (-0.5, W + 0.5, -0.5, Hm + 0.5)
-    except (KeyError, TypeError, ValueError):
-        pass
     n_clusters = max(int(h.get("n_clusters") or 0), int(cluster.max(initial=-1)) + 1, 1)
     return RecordingView(
         path=path, stamp=stamp, header=h, T=T, N=N, M=M,
