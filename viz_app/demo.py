@@ -44,6 +44,8 @@ def run(args) -> int:
                          "`mcrr train --config configs/M.toml` or pass --checkpoint DIR")
     loaded = load_trained(path)
     source, unseen = DEMO_TASKS.get(loaded.series, (loaded.source_tasks[0], None))
+    if source not in loaded.source_tasks:
+        source = loaded.source_tasks[0]
     if unseen is not None and not loaded.has_task_rep(unseen):
         fitted = [t for t, e in loaded.checkpoint.task_reps.items() if e.get("kind") == "fitted"]
         unseen = fitted[0] if fitted else None

@@ -1,0 +1,32 @@
+"""Every checkpoint shipped under checkpoints/ loads, matches its config and replays."""
+from pathlib import Path
+
+import pytest
+import torch
+
+from mcrr_core.learn.config import config_from_dict
+from mcrr_core.learn.loading import load_trained
+from mcrr_core.replay.runner import replay_checkpoint
+
+ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
+SHIPPED = sorted(p.parent for p in ROOT.glob("*/manifest.json"))
+
+
+def test_checkpoints_are_shipped():
+    assert SHIPPED, "checkpoints/ holds no trained checkpoint; `make demo` needs one"
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_shipped_checkpoint_loads_matches_config_and_replays(path, tmp_path):
+    torch.set_num_threads(1)
+    loaded = load_trained(path)
+    cfg = config_from_dict(loaded.checkpoint.config["train_config"])
+    assert cfg.run.source_tasks == loaded.source_tasks
+    for task in loaded.source_tasks:
+        assert loaded.has_task_rep(task)
+    prov = loaded.checkpoint.provenance
+    assert prov["steps"]["env_steps"] > 0 and prov["command"] and prov["seeds"]
+    assert not any(name.endswith("_buffer.safetensors") for name in loaded.checkpoint.manifest["files"])
+    trace = replay_checkpoint(loaded, loaded.source_tasks[0], episodes=1, seed=0, out_dir=tmp_path,
+                              fit_missing=False, log=lambda *_: None)[0]
+    assert trace.n_steps > 0 and trace.header["checkpoint"] == path.name
