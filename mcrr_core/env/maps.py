@@ -17,11 +17,11 @@ TOML file with the same shape in a folder named by the environment variable MCRR
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+from ..toml_io import read_toml
 from .layout import UNIT_TYPES
 
 PACKAGE_MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
@@ -137,13 +137,7 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
 
 def load_map_file(path: str | Path) -> dict[str, MapSpec]:
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except FileNotFoundError:
-        raise MapError(f"{path}: map file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise MapError(f"{path}: not valid TOML ({e})") from None
+    raw = read_toml(path, "map file", MapError)
     maps = raw.get("maps")
     if not isinstance(maps, dict) or not maps:
         raise MapError(f"{path}: maps: expected at least one [maps.NAME] table")

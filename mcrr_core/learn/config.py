@@ -5,9 +5,10 @@ fields, and values of the wrong type, are refused with a one-line error naming t
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
+
+from ..toml_io import read_toml
 
 VARIANTS = ("mcrr", "no_role", "mattar", "qmix")
 
@@ -146,13 +147,7 @@ def config_from_dict(raw: dict, where: str = "") -> TrainConfig:
 
 def load_config(path: str | Path) -> TrainConfig:
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except FileNotFoundError:
-        raise ValueError(f"{path}: config file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML ({e})") from None
+    raw = read_toml(path, "config file")
     try:
         return config_from_dict(raw)
     except ValueError as e:
