@@ -354,3 +354,13 @@ def test_play_and_layout(root):
     assert A.advance_step(1, 10, 149) == 11 and A.advance_step(1, 149, 149) == 0
     app = A.create_app(root_dir)
     assert app.title == "mcrr · role studio" and len(app.callback_map) >= 10
+
+
+def test_benchmark_runs_and_meets_its_targets(capsys):
+    from viz_app import dashboard_bench
+    assert dashboard_bench.main(["--steps", "30", "--repeats", "5", "--no-tsne", "--no-umap"]) == 0
+    out = capsys.readouterr().out
+    import json
+    recs = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    assert {r["metric"] for r in recs} == {"first_render_pca_ms", "step_change_ms"}
+    assert all(r["ok"] for r in recs), recs
