@@ -88,6 +88,8 @@ class TaskRepSection:
     transfer_steps: int = 50_000        # env steps of an unseen task used to fit its weights
     transfer_iterations: int = 500
     transfer_lr: float = 0.05
+    cache_dir: str = ""                 # reuse the stage's result across runs (variants, resumed
+                                        # runs) with the same source tasks, seed and settings
 
 
 @dataclass

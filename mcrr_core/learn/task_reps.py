@@ -6,11 +6,16 @@ tasks' fixed orthogonal representations, and later fit an unseen task's simplex 
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import time
+from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from .. import __version__
 from ..env.combat_env import CombatEnv
 from ..nets.forward_model import EntityForwardModel, TransitionBatch, encode_actions
 from .collector import EpisodeCollector
@@ -66,7 +71,37 @@ class TransitionSource:
             reward=torch.from_numpy(self.reward[idx]))
 
 
+def _stage_key(cfg: TrainConfig) -> str:
+    fields = {"sources": list(cfg.run.source_tasks), "seed": cfg.run.seed, "task_dim": cfg.model.task_dim,
+              "hidden": cfg.model.hidden, "task_rep": {k: v for k, v in asdict(cfg.task_rep).items()
+                                                       if k.startswith(("explore", "explainer"))},
+              "version": __version__}
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwardModel, torch.Tensor, dict]:
+    """Stage 1, through the cache when task_rep.cache_dir is set."""
+    if not cfg.task_rep.cache_dir:
+        return _train_task_representations(cfg, log)
+    from .. import checkpoint as ckpt
+    path = Path(cfg.task_rep.cache_dir) / _stage_key(cfg)
+    if (path / "manifest.json").exists():
+        c = ckpt.load_checkpoint(path)
+        model = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+        ckpt.load_weights_into(model, c.weights)
+        reps = torch.tensor([c.task_reps[t]["z"] for t in cfg.run.source_tasks], dtype=torch.float32)
+        log(f"task representations: reusing the stage computed in {path}")
+        return model, reps, dict(c.config["info"], cached=str(path))
+    model, reps, info = _train_task_representations(cfg, log)
+    ckpt.save_checkpoint(path, config={"format": "mcrr-task-rep-cache", "info": info},
+                         weights=model.state_dict(),
+                         task_reps={t: {"z": reps[k].tolist(), "weights": None, "kind": "source"}
+                                    for k, t in enumerate(cfg.run.source_tasks)},
+                         provenance={"seeds": {"run": cfg.run.seed}})
+    return model, reps, info
+
+
+def _train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwardModel, torch.Tensor, dict]:
     """Stage 1: orthogonal source representations [K, task_dim] and the trained explainer."""
     tr, seed = cfg.task_rep, cfg.run.seed
     tasks = cfg.run.source_tasks
