@@ -190,3 +190,19 @@ def test_shipped_configs_load():
     for path in sorted(Path("configs").glob("*.toml")):
         cfg = load_config(path)
         assert cfg.run.source_tasks
+
+
+def test_task_representation_stage_is_shared_through_the_cache(tmp_path):
+    cfg = tiny_config("mcrr", steps=100)
+    cfg.task_rep.cache_dir = str(tmp_path / "cache")
+    first = Trainer(cfg, tmp_path / "a", log=quiet)
+    first.prepare_task_representations()
+    lines = []
+    other = copy.deepcopy(cfg)
+    other.run.variant = "no_role"
+    second = Trainer(other, tmp_path / "b", log=lines.append)
+    second.prepare_task_representations()
+    assert any("reusing" in line for line in lines)
+    assert torch.equal(first.task_reps, second.task_reps)
+    for k, v in first.forward_model.state_dict().items():
+        assert torch.equal(v, second.forward_model.state_dict()[k])
