@@ -9,6 +9,7 @@ entity and mixer attention rows that sum to 1, and cluster labels that are -1 fo
 """
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +104,10 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
                 target[t, u] = int(pool[(u + t // 7) % len(pool)])
 
     # --- roles: 3 clusters by unit kind early; some marines migrate late; the dead drift apart
-    base = rng.normal(0, 3.0, size=(n_clusters + 1, role_dim)).astype(np.float32)
+    # one checkpoint = one role space: the cluster centres depend on the checkpoint, not the task
+    ck = np.random.default_rng(zlib.crc32(checkpoint.encode()))
+    base = ck.normal(0, 3.0, size=(n_clusters + 1, role_dim)).astype(np.float32)
+    w_embed = ck.normal(0, 1 / np.sqrt(role_dim), size=(role_dim, embed_dim)).astype(np.float32)
     kind_cluster = {"marauder": 0, "marine": 1, "medivac": 2, "stalker": 0, "zealot": 1}
     member = np.zeros((T, N), np.int32)
     for i in range(N):
@@ -117,7 +121,6 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
         for i in range(N):
             c = member[t, i] if alive[t, i] else n_clusters  # dead agents share one region
             role[t, i] = base[c] + drift[t, c] + rng.normal(0, 0.8, role_dim)
-    w_embed = rng.normal(0, 1 / np.sqrt(role_dim), size=(role_dim, embed_dim)).astype(np.float32)
     embedding = np.tanh(role @ w_embed + rng.normal(0, 0.1, size=(T, N, embed_dim))).astype(np.float32)
     cluster_step = np.where(alive[:T, :N] == 1, member, -1).astype(np.int32)
     cluster_episode = member.copy()

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from dash_fixtures import write_recording
+from dash_fixtures import make_trace, write_recording
+from mcrr_core.replay.trace import save_trace
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -89,6 +90,11 @@ def expect_text(page, selector, text, timeout=15_000):
     sync_api.expect(page.locator(selector)).to_contain_text(text, timeout=timeout)
 
 
+def row(page, directory):
+    """The browser's row of the recording in <root>/<directory>/."""
+    return page.locator(f'#rec-list .rec-btn[title^="{directory}/"]')
+
+
 def title_of(page, graph_id):
     return page.locator(f"#{graph_id} .gtitle").first
 
@@ -99,7 +105,7 @@ def test_dashboard_in_chromium(page, server):
     expect_text(page, "#rec-summary", "2 recordings · 1 unreadable")
     expect_text(page, "#alerts", "Cannot read")
     expect_text(page, "#alerts", "broken-run/episode_000.trace.safetensors")
-    rows = page.locator("#recordings label")
+    rows = page.locator("#rec-list .rec-btn")
     assert rows.count() == 3
     # the first recording is picked and drawn
     expect_text(page, "#step-label", "step 0 / 59")
@@ -108,10 +114,10 @@ def test_dashboard_in_chromium(page, server):
     shot(page, "01-loaded")
 
     # pick the unseen-task recording instead (9 agents)
-    page.locator("#recordings label", has_text="MMM1").click()
-    page.locator("#recordings label", has_text="source").click()
+    row(page, "mcrr-mmm-MMM1-s1").click()
+    row(page, "mcrr-mmm-MMM-s0").click()
     sync_api.expect(title_of(page, "map-graph")).to_contain_text("9 vs 10 alive", timeout=15_000)
-    assert page.locator("#recordings input:checked").count() == 1
+    assert page.locator("#rec-list .rec-btn.selected").count() == 1
 
     # move the slider: type a step, then nudge the thumb with the keyboard
     box = page.locator("#step input[type=number]")
@@ -158,12 +164,24 @@ def test_dashboard_in_chromium(page, server):
     page.locator("#tabs .tab", has_text="Figure 3").click()
     sync_api.expect(page.locator("#fig3-graph .annotation-text").first).to_contain_text("(a) early", timeout=10_000)
     shot(page, "05-figure3")
-    page.locator("#recordings label", has_text="source").click()
+    row(page, "mcrr-mmm-MMM-s0").click()
     page.locator("#tabs .tab", has_text="Cross-task").click()
     sync_api.expect(title_of(page, "compare-graph")).to_contain_text("2 recordings", timeout=45_000)
     shot(page, "06-compare")
 
-    # a new recording appears without a restart
-    write_recording(root, task="MMM", task_kind="source", seed=5, n_steps=30)
+    # a replay that starts now appears without a restart, and the view follows it as it grows
+    live = write_recording(root, checkpoint="mcrr-live", task="MMM", seed=5, n_steps=30, status="running")
     expect_text(page, "#rec-summary", "3 recordings", timeout=10_000)
+    expect_text(page, "#live-badge", "1 live")
+    page.locator("#tabs .tab", has_text="Episode").click()
+    row(page, "mcrr-live-MMM-s5").click()
+    row(page, "mcrr-mmm-MMM-s0").click()
+    row(page, "mcrr-mmm-MMM1-s1").click()
+    expect_text(page, "#step-label", "step 29 / 29", timeout=10_000)
+    save_trace(make_trace(checkpoint="mcrr-live", task="MMM", seed=5, n_steps=50, status="running"), live)
+    expect_text(page, "#step-label", "step 49 / 49", timeout=15_000)
+    # t-SNE refits the grown recording in the background (the previous fit is drawn meanwhile)
+    sync_api.expect(title_of(page, "role-graph")).to_contain_text("step 49", timeout=30_000)
+    expect_text(page, "#step-info", "live")
+    shot(page, "07-live")
     assert page.errors == [], page.errors

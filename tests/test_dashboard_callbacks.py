@@ -51,23 +51,41 @@ def _trace(name, fig):
     return [d for d in fig["data"] if d.get("name") == name]
 
 
+def _row_ids(rows):
+    return [r.id["rid"] for r in rows]
+
+
 def test_recording_list_reads_headers_and_picks_the_first(root):
     root_dir, ids = root
-    options, sig, errors, summary, selected, badge = A.refresh_recordings(root_dir, 0, [], None)
-    assert [o["value"] for o in options] == sorted(ids.values())
+    rows, sig, errors, summary, badge, selected = A.refresh_recordings(root_dir, 0, [], None)
+    assert _row_ids(rows) == sorted(ids.values())
     assert summary.startswith("3 recordings") and errors == [] and badge == []
     assert selected == [sorted(ids.values())[0]]
-    rows = {r.id: r for r in D.scan_recordings(root_dir)}
-    r = rows[ids["unseen"]]
+    assert [r.className for r in rows] == ["rec-btn selected", "rec-btn", "rec-btn"]
+    info = {r.id: r for r in D.scan_recordings(root_dir)}
+    r = info[ids["unseen"]]
     assert (r.checkpoint, r.task, r.task_kind, r.series, r.episode, r.won, r.length, r.status) == \
         ("mcrr-mmm", "MMM1", "unseen", "MMM", 0, False, 150, "complete")
     assert r.ret == pytest.approx(D.load_trace(root_dir / ids["unseen"]).header["return"])
+    text = str(rows[2].children)
+    assert "MMM1" in text and "unseen" in text and "150" in text and f"{r.ret:.2f}" in text
     # an unchanged folder costs nothing downstream
     assert A.refresh_recordings(root_dir, 1, selected, sig) == (no_update,) * 6
-    # a new recording appears without a restart
+    # a new recording appears without a restart; the selection is kept
     write_recording(root_dir, task="MMM", seed=7)
-    options2, sig2, *_ = A.refresh_recordings(root_dir, 2, selected, sig)
-    assert len(options2) == 4 and sig2 != sig
+    rows2, sig2, *_, sel2 = A.refresh_recordings(root_dir, 2, selected, sig)
+    assert len(rows2) == 4 and sig2 != sig and sel2 is no_update
+    assert [r.className for r in rows2].count("rec-btn selected") == 1
+
+
+def test_clicking_rows_selects_and_deselects(root):
+    root_dir, ids = root
+    sel = A.toggle_recording(root_dir, ids["unseen"], [ids["source"]])
+    assert sel == [ids["source"], ids["unseen"]]
+    assert A.toggle_recording(root_dir, ids["source"], sel) == [ids["unseen"]]
+    assert A.toggle_recording(root_dir, "../../etc/passwd", sel) is no_update
+    assert A.mark_rows([ids["unseen"]], [{"type": A.ROW, "rid": ids["source"]}, {"type": A.ROW, "rid": ids["unseen"]}]) \
+        == ["rec-btn", "rec-btn selected"]
 
 
 def test_pca_projection_is_one_fit_over_all_steps_and_reuses_its_cache_file(root, service):
@@ -259,7 +277,7 @@ def test_live_trace_is_reread_and_the_view_grows(tmp_path, service):
     D.clear_cache()
     path = write_recording(tmp_path, n_steps=60, status="running", seed=4)
     rid = path.relative_to(tmp_path).as_posix()
-    options, sig, _, _, sel, badge = A.refresh_recordings(tmp_path, 0, [], None)
+    rows, sig, _, _, badge, sel = A.refresh_recordings(tmp_path, 0, [], None)
     assert sel == [rid] and "1 live" in str(badge)
     version = A.selection_version(tmp_path, sel, sig, None)
     meta = A.focus_meta(tmp_path, rid, version, 10, ["follow"], None, None)
@@ -271,7 +289,7 @@ def test_live_trace_is_reread_and_the_view_grows(tmp_path, service):
     save_trace(make_trace(n_steps=100, status="running", seed=4), path)
     if path.stat().st_mtime_ns == old:
         os.utime(path, ns=(old + 10**9, old + 10**9))
-    options2, sig2, *_ = A.refresh_recordings(tmp_path, 1, sel, sig)
+    rows2, sig2, *_ = A.refresh_recordings(tmp_path, 1, sel, sig)
     assert sig2 != sig
     version2 = A.selection_version(tmp_path, sel, sig2, version)
     assert version2 is not no_update and version2 != version
@@ -293,11 +311,10 @@ def test_damaged_trace_is_reported_while_others_still_work(root, service):
     foreign = root_dir / "foreign" / "episode_000.trace.safetensors"
     foreign.parent.mkdir()
     foreign.write_bytes(b"PK\x03\x04 a zip file, not a trace")
-    options, sig, errors, summary, selected, _ = A.refresh_recordings(root_dir, 0, [], None)
-    assert len(options) == 5 and "2 unreadable" in summary
-    bad_opts = [o for o in options if o["disabled"]]
-    assert {o["value"] for o in bad_opts} == {"broken-s0/episode_000.trace.safetensors",
-                                              "foreign/episode_000.trace.safetensors"}
+    rows, sig, errors, summary, _, selected = A.refresh_recordings(root_dir, 0, [], None)
+    assert len(rows) == 5 and "2 unreadable" in summary
+    bad_rows = [r for r in rows if getattr(r, "disabled", False)]
+    assert set(_row_ids(bad_rows)) == {"broken-s0/episode_000.trace.safetensors", "foreign/episode_000.trace.safetensors"}
     assert len(errors) == 2 and "broken-s0/episode_000.trace.safetensors" in str(errors)
     assert selected and selected[0] in ids.values()
     # a trace whose arrays are damaged behind a valid header: an error figure, not a crash
@@ -364,3 +381,33 @@ def test_benchmark_runs_and_meets_its_targets(capsys):
     recs = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
     assert {r["metric"] for r in recs} == {"first_render_pca_ms", "step_change_ms"}
     assert all(r["ok"] for r in recs), recs
+
+
+def test_a_replay_that_has_just_started_shows_a_message(tmp_path, service):
+    D.clear_cache()
+    from mcrr_core.replay.trace import ARRAY_SPECS
+    tr = make_trace(n_steps=20, status="running")
+    for name, (_, spec) in ARRAY_SPECS.items():  # cut to zero steps (one unit-state row)
+        if spec and spec[0] == "T":
+            tr.arrays[name] = tr.arrays[name][:0]
+        elif spec and spec[0] == "T1":
+            tr.arrays[name] = tr.arrays[name][:1]
+    tr.header["n_steps"] = 0
+    path = save_trace(tr, tmp_path / "run-s0" / "episode_000.trace.safetensors")
+    rid = path.relative_to(tmp_path).as_posix()
+    version = _version(tmp_path, [rid])
+    store, progress, _ = A.projection_status(service, tmp_path, version, "pca", 0, None)
+    out = _step(service, tmp_path, store, rid, 0)
+    assert "no steps recorded yet" in str(out[0]) and out[4] == "step —"
+    assert "no steps recorded yet" in str(A.episode_views(tmp_path, rid, 0, "mean", version, 0)[0])
+    assert A.focus_meta(tmp_path, rid, version, 0, ["follow"], None, None)[0] == 0
+
+
+def test_a_queued_fit_nobody_waits_for_is_skipped(tmp_path):
+    from viz_app.dashboard import projections as P
+    svc = ProjectionService()
+    job = P._Job(key="k", family=("tsne", ("x",)))
+    job.wanted -= 10 * P.ABANDONED_S
+    svc._jobs["k"] = job
+    svc._run(job, tmp_path, ("x",), [], "tsne")
+    assert "k" not in svc._jobs and svc.get("k") is None

@@ -85,10 +85,10 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
         r = c.http.get(url)
         t_total += time.perf_counter() - t0
         assert r.status_code == 200, url
-    resp, dt = c.call("recordings.options", {"poll.n_intervals": 0}, {"recordings.value": [], "listing-sig.data": None})
+    resp, dt = c.call("rec-list.children", {"poll.n_intervals": 0}, {"selected.data": [], "listing-sig.data": None})
     t_total += dt
-    sel, sig = _value(resp, "recordings", "value"), _value(resp, "listing-sig", "data")
-    resp, dt = c.call("version.data", {"recordings.value": sel, "listing-sig.data": sig})
+    sel, sig = _value(resp, "selected", "data"), _value(resp, "listing-sig", "data")
+    resp, dt = c.call("version.data", {"selected.data": sel, "listing-sig.data": sig})
     t_total += dt
     version = _value(resp, "version", "data")
     resp, dt = c.call("focus.options", {"version.data": version}, {"focus.value": None})

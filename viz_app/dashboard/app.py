@@ -19,7 +19,7 @@ from pathlib import Path
 
 import dash
 import numpy as np
-from dash import Input, Output, Patch, State, dcc, html, no_update
+from dash import ALL, Input, Output, Patch, State, dcc, html, no_update
 
 from mcrr_core.replay.trace import TraceError
 
@@ -32,6 +32,7 @@ ASSETS = Path(__file__).parent / "assets"
 POLL_MS = 2000
 PLAY_MS = 160
 PROGRESS_MS = 300
+NO_STEPS = "no steps recorded yet: the replay has just started (this view follows it)"
 
 
 # ================================================================== layout
@@ -60,9 +61,7 @@ def _browser() -> html.Div:
     return html.Div(className="browser card", children=[
         html.Div(className="card-title", children=[html.Span("Recordings"), html.Span(id="rec-summary", className="muted")]),
         head,
-        html.Div(className="rec-list", children=[
-            dcc.Checklist(id="recordings", options=[], value=[], className="rec-checklist",
-                          labelClassName="rec-label", inputClassName="rec-input")]),
+        html.Div(id="rec-list", className="rec-list"),
     ])
 
 
@@ -135,7 +134,8 @@ def build_layout(root: Path) -> html.Div:
             html.Div(className="root muted", children=[html.Span("recordings: "), html.Code(str(root))]),
             html.Div(id="live-badge", className="live-badge"),
         ]),
-        html.Div(id="alerts", className="alerts"),
+        html.Div(id="alerts", className="alerts"),         # files the listing cannot read
+        html.Div(id="focus-alerts", className="alerts"),   # the selection / focus recording
         html.Div(className="top-grid", children=[_browser(), _controls()]),
         transport,
         dcc.Tabs(id="tabs", value="episode", className="tabs", parent_className="tabs-parent", children=[
@@ -149,7 +149,8 @@ def build_layout(root: Path) -> html.Div:
         dcc.Interval(id="poll", interval=POLL_MS, n_intervals=0),
         dcc.Interval(id="play-tick", interval=PLAY_MS, disabled=True),
         dcc.Interval(id="progress-tick", interval=PROGRESS_MS, disabled=True),
-        dcc.Store(id="listing-sig"), dcc.Store(id="version"), dcc.Store(id="proj"),
+        dcc.Store(id="listing-sig"), dcc.Store(id="selected", data=[]), dcc.Store(id="version"),
+        dcc.Store(id="proj"),
     ])
 
 
@@ -164,43 +165,70 @@ def _fmt_won(won):
     return "—" if won is None else ("✓" if won else "✗")
 
 
-def _row_label(r: RecordingRow) -> html.Div:
+ROW = "rec-row"   # pattern-matching id type of a recording's row: {"type": ROW, "rid": <id>}
+
+
+def _row(r: RecordingRow, selected: bool) -> html.Button:
+    """One row of the browser: a toggle button (click to select / deselect)."""
+    cls = "rec-btn" + (" selected" if selected else "")
     if r.error:
-        return html.Div(className="rec-row rec-error", title=r.error, children=[
-            html.Span(r.id, className="rec-id"), html.Span("damaged or foreign file", className="badge badge-error")])
+        return html.Button(id={"type": ROW, "rid": r.id}, className=cls, disabled=True, title=r.error, children=[
+            html.Span(className="check"),
+            html.Div(className="rec-row rec-row-error", children=[
+                html.Span(r.id, className="rec-id"), html.Span("damaged or foreign file", className="badge badge-error")])])
     kind = r.task_kind or "?"
     status = html.Span(className="status", children=html.Span([html.Span(className="pulse"), "running"],
                                                                className="badge badge-live")
                        if r.status == "running" else html.Span(r.status, className="badge badge-done"))
-    return html.Div(className="rec-row", title=r.id, children=[
-        html.Span(r.checkpoint, className="rec-ckpt"),
-        html.Span([html.Span(r.task, className="rec-task"), html.Span(kind, className=f"badge badge-{kind}")]),
-        html.Span(r.series), html.Span(str(r.seed)), html.Span(str(r.episode)),
-        html.Span(_fmt_won(r.won), className="won-yes" if r.won else ("won-no" if r.won is False else "")),
-        html.Span(str(r.length)), html.Span("—" if r.ret is None else f"{r.ret:.2f}"), status])
+    return html.Button(id={"type": ROW, "rid": r.id}, className=cls, title=r.id, n_clicks=0, children=[
+        html.Span(className="check"),
+        html.Div(className="rec-row", children=[
+            html.Span(r.checkpoint, className="rec-ckpt"),
+            html.Span([html.Span(r.task, className="rec-task"), html.Span(kind, className=f"badge badge-{kind}")]),
+            html.Span(r.series), html.Span(str(r.seed)), html.Span(str(r.episode)),
+            html.Span(_fmt_won(r.won), className="won-yes" if r.won else ("won-no" if r.won is False else "")),
+            html.Span(str(r.length)), html.Span("—" if r.ret is None else f"{r.ret:.2f}"), status])])
 
 
 def refresh_recordings(root, n_intervals, selected, prev_sig):
-    """Poll: list every trace under root (headers only). Outputs: checklist options, listing
-    signature, error lines, summary, selection (pruned; first recording picked on first load),
-    live badge. Unchanged listing -> no_update everywhere."""
+    """Poll: list every trace under root (headers only). Outputs: the browser's rows, listing
+    signature, error lines, summary, live badge and the selection (pruned to what still exists;
+    the first recording is picked on the first load). Unchanged listing -> no_update everywhere."""
     rows = scan_recordings(root)
     # mtimes as strings: nanosecond integers exceed what JSON numbers keep exactly in the browser
     sig = [[r.id, str(r.mtime_ns), r.status, r.error or ""] for r in rows]
     if prev_sig is not None and sig == prev_sig:
         return (no_update,) * 6
-    options = [{"label": _row_label(r), "value": r.id, "disabled": bool(r.error)} for r in rows]
     good = [r.id for r in rows if not r.error]
     sel = [s for s in (selected or []) if s in good]
     if prev_sig is None and not sel and good:
         sel = [good[0]]
+    children = [_row(r, r.id in sel) for r in rows]
     errors = [html.Div(className="alert", children=[html.B("Cannot read "), r.error]) for r in rows if r.error]
     n_run = sum(1 for r in rows if r.status == "running" and not r.error)
     summary = f"{len(good)} recording{'s' if len(good) != 1 else ''}" + (f" · {len(rows) - len(good)} unreadable" if len(rows) > len(good) else "")
     if not rows:
         summary = "no traces yet — run `mcrr replay CKPT --task T` (this list refreshes by itself)"
     badge = [html.Span(className="pulse"), f"{n_run} live"] if n_run else []
-    return options, sig, errors, summary, sel, badge
+    return children, sig, errors, summary, badge, (no_update if sel == (selected or []) and prev_sig is not None else sel)
+
+
+def toggle_recording(root, clicked, selected):
+    """A click on a row selects or deselects that recording (ids outside the root are refused)."""
+    if not isinstance(clicked, str):
+        return no_update
+    try:
+        resolve_id(root, clicked)
+    except UnsafePath:
+        return no_update
+    sel = list(selected or [])
+    return [s for s in sel if s != clicked] if clicked in sel else sel + [clicked]
+
+
+def mark_rows(selected, row_ids):
+    """Row classes that show the selection."""
+    sel = set(selected or [])
+    return [("rec-btn selected" if i.get("rid") in sel else "rec-btn") for i in (row_ids or [])]
 
 
 def selection_version(root, selected, sig, prev):
@@ -292,6 +320,8 @@ def _projected(service, root, proj, focus):
         view = load_view(resolve_id(root, focus))
     except (TraceError, UnsafePath) as e:
         return _short(root, e)
+    if view.T == 0:
+        return NO_STEPS
     p = service.get((proj or {}).get("shown"))
     if p is None:
         state = (proj or {}).get("state")
@@ -317,8 +347,8 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
     except (TraceError, UnsafePath) as e:
         msg = th.message_figure(_short(root, e), error=True)
         return msg, msg, msg, msg, "step —", "", no_update, no_update, no_update
-    if view is None:
-        msg = th.message_figure("select a recording")
+    if view is None or view.T == 0:
+        msg = th.message_figure("select a recording" if view is None else NO_STEPS)
         return msg, msg, msg, msg, "step —", "", no_update, no_update, no_update
     s = min(max(step, 0), view.T - 1)
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
@@ -361,6 +391,9 @@ def episode_views(root, focus, agent, head, version, step):
     except (TraceError, UnsafePath) as e:
         msg = th.message_figure(_short(root, e), error=True)
         return msg, msg, msg
+    if view.T == 0:
+        msg = th.message_figure(NO_STEPS)
+        return msg, msg, msg
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
     s = min(max(int(step or 0), 0), view.T - 1)
     return (fg.timeline_figure(view, s), fg.attention_heatmap(view, agent, head or "mean", s),
@@ -383,10 +416,13 @@ def compare_view(service, root, proj, mode, alive_only):
     views, coords = [], []
     for rid, c in zip(p.ids, p.coords):
         try:
-            views.append(load_view(resolve_id(root, rid)))
-            coords.append(c)
+            v = load_view(resolve_id(root, rid))
         except (TraceError, UnsafePath):
             continue
+        T = min(v.T, c.shape[0])   # a live recording may have grown past a stale projection
+        if T > 0:
+            views.append(v)
+            coords.append(c[:T])
     if not views:
         return th.message_figure("no readable recording selected", height=560, error=True)
     return fg.compare_figure(views, coords, mode or "task", METHODS.get(p.method, p.method), extent=p.extent,
@@ -412,17 +448,31 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
     def cb(*deps, **kw):
         return app.callback(*deps, **kw)
 
-    cb(Output("recordings", "options"), Output("listing-sig", "data"), Output("alerts", "children"),
-       Output("rec-summary", "children"), Output("recordings", "value"), Output("live-badge", "children"),
-       Input("poll", "n_intervals"), State("recordings", "value"), State("listing-sig", "data"))(
+    cb(Output("rec-list", "children"), Output("listing-sig", "data"), Output("alerts", "children"),
+       Output("rec-summary", "children"), Output("live-badge", "children"), Output("selected", "data"),
+       Input("poll", "n_intervals"), State("selected", "data"), State("listing-sig", "data"))(
         lambda n, sel, sig: refresh_recordings(root, n, sel, sig))
-    cb(Output("version", "data"), Input("recordings", "value"), Input("listing-sig", "data"), State("version", "data"))(
+
+    def on_row_click(n_clicks, selected):
+        trig = dash.ctx.triggered_id
+        if not isinstance(trig, dict) or not any(n_clicks or []):
+            return no_update   # rows (re)drawn, not clicked
+        hit = [n for i, n in zip(dash.ctx.inputs_list[0], n_clicks) if i["id"] == trig]
+        if not hit or not hit[0]:
+            return no_update
+        return toggle_recording(root, trig.get("rid"), selected)
+
+    cb(Output("selected", "data", allow_duplicate=True), Input({"type": ROW, "rid": ALL}, "n_clicks"),
+       State("selected", "data"), prevent_initial_call=True)(on_row_click)
+    cb(Output({"type": ROW, "rid": ALL}, "className"), Input("selected", "data"),
+       State({"type": ROW, "rid": ALL}, "id"))(mark_rows)
+    cb(Output("version", "data"), Input("selected", "data"), Input("listing-sig", "data"), State("version", "data"))(
         lambda sel, sig, prev: selection_version(root, sel, sig, prev))
     cb(Output("focus", "options"), Output("focus", "value"), Input("version", "data"), State("focus", "value"))(
         lambda v, f: focus_options(root, v, f))
     cb(Output("step", "max"), Output("step", "marks"), Output("step", "value"), Output("agent", "options"),
        Output("agent", "value"), Output("head", "options"), Output("head", "value"),
-       Output("alerts", "children", allow_duplicate=True),
+       Output("focus-alerts", "children"),
        Input("focus", "value"), Input("version", "data"), State("step", "value"), State("follow", "value"),
        State("agent", "value"), State("head", "value"), prevent_initial_call=True)(
         lambda f, v, s, fo, a, h: focus_meta(root, f, v, s, fo, a, h))

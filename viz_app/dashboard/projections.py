@@ -40,6 +40,7 @@ PARAMS = {"pca": {}, "tsne": {"perplexity": 30.0, "max_iter": 1000, "init": "pca
           "umap": {"n_neighbors": 15, "min_dist": 0.1, "random_state": 0}}
 CACHE_VERSION = 1
 SYNC_PCA_MAX_POINTS = 50_000   # PCA below this size is fitted inside the request (milliseconds)
+ABANDONED_S = 2.0              # a queued fit nobody polled for this long is dropped (the page polls every 0.3 s)
 
 
 # ------------------------------------------------------------------ fitting
@@ -184,6 +185,7 @@ class _Job:
     started: float = field(default_factory=time.monotonic)
     finished: float | None = None
     error: str | None = None
+    wanted: float = field(default_factory=time.monotonic)   # last time the page asked for it
 
 
 class ProjectionService:
@@ -233,10 +235,11 @@ class ProjectionService:
                 return Status(state="ready", key=key, method=method, ids=ids, projection=self._results[key])
             job = self._jobs.get(key)
             if job is not None:
+                job.wanted = time.monotonic()
                 return self._job_status(job, method, ids)
             busy = [j for j in self._jobs.values() if j.family == family and j.state in ("queued", "running")]
-        if busy:  # a refit of these recordings is under way: keep showing the last result
-            with self._lock:
+            if busy:  # a refit of these recordings is under way: keep showing the last result
+                busy[0].wanted = time.monotonic()
                 return self._job_status(busy[0], method, ids)
         # not in memory: the disk cache, or a fit
         shapes = None
@@ -284,6 +287,10 @@ class ProjectionService:
 
     # -- the fit (background thread, or inline for PCA)
     def _run(self, job: _Job, root, ids, paths, method) -> None:
+        if job.state == "queued" and time.monotonic() - job.wanted > ABANDONED_S:
+            with self._lock:  # nobody asked for it lately (the selection moved on): skip the fit
+                self._jobs.pop(job.key, None)
+            return
         job.state, job.started = "running", time.monotonic()
         try:
             views = []
@@ -295,6 +302,8 @@ class ProjectionService:
                 raise ValueError("these recordings have role vectors of different widths "
                                  f"({', '.join(map(str, dims))}); project recordings of one checkpoint family together")
             x = np.concatenate([v.points.reshape(-1, v.points.shape[-1]) for v in views])
+            if len(x) == 0:
+                raise ValueError("no steps recorded yet")
             job.phase, job.fraction = f"fitting {METHODS[method]} on {len(x):,} points", None
             if method == "umap":
                 job.phase += " (a session's first UMAP compiles with numba)"
