@@ -206,3 +206,35 @@ def test_task_representation_stage_is_shared_through_the_cache(tmp_path):
     assert torch.equal(first.task_reps, second.task_reps)
     for k, v in first.forward_model.state_dict().items():
         assert torch.equal(v, second.forward_model.state_dict()[k])
+
+
+def test_small_resume_restarts_episodes_and_continues(tmp_path):
+    cfg = tiny_config("mattar", steps=900, save_buffers=False, resume_exact=False)
+    paused = Trainer(cfg, tmp_path, log=quiet)
+    paused.train(stop_after_iterations=2)
+    c = ckpt.load_checkpoint(tmp_path / "resume")
+    assert not c.extra_tensors                       # no buffers, no simulator states
+    resumed = Trainer.resume(tmp_path, log=quiet)
+    assert resumed.iterations == 2 and resumed.learner.updates == paused.learner.updates
+    resumed.train()
+    assert resumed.env_steps >= 900
+
+
+def test_sigterm_stops_at_an_iteration_boundary_and_saves(tmp_path):
+    import os
+    import signal
+    cfg = tiny_config("qmix", tasks=("3m",), steps=10**6)
+    trainer = Trainer(cfg, tmp_path, log=quiet)
+    original = trainer.learner.update
+
+    def update_then_signal(*a, **k):
+        out = original(*a, **k)
+        if trainer.learner.updates == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return out
+    trainer.learner.update = update_then_signal
+    trainer.train()
+    assert trainer.env_steps < 10**6
+    resumed = Trainer.resume(tmp_path, log=quiet)
+    assert resumed.learner.updates == trainer.learner.updates
+    assert load_trained(tmp_path / "model").checkpoint.provenance["steps"]["env_steps"] == trainer.env_steps

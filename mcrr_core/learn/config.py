@@ -77,6 +77,8 @@ class TrainSection:
     eval_episodes: int = 32
     save_interval_steps: int = 50_000
     save_buffers: bool = True           # replay buffers in resumable checkpoints (not in shipped ones)
+    resume_exact: bool = True           # also the simulators' states and partly collected episodes;
+                                        # false: a resumed run restarts its episodes (small resume/)
 
 
 @dataclass

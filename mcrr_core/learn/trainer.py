@@ -72,6 +72,32 @@ class TaskSlot:
         c.hidden = t["stage.hidden"].clone() if "stage.hidden" in t else None
 
 
+class StopOnSignal:
+    """Turns SIGTERM / SIGINT into a request to stop at the next iteration boundary."""
+
+    def __init__(self):
+        self.requested: str | None = None
+        self._previous = {}
+
+    def __enter__(self):
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, _frame):
+        import signal
+        self.requested = signal.Signals(signum).name
+
+    def __exit__(self, *exc):
+        import signal
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        return False
+
+
 def epsilon(cfg: TrainConfig, task_steps: int) -> float:
     tc = cfg.train
     frac = min(1.0, task_steps / max(1, tc.eps_anneal_steps))
@@ -148,7 +174,12 @@ class Trainer:
         return results
 
     def train(self, stop_after_iterations: int | None = None) -> Path:
-        """Train to run.total_env_steps (or pause after a number of iterations: saves resume/)."""
+        """Train to run.total_env_steps (or pause after a number of iterations: saves resume/).
+        SIGTERM or Ctrl-C stops at the end of the current iteration after saving resume/ and model/."""
+        with StopOnSignal() as stop:
+            return self._train(stop_after_iterations, stop)
+
+    def _train(self, stop_after_iterations, stop) -> Path:
         cfg, tc = self.cfg, self.cfg.train
         start_wall, start_cpu = time.perf_counter(), cpu_seconds()
         base_wall, base_cpu = self.wall_time, self.cpu_time
@@ -188,6 +219,11 @@ class Trainer:
                 self.next_save += tc.save_interval_steps
             if stop_after_iterations is not None and self.iterations >= stop_after_iterations:
                 return self.save_resume()
+            if stop.requested:
+                self.log(f"stopping at step {self.env_steps:,} ({stop.requested}); "
+                         f"continue with: mcrr train --resume --out {self.out}")
+                self.save_resume()
+                return self.save_model()
         self.save_resume()
         return self.save_model()
 
@@ -252,7 +288,8 @@ class Trainer:
         optim = {"td": self.learner.optimizer.state_dict()}
         if self.learner.role_optimizer is not None:
             optim["role"] = self.learner.role_optimizer.state_dict()
-        extra = {f"task{s.index}_state": s.state_tensors() for s in self.tasks}
+        extra = ({f"task{s.index}_state": s.state_tensors() for s in self.tasks}
+                 if self.cfg.train.resume_exact else {})
         if self.cfg.train.save_buffers:
             extra.update({f"task{s.index}_buffer": s.buffer.state_tensors() for s in self.tasks})
         generators = {"trainer": self.rng}
@@ -298,7 +335,8 @@ class Trainer:
             self.learner.role_optimizer.load_state_dict(c.optimizer_state["role"])
         ts = c.train_state
         for s in self.tasks:
-            s.load_state_tensors(c.extra_tensors[f"task{s.index}_state"])
+            if f"task{s.index}_state" in c.extra_tensors:
+                s.load_state_tensors(c.extra_tensors[f"task{s.index}_state"])
             if ts["buffers_saved"]:
                 s.buffer.load_state_tensors(c.extra_tensors[f"task{s.index}_buffer"])
             s.env_steps = ts["task_env_steps"][s.index]
