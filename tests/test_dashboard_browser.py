@@ -130,6 +130,14 @@ def test_dashboard_in_chromium(page, server):
     expect_text(page, "#step-label", "step 41 / 59")
     sync_api.expect(title_of(page, "role-graph")).to_contain_text("step 41")
     sync_api.expect(title_of(page, "map-graph")).to_contain_text("step 41")
+    # the step line over the time plots follows, placed on each plot's own x axis
+    for gid in ("timeline-graph", "attn-heat", "mixer-heat"):
+        marker = page.locator(f"#{gid} .step-marker")
+        sync_api.expect(marker).to_have_attribute("data-step", "41")
+        assert marker.is_visible()
+    left = page.eval_on_selector("#attn-heat .step-marker", "m => parseFloat(m.style.left)")
+    tick = page.eval_on_selector("#attn-heat .js-plotly-plot", "gd => gd._fullLayout.xaxis._offset + gd._fullLayout.xaxis.l2p(41)")
+    assert abs(left - tick) < 1
     # nine agents are drawn in the role plot at this step (one text label per agent)
     labels = page.locator("#role-graph .scatterlayer .textpoint")
     sync_api.expect(labels).to_have_count(9, timeout=10_000)

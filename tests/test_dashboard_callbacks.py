@@ -127,14 +127,14 @@ def test_tsne_runs_in_the_background_with_progress(tmp_path, service):
     assert cache_path(tmp_path / rid, "tsne", store["key"]).is_file()
 
 
-def test_step_change_updates_role_scatter_map_and_markers(root, service):
+def test_step_change_updates_role_scatter_map_and_labels(root, service):
     root_dir, ids = root
     focus = ids["source"]
     store = _pca_store(service, root_dir, [focus])
     view = D.load_view(root_dir / focus)
     coords = service.get(store["shown"]).for_id(focus)
     out = _step(service, root_dir, store, focus, 60, trail=5)
-    role, map_fig, bars, mbars, label, info, p1, p2, p3 = out
+    role, map_fig, bars, mbars, label, info = out
     assert label == "step 60 / 149"
     current = [d for d in role["data"] if d.get("mode") == "markers+text"]
     assert sum(len(d["x"]) for d in current) == view.N
@@ -144,9 +144,10 @@ def test_step_change_updates_role_scatter_map_and_markers(root, service):
     assert len(trail["x"]) == 5 * view.N
     assert "step 60" in role["layout"]["title"]["text"]
     assert role["layout"]["xaxis"]["range"] == [service.get(store["shown"]).extent[0], service.get(store["shown"]).extent[1]]
-    for patch in (p1, p2, p3):
-        ops = patch.to_plotly_json()["operations"]
-        assert ops[0]["location"] == ["layout", "shapes"] and ops[0]["params"]["value"][0]["x0"] == 60
+    # the time plots do not depend on the step: their step line is placed in the browser
+    assert all("shapes" not in fig["layout"] for fig in A.episode_views(root_dir, focus, 0, "mean", None))
+    js = (A.ASSETS / "step_marker.js").read_text()
+    assert "markStep" in js and all(g in js for g in ("timeline-graph", "attn-heat", "mixer-heat"))
     # hovering a point names agent, unit type, step and cluster
     hover = current[0]["hovertext"][0]
     assert "agent" in hover and "step 60" in hover and "role cluster" in hover
@@ -190,7 +191,7 @@ def test_figure3_has_early_middle_late_panels(root, service):
 def test_cluster_timeline_shows_labels_and_quality(root, service):
     root_dir, ids = root
     view = D.load_view(root_dir / ids["source"])
-    timeline, _, _ = A.episode_views(root_dir, ids["source"], 0, "mean", None, 30)
+    timeline, _, _ = A.episode_views(root_dir, ids["source"], 0, "mean", None)
     heat, quality = timeline["data"]
     z = np.asarray(heat["z"])
     assert z.shape == (view.N, view.T)
@@ -198,7 +199,6 @@ def test_cluster_timeline_shows_labels_and_quality(root, service):
     assert (np.floor(z - 1.5) == -1).any()  # dead agents are drawn as such
     q = np.array([np.nan if v is None else v for v in quality["y"]], dtype=float)
     np.testing.assert_allclose(q, view.quality, equal_nan=True)
-    assert timeline["layout"]["shapes"][0]["x0"] == 30
 
 
 def test_attention_inspector_values_are_the_mean_over_heads(root, service):
@@ -206,7 +206,7 @@ def test_attention_inspector_values_are_the_mean_over_heads(root, service):
     agent = 3
     view = D.load_view(root_dir / ids["source"])
     raw = D.load_trace(root_dir / ids["source"]).arrays["entity_attention"]
-    _, heat, mixer = A.episode_views(root_dir, ids["source"], agent, "mean", None, 0)
+    _, heat, mixer = A.episode_views(root_dir, ids["source"], agent, "mean", None)
     np.testing.assert_allclose(np.asarray(heat["data"][0]["z"]), raw[:, agent].mean(axis=1).T, rtol=1e-6)
     assert heat["data"][0]["y"] == view.header["entity_names"][agent]
     assert "agent 3 (marine)" in heat["layout"]["title"]["text"]
@@ -223,7 +223,7 @@ def test_attention_inspector_values_are_the_mean_over_heads(root, service):
 def test_mixer_attention(root, service):
     root_dir, ids = root
     raw = D.load_trace(root_dir / ids["source"])
-    _, _, mixer = A.episode_views(root_dir, ids["source"], 5, "mean", None, 0)
+    _, _, mixer = A.episode_views(root_dir, ids["source"], 5, "mean", None)
     np.testing.assert_allclose(np.asarray(mixer["data"][0]["z"]), raw.mixer_attention[:, 5].T)
     assert mixer["data"][0]["y"] == raw.header["mixer_token_names"]
     store = _pca_store(service, root_dir, [ids["source"]])
@@ -299,7 +299,7 @@ def test_live_trace_is_reread_and_the_view_grows(tmp_path, service):
     assert store2["key"] != store["key"]
     out = _step(service, tmp_path, store2, rid, 99)
     assert out[4] == "step 99 / 99" and "live" in str(out[5])
-    timeline = A.episode_views(tmp_path, rid, 0, "mean", version2, 99)[0]
+    timeline = A.episode_views(tmp_path, rid, 0, "mean", version2)[0]
     assert np.asarray(timeline["data"][0]["z"]).shape == (10, 100)
 
 
@@ -349,7 +349,7 @@ def test_path_traversal_is_refused(root, service, rid):
     assert version["ids"] == [] and version["errors"]
     assert service.request(root_dir, [rid], "pca").state in ("error", "empty")
     if rid:
-        assert A.episode_views(root_dir, rid, 0, "mean", None, 0)[0]["data"] == []
+        assert A.episode_views(root_dir, rid, 0, "mean", None)[0]["data"] == []
 
 
 def test_symlink_out_of_the_root_is_refused(root):
@@ -399,7 +399,7 @@ def test_a_replay_that_has_just_started_shows_a_message(tmp_path, service):
     store, progress, _ = A.projection_status(service, tmp_path, version, "pca", 0, None)
     out = _step(service, tmp_path, store, rid, 0)
     assert "no steps recorded yet" in str(out[0]) and out[4] == "step —"
-    assert "no steps recorded yet" in str(A.episode_views(tmp_path, rid, 0, "mean", version, 0)[0])
+    assert "no steps recorded yet" in str(A.episode_views(tmp_path, rid, 0, "mean", version)[0])
     assert A.focus_meta(tmp_path, rid, version, 0, ["follow"], None, None)[0] == 0
 
 

@@ -106,7 +106,7 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
     for first, inputs, state in (
             ("role-graph.figure", common, None),
             ("timeline-graph.figure", {"focus.value": focus, "agent.value": 0, "head.value": "mean",
-                                       "version.data": version}, {"step.value": 0}),
+                                       "version.data": version}, None),
             ("fig3-graph.figure", {"proj.data": proj, "focus.value": focus, "colour.value": "cluster"}, None),
             ("compare-graph.figure", {"proj.data": proj, "compare-colour.value": "task", "compare-alive.value": []}, None),
             ("play-tick.disabled", {"play.n_clicks": 0}, {"play-tick.disabled": True})):

@@ -11,7 +11,8 @@ anything outside the recordings root.
 The flow: a 2 s poll lists the traces (headers only) -> the selection's version (ids + mtimes)
 -> focus recording and step range, and the projection request (background fit with progress)
 -> the step-dependent views (role scatter, map, attention at the step), which only index arrays
-precomputed once per (path, mtime) and move the step markers of the time plots with Patches.
+precomputed once per (path, mtime); the step markers of the time plots move in the browser
+(assets/step_marker.js).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import dash
 import numpy as np
-from dash import ALL, Input, Output, Patch, State, dcc, html, no_update
+from dash import ALL, ClientsideFunction, Input, Output, State, dcc, html, no_update
 
 from mcrr_core.replay.trace import TraceError
 
@@ -150,7 +151,7 @@ def build_layout(root: Path) -> html.Div:
         dcc.Interval(id="play-tick", interval=PLAY_MS, disabled=True),
         dcc.Interval(id="progress-tick", interval=PROGRESS_MS, disabled=True),
         dcc.Store(id="listing-sig"), dcc.Store(id="selected", data=[]), dcc.Store(id="version"),
-        dcc.Store(id="proj"),
+        dcc.Store(id="proj"), dcc.Store(id="marker-sink"),
     ])
 
 
@@ -186,7 +187,8 @@ def _row(r: RecordingRow, selected: bool) -> html.Button:
             html.Span(r.checkpoint, className="rec-ckpt"),
             html.Span([html.Span(r.task, className="rec-task"), html.Span(kind, className=f"badge badge-{kind}")]),
             html.Span(r.series), html.Span(str(r.seed)), html.Span(str(r.episode)),
-            html.Span(_fmt_won(r.won), className="won-yes" if r.won else ("won-no" if r.won is False else "")),
+            html.Span(_fmt_won(None if r.status == "running" else r.won),
+                      className="" if r.status == "running" else ("won-yes" if r.won else ("won-no" if r.won is False else ""))),
             html.Span(str(r.length)), html.Span("—" if r.ret is None else f"{r.ret:.2f}"), status])])
 
 
@@ -340,16 +342,17 @@ def _projected(service, root, proj, focus):
 # ================================================================== step-dependent views
 def step_views(service, root, step, proj, focus, colour, trail, agent, head, map_opts):
     """Everything that changes with the step. Outputs: role figure, map, entity attention bars,
-    mixer bars, step label, step info, and Patches moving the markers of the three time plots."""
+    mixer bars, step label, step info. (The step markers of the three time plots are moved in
+    the browser by assets/step_marker.js, without a server round trip or a heatmap redraw.)"""
     step = int(step or 0)
     try:
         view = load_view(resolve_id(root, focus)) if focus else None
     except (TraceError, UnsafePath) as e:
         msg = th.message_figure(_short(root, e), error=True)
-        return msg, msg, msg, msg, "step —", "", no_update, no_update, no_update
+        return msg, msg, msg, msg, "step —", ""
     if view is None or view.T == 0:
         msg = th.message_figure("select a recording" if view is None else NO_STEPS)
-        return msg, msg, msg, msg, "step —", "", no_update, no_update, no_update
+        return msg, msg, msg, msg, "step —", ""
     s = min(max(step, 0), view.T - 1)
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
     got = _projected(service, root, proj, focus)
@@ -372,15 +375,10 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
             f"silhouette {'—' if not np.isfinite(q) else f'{q:.2f}'}"]
     if view.running:
         info.append(html.Span(" · live", className="live-inline"))
-    patches = []
-    for _ in range(3):
-        pt = Patch()
-        pt["layout"]["shapes"] = [fg.step_marker(s)]
-        patches.append(pt)
-    return (role, map_fig, bars, mbars, label, info, *patches)
+    return role, map_fig, bars, mbars, label, info
 
 
-def episode_views(root, focus, agent, head, version, step):
+def episode_views(root, focus, agent, head, version):
     """The whole-episode time plots of the focus recording: cluster timeline, entity and mixer
     attention heatmaps of the inspected agent."""
     if not focus:
@@ -395,9 +393,7 @@ def episode_views(root, focus, agent, head, version, step):
         msg = th.message_figure(NO_STEPS)
         return msg, msg, msg
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
-    s = min(max(int(step or 0), 0), view.T - 1)
-    return (fg.timeline_figure(view, s), fg.attention_heatmap(view, agent, head or "mean", s),
-            fg.mixer_heatmap(view, agent, s))
+    return fg.timeline_figure(view), fg.attention_heatmap(view, agent, head or "mean"), fg.mixer_heatmap(view, agent)
 
 
 def figure3_view(service, root, proj, focus, colour):
@@ -482,15 +478,14 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         lambda v, m, t, prev: projection_status(service, root, v, m, t, prev))
     cb(Output("role-graph", "figure"), Output("map-graph", "figure"), Output("attn-bars", "figure"),
        Output("mixer-bars", "figure"), Output("step-label", "children"), Output("step-info", "children"),
-       Output("timeline-graph", "figure", allow_duplicate=True), Output("attn-heat", "figure", allow_duplicate=True),
-       Output("mixer-heat", "figure", allow_duplicate=True),
        Input("step", "value"), Input("proj", "data"), Input("focus", "value"), Input("colour", "value"),
        Input("trail", "value"), Input("agent", "value"), Input("head", "value"), Input("map-opts", "value"),
        prevent_initial_call=True)(
         lambda *a: step_views(service, root, *a))
+    app.clientside_callback(ClientsideFunction(namespace="mcrr", function_name="markStep"),
+                            Output("marker-sink", "data"), Input("step", "value"))
     cb(Output("timeline-graph", "figure"), Output("attn-heat", "figure"), Output("mixer-heat", "figure"),
-       Input("focus", "value"), Input("agent", "value"), Input("head", "value"), Input("version", "data"),
-       State("step", "value"))(
+       Input("focus", "value"), Input("agent", "value"), Input("head", "value"), Input("version", "data"))(
         lambda *a: episode_views(root, *a))
     cb(Output("fig3-graph", "figure"), Input("proj", "data"), Input("focus", "value"), Input("colour", "value"))(
         lambda *a: figure3_view(service, root, *a))

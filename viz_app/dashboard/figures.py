@@ -1,8 +1,9 @@
 """Plotly figures of one recording (or several), built as plain dicts from a RecordingView.
 
 Plain dicts (not graph_objects) keep a step change cheap: no validation, few traces, arrays
-sliced from what `data.load_view` precomputed. Every figure that has a time axis carries the
-current-step marker as its first shape, so a step change can move it with a dash Patch.
+sliced from what `data.load_view` precomputed. The figures with a time axis (timeline,
+attention heatmaps) do not depend on the step at all: the current-step line over them is an
+HTML element placed by assets/step_marker.js, so a step change never redraws a heatmap.
 """
 from __future__ import annotations
 
@@ -42,11 +43,6 @@ def categories(view: RecordingView, t: np.ndarray, i: np.ndarray, mode: str):
 
 def _axis_range(extent, which):
     return [extent[0], extent[1]] if which == "x" else [extent[2], extent[3]]
-
-
-def step_marker(step: int, yref: str = "paper") -> dict:
-    return {"type": "line", "xref": "x", "yref": yref, "x0": step, "x1": step, "y0": 0, "y1": 1,
-            "line": {"color": th.ACCENT, "width": 1.5}, "layer": "above"}
 
 
 # ------------------------------------------------------------------ role evolution
@@ -293,7 +289,7 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
 
 
 # ------------------------------------------------------------------ cluster timeline
-def timeline_figure(view: RecordingView, step: int, height: int = 330) -> dict:
+def timeline_figure(view: RecordingView, height: int = 330) -> dict:
     """Agents x steps heatmap of the per-step role cluster, and the cluster quality per step."""
     K = view.n_clusters
     z = view.cluster.T + 1.5                            # [N, T]; band 0 = dead, band k+1 = role k
@@ -306,7 +302,9 @@ def timeline_figure(view: RecordingView, step: int, height: int = 330) -> dict:
     hover = np.array([[f"{labels[i]}<br>step {t}<br>" + (f"role cluster {int(view.cluster[t, i])}"
                                                           if view.cluster[t, i] >= 0 else "dead")
                        for t in range(view.T)] for i in range(view.N)], dtype=object)
-    q = np.where(np.isfinite(view.quality), view.quality, None)
+    finite = np.isfinite(view.quality)
+    q = np.where(finite, view.quality, None)
+    qlo = float(min(0.0, np.nanmin(view.quality))) if finite.any() else 0.0
     data = [
         {"type": "heatmap", "z": z, "x": np.arange(view.T), "y": labels, "colorscale": scale, "zmin": 0,
          "zmax": n, "hovertext": hover, "hoverinfo": "text", "xgap": 0, "ygap": 1, "name": "clusters",
@@ -322,11 +320,13 @@ def timeline_figure(view: RecordingView, step: int, height: int = 330) -> dict:
                     xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False, anchor="y2"),
                     yaxis=th.axis(domain=[0.34, 1.0], autorange="reversed", showgrid=False,
                                   tickfont={"size": 10, "color": th.MUTED}),
-                    yaxis2=th.axis(domain=[0.0, 0.26], anchor="x", nticks=3, title={"text": ""}),
+                    yaxis2=th.axis(domain=[0.0, 0.26], anchor="x", nticks=3, title={"text": ""}, range=[qlo, 1.0]),
                     annotations=[{"text": "silhouette", "xref": "paper", "yref": "paper", "x": 0, "y": 0.27,
                                   "xanchor": "right", "yanchor": "bottom", "showarrow": False,
-                                  "font": {"size": 11, "color": th.ACCENT}}],
-                    shapes=[step_marker(step)])
+                                  "font": {"size": 11, "color": th.ACCENT}}] + ([] if finite.any() else [
+                                 {"text": "silhouette undefined at every step (too few alive agents per cluster)",
+                                  "xref": "paper", "yref": "paper", "x": 0.5, "y": 0.12, "showarrow": False,
+                                  "font": {"size": 11, "color": th.MUTED}}]))
     return {"data": data, "layout": lay}
 
 
@@ -344,7 +344,7 @@ def _head_label(view, head) -> str:
     return f"head {int(head)}"
 
 
-def attention_heatmap(view: RecordingView, agent: int, head="mean", step: int = 0, height: int = 380) -> dict:
+def attention_heatmap(view: RecordingView, agent: int, head="mean", height: int = 380) -> dict:
     """Entity attention of one agent through the episode: entities x steps."""
     w = head_weights(view.ent_att[:, agent], view.ent_att_mean[:, agent], head)   # [T, E]
     names = view.entity_names[agent]
@@ -356,11 +356,11 @@ def attention_heatmap(view: RecordingView, agent: int, head="mean", step: int = 
                     margin={"l": 130, "r": 16, "t": 40, "b": 36},
                     xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False),
                     yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
-                    shapes=[step_marker(step)])
+                    )
     return {"data": data, "layout": lay}
 
 
-def mixer_heatmap(view: RecordingView, agent: int, step: int = 0, height: int = 380) -> dict:
+def mixer_heatmap(view: RecordingView, agent: int, height: int = 380) -> dict:
     w = view.mixer_att[:, agent]                                                # [T, X]
     data = [{"type": "heatmap", "z": w.T, "x": np.arange(view.T), "y": view.mixer_names,
              "colorscale": th.ATTENTION_SCALE, "zmin": 0, "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1,
@@ -370,7 +370,7 @@ def mixer_heatmap(view: RecordingView, agent: int, step: int = 0, height: int = 
                     margin={"l": 130, "r": 16, "t": 40, "b": 36},
                     xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False),
                     yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
-                    shapes=[step_marker(step)])
+                    )
     return {"data": data, "layout": lay}
 
 
