@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from dash_fixtures import make_trace, write_recording
+from viz_app.synthetic_traces import make_trace, write_recording
 from mcrr_core.replay.trace import save_trace
 
 CHROMIUM = "/usr/bin/chromium"

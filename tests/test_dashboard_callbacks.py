@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from dash import no_update
 
-from dash_fixtures import make_trace, write_recording, write_sample_root
+from viz_app.synthetic_traces import make_trace, write_recording, write_sample_root
 from mcrr_core.replay.trace import save_trace
 from viz_app.dashboard import app as A
 from viz_app.dashboard import data as D

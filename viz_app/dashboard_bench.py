@@ -3,7 +3,7 @@
     mcrr bench dashboard [--steps 150] [--repeats 60] [--points 1500] [--no-tsne] [--no-umap]
     python -m viz_app.dashboard_bench ...
 
-Input: the synthetic recordings of tests/dash_fixtures.py (a 10-agent MMM battle, 150 steps,
+Input: the synthetic recordings of viz_app/synthetic_traces.py (a 10-agent MMM battle, 150 steps,
 3 role clusters), written to a temporary folder. Times are measured through Flask's test client
 posting to `/_dash-update-component` exactly what the browser posts, so they include Dash's
 request decoding, the callback and the JSON encoding of the figures; the browser's own drawing
@@ -25,13 +25,8 @@ TARGETS = {"step_change_ms": 100.0, "first_render_pca_ms": 2000.0, "first_render
 
 
 def _fixtures():
-    path = Path(__file__).resolve().parents[1] / "tests" / "dash_fixtures.py"
-    if not path.is_file():
-        raise SystemExit(f"mcrr bench dashboard: needs the synthetic-trace builder {path} (a source checkout)")
-    spec = importlib.util.spec_from_file_location("dash_fixtures", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from viz_app import synthetic_traces
+    return synthetic_traces
 
 
 class _Client:

@@ -45,9 +45,26 @@ def _run_demo(args) -> int:
     return run(args)
 
 
+def _add_dashboard_bench_arguments(parser) -> None:
+    parser.add_argument("--steps", type=int, default=150, help="steps of the synthetic 10-agent recording")
+    parser.add_argument("--repeats", type=int, default=60, help="step changes to time")
+    parser.add_argument("--points", type=int, default=1500, help="points for the UMAP timings")
+    parser.add_argument("--no-tsne", action="store_true")
+    parser.add_argument("--no-umap", action="store_true")
+
+
+def _run_dashboard_bench(args) -> list[dict]:
+    from .dashboard_bench import main
+    argv = ["--steps", str(args.steps), "--repeats", str(args.repeats), "--points", str(args.points)]
+    argv += ["--no-tsne"] * args.no_tsne + ["--no-umap"] * args.no_umap
+    main(argv)                  # prints its own table and JSON lines
+    return []
+
+
 COMMANDS = {
     "dashboard": ("the role-analysis web app (Dash) over recorded traces", _add_dashboard_arguments, _run_dashboard),
     "demo": ("the embedded default: shipped checkpoint -> replays (+ .rrd) -> dashboard", _add_demo_arguments, _run_demo),
 }
-BENCHMARKS = {"replay": (_add_replay_bench_arguments, _run_replay_bench)}
+BENCHMARKS = {"replay": (_add_replay_bench_arguments, _run_replay_bench),
+              "dashboard": (_add_dashboard_bench_arguments, _run_dashboard_bench)}
 REPLAY_SINKS = {"rerun": rerun_sink_factory}
