@@ -23,7 +23,7 @@ def tiny_config(variant="mcrr", tasks=("3m", "4m"), steps=1500, **train):
         "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
         "train": {"envs_per_task": 4, "episodes_per_iteration": 4, "batch_episodes": 4,
                   "buffer_episodes": 64, "eps_anneal_steps": 1000, "role_interval": 2,
-                  "target_update_iterations": 5, "eval_interval_steps": 1000, "eval_episodes": 4,
+                  "target_update_episodes": 20, "eval_interval_steps": 1000, "eval_episodes": 4,
                   "save_interval_steps": 100_000, **train},
         "task_rep": {"explore_steps": 300, "explainer_iterations": 3, "explainer_batch": 32,
                      "transfer_steps": 300, "transfer_iterations": 3}})
@@ -90,7 +90,7 @@ def test_model_checkpoint_round_trip_is_exact(tmp_path):
 
 
 def test_td_loss_falls_against_a_fixed_target(tmp_path):
-    cfg = tiny_config("mcrr", tasks=("3m",), steps=2500, target_update_iterations=10**9, batch_episodes=16,
+    cfg = tiny_config("mcrr", tasks=("3m",), steps=2500, target_update_episodes=10**9, batch_episodes=16,
                       lr=2e-3)
     trainer = Trainer(cfg, tmp_path, log=quiet)
     trainer.prepare_task_representations()

@@ -63,8 +63,9 @@ class TrainSection:
     lr: float = 5e-4                    # Adam
     gamma: float = 0.99
     grad_clip: float = 10.0
-    target_update_iterations: int = 25  # TD updates between target-network copies; pymarl's 200 is
-                                        # counted in episodes (= 25 updates at 8 episodes each)
+    target_update_episodes: int = 200   # target networks copied every this many collected episodes
+                                        # of a task (pymarl's target_update_interval, in episodes):
+                                        # every target_update_episodes / episodes_per_iteration updates
     eps_start: float = 1.0
     eps_end: float = 0.05
     eps_anneal_steps: int = 50_000      # per task
@@ -117,6 +118,8 @@ class TrainConfig:
                              f"({len(self.run.source_tasks)}) for orthogonal representations")
         if self.run.variant == "qmix" and len(self.run.source_tasks) != 1:
             raise ValueError("run.variant: qmix is the single-task reference; give one source task")
+        if self.train.target_update_episodes < self.train.episodes_per_iteration:
+            raise ValueError("train.target_update_episodes: must be >= train.episodes_per_iteration")
         return self
 
 

@@ -37,6 +37,8 @@ class Learner:
             self.role_optimizer = torch.optim.Adam(self.role_params, lr=cfg.lr)
         self.updates = 0
         self.seed = seed
+        # TD updates between target copies: one update per episodes_per_iteration episodes
+        self.target_interval = max(1, cfg.target_update_episodes // cfg.episodes_per_iteration)
 
     def update(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None) -> dict:
         """One TD update on one task's batch (+ contrastive every role_interval updates)."""
@@ -65,7 +67,7 @@ class Learner:
                  "q_tot": float((q_tot.detach() * batch.filled).sum() / batch.filled.sum())}
         if self.role_optimizer is not None and self.updates % cfg.role_interval == 0:
             stats["role_loss"] = self.contrastive_update(online.embedding.detach(), obs, batch.filled)
-        if self.updates % cfg.target_update_iterations == 0:
+        if self.updates % self.target_interval == 0:
             self.target.load_state_dict(self.model.state_dict())
         return stats
 

@@ -310,6 +310,14 @@ class Trainer:
                              optimizer_state=optim, provenance=self._provenance(), extra_tensors=extra)
         return path
 
+    def _trim_metrics(self) -> None:
+        """Drop metric records written after the checkpoint being resumed (they will be redone)."""
+        from ..atomic_io import read_jsonl, write_text_atomic
+        path = self.out / "metrics.jsonl"
+        if path.exists():
+            kept = [r for r in read_jsonl(path) if r.get("env_steps", 0) <= self.env_steps]
+            write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in kept))
+
     @classmethod
     def resume(cls, out_dir: str | Path, log=print, command=None, threads: int | None = None) -> "Trainer":
         path = Path(out_dir) / "resume"
@@ -351,6 +359,7 @@ class Trainer:
             generators[f"env{s.index}"] = s.env.rng
             generators[f"collector{s.index}"] = s.collector.rng
         ckpt.restore_rng_state(ts["rng"], generators)
+        self._trim_metrics()
         log(f"resumed {path} at step {self.env_steps:,} (iteration {self.iterations})"
             + ("" if ts["buffers_saved"] else "; replay buffers were not saved and start empty"))
         return self
