@@ -61,8 +61,20 @@ def _run_dashboard_bench(args) -> list[dict]:
     return []
 
 
+def _add_finetune_arguments(p) -> None:
+    from .finetune import add_arguments
+    add_arguments(p)
+
+
+def _run_finetune(args) -> int:
+    from .finetune import run
+    return run(args)
+
+
 COMMANDS = {
     "dashboard": ("the role-analysis web app (Dash) over recorded traces", _add_dashboard_arguments, _run_dashboard),
+    "finetune": ("paper Figure 2: fine-tune on an unseen task from the multi-task weights vs from scratch",
+                 _add_finetune_arguments, _run_finetune),
     "demo": ("the embedded default: shipped checkpoint -> replays (+ .rrd) -> dashboard", _add_demo_arguments, _run_demo),
 }
 BENCHMARKS = {"replay": (_add_replay_bench_arguments, _run_replay_bench),
