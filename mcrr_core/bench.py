@@ -49,9 +49,12 @@ def bench_env(map_name: str, batch: int, steps: int, seed: int = 0) -> dict:
 
 def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> dict:
     """End-to-end training throughput at the default ratio: per iteration, collect
-    episodes_per_iteration (8) episodes with 8 simulator copies, then one TD update on a batch
-    of 32 episodes (+ the contrastive update every T_d). Exploration at epsilon 0.5."""
+    episodes_per_iteration (8) episodes from 16 simulator copies running continuously, then one
+    TD update on a batch of 32 episodes (+ the contrastive update every T_d), as in training.
+    Exploration at epsilon 0.5."""
     import torch
+
+    from .learn.iteration import run_task_iteration
     from .learn.config import RunSection, TrainConfig
     from .learn.learner import Learner
     from .learn.model import MCRRModel
@@ -70,23 +73,19 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> 
         slot.collector.collect(model, z, 1.0, tc.episodes_per_iteration, slot.buffer)
 
     def iteration():
-        stats = slot.collector.collect(model, z, 0.5, tc.episodes_per_iteration, slot.buffer)
-        batch = slot.buffer.batch(slot.buffer.sample_indices(tc.batch_episodes, rng))
         t0 = time.perf_counter()
-        learner.update(batch, slot.slot_entity, z)
+        stats, _ = run_task_iteration(slot, model, learner, z, 0.5, tc, rng)
         return stats["env_steps"], time.perf_counter() - t0, stats["length"]
 
     for _ in range(3):
         iteration()
     start = time.perf_counter()
-    steps = update_time = lengths = 0.0
+    steps = lengths = 0.0
     for _ in range(iterations):
-        s, u, length = iteration()
+        s, _, length = iteration()
         steps += s
-        update_time += u
         lengths += length
     elapsed = time.perf_counter() - start
     return {"bench": "train", "variant": variant, "map": map_name, "iterations": iterations,
             "env_steps_per_s": round(steps / elapsed, 1), "iterations_per_s": round(iterations / elapsed, 2),
-            "s_per_iteration": round(elapsed / iterations, 4),
-            "update_s": round(update_time / iterations, 4), "mean_episode_length": round(lengths / iterations, 1)}
+            "s_per_iteration": round(elapsed / iterations, 4), "mean_episode_length": round(lengths / iterations, 1)}

@@ -28,7 +28,7 @@ def _dist(pos, b, u, v):
     return math.sqrt(dx * dx + dy * dy)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _step_toward(new_pos, pos, b, u, tx, ty, max_step, width, height):
     dx = tx - pos[b, u, 0]
     dy = ty - pos[b, u, 1]
@@ -40,7 +40,7 @@ def _step_toward(new_pos, pos, b, u, tx, ty, max_step, width, height):
     new_pos[b, u, 1] = min(max(pos[b, u, 1] + dy / d * s, 0.0), height)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _defeated(alive, healer, b, lo, hi):
     """A side is defeated when none of its non-healer units lives (SMAC's only_medivac_left)."""
     for u in range(lo, hi):
@@ -49,7 +49,7 @@ def _defeated(alive, healer, b, lo, hi):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
                      hp_max, bio, air, hits_air, weapon_range, radius, healer,
                      destination, sight, hold_position):
@@ -131,7 +131,7 @@ def _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
             move_point[b, u, 1] = destination[1]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def step_kernel(actions, active, n_agents, slot_unit,
                 pos, hp, shield, energy, cooldown, alive, since_damage, order, target, move_point,
                 steps, last_action,
@@ -276,7 +276,7 @@ def step_kernel(actions, active, n_agents, slot_unit,
         reward[b] = r * reward_scale
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def observe_kernel(rows, n_agents, slot_unit, slot_entity, entity_unit, pos, hp, shield, energy, cooldown, alive,
                    target, steps, last_action, type_id, hp_max, shield_max, air, hits_air, bio,
                    healer, weapon_cooldown, energy_max, width, height, limit, sight, shoot_range,

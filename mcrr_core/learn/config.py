@@ -56,7 +56,8 @@ class ModelSection:
 
 @dataclass
 class TrainSection:
-    envs_per_task: int = 8              # simulator copies collecting for each task
+    envs_per_task: int = 16             # simulator copies collecting for each task (continuously;
+                                        # more copies batch the acting: 16 give 1.4x 8 on 3m)
     episodes_per_iteration: int = 8     # episodes collected per task between two updates (pymarl)
     batch_episodes: int = 32            # episodes per TD update
     buffer_episodes: int = 5000         # replay capacity per task

@@ -27,6 +27,7 @@ from ..env.maps import get_map
 from .collector import EpisodeCollector, evaluate_greedy
 from .config import TrainConfig, config_from_dict
 from .episode_buffer import EpisodeBuffer
+from .iteration import run_task_iteration
 from .learner import Learner
 from .model import MCRRModel
 from .task_reps import train_task_representations
