@@ -54,8 +54,8 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> 
     Exploration at epsilon 0.5."""
     import torch
 
-    from .learn.iteration import run_task_iteration
     from .learn.config import RunSection, TrainConfig
+    from .learn.iteration import run_task_iteration
     from .learn.learner import Learner
     from .learn.model import MCRRModel
     from .learn.trainer import TaskSlot
@@ -72,19 +72,17 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> 
     while slot.buffer.size < tc.batch_episodes:
         slot.collector.collect(model, z, 1.0, tc.episodes_per_iteration, slot.buffer)
 
-    def iteration():
-        t0 = time.perf_counter()
-        stats, _ = run_task_iteration(slot, model, learner, z, 0.5, tc, rng)
-        return stats["env_steps"], time.perf_counter() - t0, stats["length"]
+    def iteration() -> dict:
+        return run_task_iteration(slot, model, learner, z, 0.5, tc, rng)[0]
 
     for _ in range(3):
         iteration()
     start = time.perf_counter()
     steps = lengths = 0.0
     for _ in range(iterations):
-        s, _, length = iteration()
-        steps += s
-        lengths += length
+        stats = iteration()
+        steps += stats["env_steps"]
+        lengths += stats["length"]
     elapsed = time.perf_counter() - start
     return {"bench": "train", "variant": variant, "map": map_name, "iterations": iterations,
             "env_steps_per_s": round(steps / elapsed, 1), "iterations_per_s": round(iterations / elapsed, 2),
