@@ -59,7 +59,9 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> 
     from .learn.learner import Learner
     from .learn.model import MCRRModel
     from .learn.trainer import TaskSlot
-    cfg = TrainConfig(run=RunSection(variant=variant, source_tasks=[map_name], seed=seed)).validate()
+    from .env.maps import get_map
+    cfg = TrainConfig(run=RunSection(variant=variant, source_tasks=[map_name], seed=seed,
+                                     series=get_map(map_name).series)).validate()
     cfg.train.buffer_episodes = 256
     torch.set_num_threads(cfg.run.threads)
     torch.manual_seed(seed)

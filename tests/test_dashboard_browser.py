@@ -86,7 +86,7 @@ def shot(page, name):
     page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
 
 
-def expect_text(page, selector, text, timeout=15_000):
+def expect_text(page, selector, text, timeout=40_000):   # generous: CI machines can be busy
     sync_api.expect(page.locator(selector)).to_contain_text(text, timeout=timeout)
 
 

@@ -238,3 +238,9 @@ def test_sigterm_stops_at_an_iteration_boundary_and_saves(tmp_path):
     resumed = Trainer.resume(tmp_path, log=quiet)
     assert resumed.learner.updates == trainer.learner.updates
     assert load_trained(tmp_path / "model").checkpoint.provenance["steps"]["env_steps"] == trainer.env_steps
+
+
+def test_source_tasks_must_belong_to_the_series():
+    import pytest as _pytest
+    with _pytest.raises(ValueError, match="2s3z belongs to series SZ, not run.series 'M'"):
+        config_from_dict({"run": {"series": "M", "source_tasks": ["3m", "2s3z"]}})

@@ -34,9 +34,9 @@ class VariantFlags:
 class RunSection:
     name: str = "run"
     variant: str = "mcrr"               # mcrr | no_role | mattar | qmix
-    series: str = "M"                   # task series: SZ | M | MMM (or a custom map file's)
+    series: str = "M"                   # task series: SZ | M | MMM (or a custom map file's); the
+                                        # tools evaluate and transfer on every task of it
     source_tasks: list[str] = field(default_factory=lambda: ["3m"])
-    unseen_tasks: list[str] = field(default_factory=list)   # empty: the series' paper-unseen maps
     seed: int = 0
     total_env_steps: int = 300_000      # env steps over all source tasks together
     threads: int = 2                    # torch intra-op threads
@@ -117,6 +117,12 @@ class TrainConfig:
         if self.flags.task_rep and self.model.task_dim < len(self.run.source_tasks):
             raise ValueError(f"model.task_dim: must be >= the number of source tasks "
                              f"({len(self.run.source_tasks)}) for orthogonal representations")
+        from ..env.maps import get_map
+        for task in self.run.source_tasks:
+            series = get_map(task).series
+            if series != self.run.series:
+                raise ValueError(f"run.source_tasks: {task} belongs to series {series}, not run.series "
+                                 f"{self.run.series!r}")
         if self.run.variant == "qmix" and len(self.run.source_tasks) != 1:
             raise ValueError("run.variant: qmix is the single-task reference; give one source task")
         if self.train.target_update_episodes < self.train.episodes_per_iteration:

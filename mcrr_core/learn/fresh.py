@@ -11,7 +11,9 @@ from .trainer import Trainer
 def save_untrained_checkpoint(out_dir: str | Path, variant: str = "mcrr", source_tasks=("2s3z", "3s5z"),
                               seed: int = 0, **model) -> Path:
     """Writes OUT/model/ with random weights and orthogonal source representations."""
+    from ..env.maps import get_map
     cfg = config_from_dict({"run": {"name": Path(out_dir).name, "variant": variant,
+                                    "series": get_map(source_tasks[0]).series,
                                     "source_tasks": list(source_tasks), "seed": seed, "total_env_steps": 0},
                             "model": model})
     import torch

@@ -23,7 +23,6 @@ import torch
 from .. import checkpoint as ckpt
 from ..atomic_io import append_jsonl
 from ..env.combat_env import CombatEnv
-from ..env.maps import get_map
 from .collector import EpisodeCollector, evaluate_greedy
 from .config import TrainConfig, config_from_dict
 from .episode_buffer import EpisodeBuffer
@@ -116,7 +115,7 @@ class Trainer:
         self.model = MCRRModel(cfg.model, cfg.flags)
         self.learner = Learner(self.model, cfg.train, seed=cfg.run.seed)
         self.tasks = [TaskSlot(k, name, cfg) for k, name in enumerate(cfg.run.source_tasks)]
-        self.series = get_map(cfg.run.source_tasks[0]).series
+        self.series = cfg.run.series
         self.rng = np.random.default_rng(cfg.run.seed + 17)
         self.task_reps: torch.Tensor | None = None    # [K, task_dim] or None (qmix)
         self.forward_model = None
