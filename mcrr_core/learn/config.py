@@ -130,12 +130,18 @@ class TrainConfig:
         return self
 
 
+# Fields that earlier versions wrote into checkpoints; read and ignored so those still load.
+RETIRED_FIELDS = {"run.unseen_tasks"}
+
+
 def _build(cls, raw: dict, where: str):
     if not isinstance(raw, dict):
         raise ValueError(f"{where}: expected a table")
     known = {f.name: f for f in fields(cls)}
     kwargs = {}
     for key, value in raw.items():
+        if f"{where}.{key}".lstrip(".") in RETIRED_FIELDS:
+            continue
         if key not in known:
             raise ValueError(f"{where}.{key}: unknown field; expected one of {', '.join(known)}")
         f = known[key]
