@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import resource
+import signal
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -80,19 +82,15 @@ class StopOnSignal:
         self._previous = {}
 
     def __enter__(self):
-        import signal
-        import threading
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum, _frame):
-        import signal
         self.requested = signal.Signals(signum).name
 
     def __exit__(self, *exc):
-        import signal
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         return False
