@@ -69,6 +69,5 @@ def run(args) -> int:
     if args.no_serve:
         return 0
     from viz_app.dashboard.app import run_dashboard
-    print(f"dashboard: http://{args.host}:{args.port}/  (Ctrl-C to stop)", flush=True)
     run_dashboard(args.recordings, host=args.host, port=args.port)
     return 0

@@ -30,7 +30,6 @@ def _add_dashboard_arguments(p) -> None:
 
 def _run_dashboard(args) -> int:
     from .dashboard.app import run_dashboard
-    print(f"dashboard: http://{args.host}:{args.port}/  (reading {args.recordings}; Ctrl-C to stop)", flush=True)
     run_dashboard(args.recordings, host=args.host, port=args.port)
     return 0
 
