@@ -243,6 +243,12 @@ def collect_weights(target: torch.nn.Module | Mapping[str, torch.nn.Module]
     return out
 
 
+def weights_under(weights: Mapping[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+    """The group of ``weights`` saved under ``prefix`` ("model", "target", ...), prefix removed."""
+    head = prefix + "."
+    return {k[len(head):]: v for k, v in weights.items() if k.startswith(head)}
+
+
 def load_weights_into(target: torch.nn.Module | Mapping[str, torch.nn.Module],
                       weights: Mapping[str, torch.Tensor], strict: bool = True
                       ) -> tuple[list[str], list[str]]:

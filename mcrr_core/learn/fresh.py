@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .config import config_from_dict
+from .task_reps import make_explainer
 from .task_transfer import orthogonal_task_representations
 from .trainer import Trainer
 
@@ -21,8 +22,7 @@ def save_untrained_checkpoint(out_dir: str | Path, variant: str = "mcrr", source
     trainer = Trainer(cfg, out_dir, log=lambda *_: None)
     torch.set_num_threads(threads)     # Trainer sets run.threads; leave the caller's setting alone
     if cfg.flags.task_rep:
-        from ..nets.forward_model import EntityForwardModel
         trainer.task_reps = orthogonal_task_representations(len(source_tasks), cfg.model.task_dim, seed)
-        trainer.forward_model = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+        trainer.forward_model = make_explainer(cfg)
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     return trainer.save_model()

@@ -11,6 +11,7 @@ from ..env.maps import MapError, get_map, maps_of_series
 from ..nets.forward_model import EntityForwardModel
 from .config import TrainConfig, config_from_dict
 from .model import MCRRModel
+from .task_reps import make_explainer
 
 
 @dataclass
@@ -35,10 +36,7 @@ class LoadedModel:
         return [m.name for m in maps_of_series(self.series)] if self.series != "custom" else self.source_tasks
 
     def check_task(self, task: str) -> None:
-        try:
-            spec = get_map(task)
-        except MapError as e:
-            raise MapError(f"{e}") from None
+        spec = get_map(task)
         if spec.name not in self.source_tasks and spec.series != self.series:
             raise MapError(f"task {task!r} (series {spec.series}) is outside checkpoint {self.path}'s "
                            f"series {self.series}; its tasks: {', '.join(self.series_tasks)}")
@@ -80,12 +78,12 @@ def load_trained(path: str | Path) -> LoadedModel:
     except ValueError as e:
         raise ckpt.CheckpointError(f"{p / 'config.json'}: train_config.{e}") from None
     model = MCRRModel(cfg.model, cfg.flags)
-    ckpt.load_weights_into(model, {k[6:]: v for k, v in c.weights.items() if k.startswith("model.")})
+    ckpt.load_weights_into(model, ckpt.weights_under(c.weights, "model"))
     model.eval()
     fm = None
-    explainer = {k[10:]: v for k, v in c.weights.items() if k.startswith("explainer.")}
+    explainer = ckpt.weights_under(c.weights, "explainer")
     if explainer:
-        fm = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+        fm = make_explainer(cfg)
         ckpt.load_weights_into(fm, explainer)
     return LoadedModel(path=p, checkpoint=c, cfg=cfg, model=model, series=c.config.get("series", "custom"),
                        forward_model=fm)

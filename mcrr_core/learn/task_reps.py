@@ -71,6 +71,11 @@ class TransitionSource:
             reward=torch.from_numpy(self.reward[idx]))
 
 
+def make_explainer(cfg: TrainConfig) -> EntityForwardModel:
+    """The representation explainer sized by the run's [model] section."""
+    return EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+
+
 def _stage_key(cfg: TrainConfig) -> str:
     fields = {"sources": list(cfg.run.source_tasks), "seed": cfg.run.seed, "task_dim": cfg.model.task_dim,
               "hidden": cfg.model.hidden, "task_rep": {k: v for k, v in asdict(cfg.task_rep).items()
@@ -87,7 +92,7 @@ def train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwa
     path = Path(cfg.task_rep.cache_dir) / _stage_key(cfg)
     if (path / "manifest.json").exists():
         c = ckpt.load_checkpoint(path)
-        model = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+        model = make_explainer(cfg)
         ckpt.load_weights_into(model, c.weights)
         reps = torch.tensor([c.task_reps[t]["z"] for t in cfg.run.source_tasks], dtype=torch.float32)
         log(f"task representations: reusing the stage computed in {path}")
@@ -113,7 +118,7 @@ def _train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForw
         log(f"task representations: {tr.explore_steps} exploratory steps of {task} collected "
             f"({time.perf_counter() - start:.0f} s)")
     torch.manual_seed(seed)
-    model = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
+    model = make_explainer(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=tr.explainer_lr)
     rng = np.random.default_rng(seed)
     losses = {}

@@ -31,7 +31,7 @@ from .episode_buffer import EpisodeBuffer
 from .iteration import run_task_iteration
 from .learner import Learner
 from .model import MCRRModel
-from .task_reps import train_task_representations
+from .task_reps import make_explainer, train_task_representations
 
 
 def cpu_seconds() -> float:
@@ -279,6 +279,14 @@ class Trainer:
         self.log(f"saved model checkpoint {path}")
         return path
 
+    def _generators(self) -> dict[str, np.random.Generator]:
+        """Every numpy generator of the run, by the name it is saved under."""
+        out = {"trainer": self.rng}
+        for s in self.tasks:
+            out[f"env{s.index}"] = s.env.rng
+            out[f"collector{s.index}"] = s.collector.rng
+        return out
+
     def save_resume(self) -> Path:
         path = self.out / "resume"
         weights = self._model_weights()
@@ -290,10 +298,6 @@ class Trainer:
                  if self.cfg.train.resume_exact else {})
         if self.cfg.train.save_buffers:
             extra.update({f"task{s.index}_buffer": s.buffer.state_tensors() for s in self.tasks})
-        generators = {"trainer": self.rng}
-        for s in self.tasks:
-            generators[f"env{s.index}"] = s.env.rng
-            generators[f"collector{s.index}"] = s.collector.rng
         train_state = {
             "env_steps": self.env_steps, "episodes": self.episodes, "iterations": self.iterations,
             "evaluations": self.evaluations,
@@ -302,7 +306,7 @@ class Trainer:
             "task_env_steps": [s.env_steps for s in self.tasks],
             "recent_wins": [list(s.recent_wins) for s in self.tasks],
             "buffers_saved": self.cfg.train.save_buffers,
-            "rng": ckpt.capture_rng_state(generators)}
+            "rng": ckpt.capture_rng_state(self._generators())}
         ckpt.save_checkpoint(path, config=self._config_record(), weights=weights,
                              task_reps=self._task_reps_record(), train_state=train_state,
                              optimizer_state=optim, provenance=self._provenance(), extra_tensors=extra)
@@ -326,16 +330,12 @@ class Trainer:
         if threads:
             cfg.run.threads = threads      # a runtime setting; the run's results do not depend on it
         self = cls(cfg, out_dir, log=log, command=command)
-        model_w = {k[6:]: v for k, v in c.weights.items() if k.startswith("model.")}
-        target_w = {k[7:]: v for k, v in c.weights.items() if k.startswith("target.")}
-        ckpt.load_weights_into(self.model, model_w)
-        ckpt.load_weights_into(self.learner.target, target_w)
+        ckpt.load_weights_into(self.model, ckpt.weights_under(c.weights, "model"))
+        ckpt.load_weights_into(self.learner.target, ckpt.weights_under(c.weights, "target"))
         if c.task_reps:
             self.task_reps = torch.tensor([c.task_reps[t]["z"] for t in cfg.run.source_tasks])
-            from ..nets.forward_model import EntityForwardModel
-            self.forward_model = EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
-            ckpt.load_weights_into(self.forward_model,
-                                   {k[10:]: v for k, v in c.weights.items() if k.startswith("explainer.")})
+            self.forward_model = make_explainer(cfg)
+            ckpt.load_weights_into(self.forward_model, ckpt.weights_under(c.weights, "explainer"))
         self.learner.optimizer.load_state_dict(c.optimizer_state["td"])
         if self.learner.role_optimizer is not None:
             self.learner.role_optimizer.load_state_dict(c.optimizer_state["role"])
@@ -352,11 +352,7 @@ class Trainer:
             setattr(self, key, ts[key])
         self.episodes = ts.get("episodes", 0)    # not recorded by the first checkpoints
         self.learner.updates = ts["updates"]
-        generators = {"trainer": self.rng}
-        for s in self.tasks:
-            generators[f"env{s.index}"] = s.env.rng
-            generators[f"collector{s.index}"] = s.collector.rng
-        ckpt.restore_rng_state(ts["rng"], generators)
+        ckpt.restore_rng_state(ts["rng"], self._generators())
         self._trim_metrics()
         log(f"resumed {path} at step {self.env_steps:,} (iteration {self.iterations})"
             + ("" if ts["buffers_saved"] else "; replay buffers were not saved and start empty"))

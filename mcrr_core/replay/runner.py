@@ -138,7 +138,7 @@ def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes:
     traces = []
     for ep in range(episodes):
         start = time.perf_counter()
-        obs = env.reset() if ep == 0 else env.reset()
+        obs = env.reset()
         rec = EpisodeRecorder(env, dict(base_header, episode=ep))
         path = out / f"episode_{ep:03d}{TRACE_SUFFIX}"
         hidden, ret = None, 0.0

@@ -347,30 +347,26 @@ def _head_label(view, head) -> str:
 def attention_heatmap(view: RecordingView, agent: int, head="mean", height: int = 380) -> dict:
     """Entity attention of one agent through the episode: entities x steps."""
     w = head_weights(view.ent_att[:, agent], view.ent_att_mean[:, agent], head)   # [T, E]
-    names = view.entity_names[agent]
-    data = [{"type": "heatmap", "z": w.T, "x": np.arange(view.T), "y": names, "colorscale": th.ATTENTION_SCALE,
-             "zmin": 0, "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1, "name": "attention",
-             "hovertemplate": "step %{x}<br>%{y}<br>attention %{z:.3f}<extra></extra>",
-             "colorbar": {"thickness": 12, "outlinewidth": 0, "tickfont": {"color": th.MUTED, "size": 11}}}]
-    lay = th.layout(f"Entity attention · {view.agent_label(agent)} · {_head_label(view, head)}", height=height,
-                    margin={"l": 130, "r": 16, "t": 40, "b": 36},
-                    xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False),
-                    yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
-                    )
-    return {"data": data, "layout": lay}
+    return _time_heatmap(view, w, view.entity_names[agent], "attention", "attention",
+                         f"Entity attention · {view.agent_label(agent)} · {_head_label(view, head)}", height)
 
 
 def mixer_heatmap(view: RecordingView, agent: int, height: int = 380) -> dict:
     w = view.mixer_att[:, agent]                                                # [T, X]
-    data = [{"type": "heatmap", "z": w.T, "x": np.arange(view.T), "y": view.mixer_names,
-             "colorscale": th.ATTENTION_SCALE, "zmin": 0, "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1,
-             "hovertemplate": "step %{x}<br>%{y}<br>mixer attention %{z:.3f}<extra></extra>", "name": "mixer",
+    return _time_heatmap(view, w, view.mixer_names, "mixer", "mixer attention",
+                         f"Mixer attention · query {view.agent_label(agent)} over state tokens", height)
+
+
+def _time_heatmap(view: RecordingView, w: np.ndarray, names: list[str], name: str, value_label: str,
+                  title: str, height: int) -> dict:
+    """Steps x named rows heatmap of attention weights w [T, rows]."""
+    data = [{"type": "heatmap", "z": w.T, "x": np.arange(view.T), "y": names, "colorscale": th.ATTENTION_SCALE,
+             "zmin": 0, "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1, "name": name,
+             "hovertemplate": f"step %{{x}}<br>%{{y}}<br>{value_label} %{{z:.3f}}<extra></extra>",
              "colorbar": {"thickness": 12, "outlinewidth": 0, "tickfont": {"color": th.MUTED, "size": 11}}}]
-    lay = th.layout(f"Mixer attention · query {view.agent_label(agent)} over state tokens", height=height,
-                    margin={"l": 130, "r": 16, "t": 40, "b": 36},
+    lay = th.layout(title, height=height, margin={"l": 130, "r": 16, "t": 40, "b": 36},
                     xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False),
-                    yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
-                    )
+                    yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}))
     return {"data": data, "layout": lay}
 
 
