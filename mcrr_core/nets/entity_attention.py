@@ -4,8 +4,8 @@ Used wherever a fixed-size vector must be read out of a variable-size entity set
 network's relation representation, the mixer's per-agent read-out of the state entities).
 It is a plain re-implementation rather than ``nn.MultiheadAttention`` because that module is
 slow on CPU for many tiny attention problems (one query, ~10 keys) and needs reshaping to
-(seq, batch, dim). Here the projections are three big GEMMs and the attention itself two
-broadcast products over arbitrary leading dimensions.
+(seq, batch, dim). Here the key and value projections are folded into the query side (see
+``forward``), so the per-entity work is two small batched products over the raw keys.
 
 Shapes (``...`` is any number of leading dims, e.g. [B, T, N]):
     query [..., query_dim]          one query per row
@@ -49,25 +49,33 @@ class EntityAttention(nn.Module):
     def forward(self, query: torch.Tensor, keys: torch.Tensor, mask: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         lead = query.shape[:-1]
-        n_keys = keys.shape[-2]
+        n_keys, key_dim = keys.shape[-2:]
         h, dh = self.heads, self.head_dim
-        q = self.q_proj(query).view(*lead, h, dh)             # [..., h, dh]
-        kv = self.kv_proj(keys).view(*lead, n_keys, 2, h, dh)
-        k, v = kv[..., 0, :, :], kv[..., 1, :, :]               # [..., K, h, dh] each
-
-        # Broadcast-multiply-and-sum instead of einsum/bmm: for one query and ~10 keys per row
-        # the batched tiny matmuls (plus their layout copies) are ~3x slower on CPU.
-        logits = (k * q.unsqueeze(-3)).sum(-1) / math.sqrt(dh)               # [..., K, h]
-        key_mask = mask.unsqueeze(-1)                                        # [..., K, 1]
+        rows = query[..., 0].numel()
+        # Keys and values are never projected per entity: with W_k, W_v the per-head slices of
+        # kv_proj, q_h . (W_k x + b_k) = (W_k^T q_h) . x + q_h . b_k, and
+        # sum_j w_j (W_v x_j + b_v) = W_v (sum_j w_j x_j) + b_v sum_j w_j. Both sides are exact;
+        # the right ones cost h * key_dim per entity instead of 2 * embed * key_dim and never
+        # build the [..., K, 2 * embed] tensor (with its backward), which dominated the update.
+        w_k, w_v = self.kv_proj.weight.view(2, h, dh, key_dim).unbind(0)   # [h, dh, key_dim]
+        b_k, b_v = self.kv_proj.bias.view(2, h, dh).unbind(0)              # [h, dh]
+        q = self.q_proj(query).reshape(rows, h, dh)                        # [R, h, dh]
+        q_fold = torch.bmm(q.transpose(0, 1), w_k).transpose(0, 1)         # [R, h, key_dim]
+        x = keys.reshape(rows, n_keys, key_dim)                            # [R, K, key_dim]
+        logits = torch.bmm(x, q_fold.transpose(1, 2))                      # [R, K, h]
+        logits = (logits + (q * b_k).sum(-1).unsqueeze(1)) / math.sqrt(dh)
+        key_mask = mask.reshape(rows, n_keys, 1)                           # [R, K, 1]
         # Masked keys get the most negative finite value (not -inf): exp(min - max) underflows
         # to exactly 0 when the row has a valid key, and a row with no valid key gives a finite
         # uniform softmax that the multiplication by the mask below turns into zeros. No NaN in
         # the forward or the backward pass.
         logits = logits.masked_fill(~key_mask, torch.finfo(logits.dtype).min)
-        weights = torch.softmax(logits, dim=-2) * key_mask                   # [..., K, h]
+        weights = (torch.softmax(logits, dim=1) * key_mask).transpose(1, 2)  # [R, h, K]
 
-        attended = (weights.unsqueeze(-1) * v).sum(-3)                       # [..., h, dh]
-        out = self.out_proj(attended.reshape(*lead, h * dh))                # [..., out_dim]
-        any_valid = mask.any(dim=-1, keepdim=True)                          # [..., 1]
-        out = out * any_valid                                               # zero rows w/o keys
-        return out, weights.transpose(-1, -2)                                # [..., h, K]
+        pooled = torch.bmm(weights, x)                                     # [R, h, key_dim]
+        attended = torch.bmm(pooled.transpose(0, 1), w_v.transpose(1, 2)).transpose(0, 1)
+        attended = attended + b_v * weights.sum(-1, keepdim=True)          # [R, h, dh]
+        out = self.out_proj(attended.reshape(*lead, h * dh))               # [..., out_dim]
+        any_valid = mask.any(dim=-1, keepdim=True)                         # [..., 1]
+        out = out * any_valid                                              # zero rows w/o keys
+        return out, weights.reshape(*lead, h, n_keys)                      # [..., h, K]

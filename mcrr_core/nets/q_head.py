@@ -3,6 +3,7 @@
     x = [e_i, z_i (use_role), z_task (use_task)]  --MLP-->  u_i [H]
     Q_basic(i)     = Linear(u_i)                                          [6]
     Q_entity(i, j) = (P_q u_i) . (P_k ent_ij) / sqrt(H)                   [E]
+                   (computed as (P_k^T P_q u_i) . ent_ij + (P_q u_i) . b_k)
     Q(i, 6 + s)    = Q_entity(i, slot_entity[i, s])  (UNAVAILABLE_Q where slot_entity = -1)
 
 The targeted part scores each entity from its own embedding, so the number of targeted actions
@@ -73,8 +74,14 @@ class QHead(nn.Module):
         u = self.trunk(self._input(e, z, z_task))                       # [..., N, H]
         q_basic = self.basic(u)                                         # [..., N, 6]
         query = self.target_query(u)                                    # [..., N, H]
-        keys = self.target_key(entity_embedding)                        # [..., N, E, H]
-        q_entity = torch.einsum("...h,...eh->...e", query, keys) / math.sqrt(self.hidden)
+        # query . (W_k ent + b_k) = (W_k^T query) . ent + query . b_k: exact, and the keys
+        # [..., N, E, H] are never built (that Linear and its backward were a fifth of an update).
+        lead, n_ent = entity_embedding.shape[:-2], entity_embedding.shape[-2]
+        query_fold = query @ self.target_key.weight                     # [..., N, H_ent]
+        ent = entity_embedding.reshape(-1, n_ent, entity_embedding.shape[-1])   # [R, E, H_ent]
+        scores = torch.bmm(ent, query_fold.reshape(-1, query_fold.shape[-1], 1))  # [R, E, 1]
+        bias = query @ self.target_key.bias                             # [..., N]
+        q_entity = (scores.reshape(*lead, n_ent) + bias.unsqueeze(-1)) / math.sqrt(self.hidden)
         return q_basic, q_entity
 
     @staticmethod
