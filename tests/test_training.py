@@ -244,3 +244,36 @@ def test_source_tasks_must_belong_to_the_series():
     import pytest as _pytest
     with _pytest.raises(ValueError, match="2s3z belongs to series SZ, not run.series 'M'"):
         config_from_dict({"run": {"series": "M", "source_tasks": ["3m", "2s3z"]}})
+
+
+def test_length_chunks_split_the_sample_where_padding_is_wasted():
+    from mcrr_core.learn.episode_buffer import length_chunks
+    lengths = np.array([10, 100, 10, 10, 12])
+    # no overhead: the long episode alone, then the rest padded to 12 (cost 100 + 4 * 12)
+    groups = length_chunks(lengths, max_chunks=2, overhead=0)
+    assert [sorted(g.tolist()) for g in groups] == [[1], [0, 2, 3, 4]]
+    # an overhead above the saving (5 * 100 - 148 = 352) keeps one piece
+    assert len(length_chunks(lengths, max_chunks=4, overhead=400)) == 1
+    # every episode exactly once, whatever the split
+    groups = length_chunks(np.random.default_rng(0).integers(1, 150, 32), max_chunks=4, overhead=64)
+    assert sorted(np.concatenate(groups).tolist()) == list(range(32))
+
+
+def test_chunked_update_equals_the_whole_batch_update():
+    cfg = tiny_config("mcrr", tasks=("3m",), batch_episodes=12)
+    trainer = Trainer(cfg, "/nonexistent-unused", log=quiet)
+    trainer.prepare_task_representations()
+    slot = trainer.tasks[0]
+    slot.collector.collect(None, None, 1.0, 12, slot.buffer)
+    idx = np.arange(12)
+    assert len(set(slot.buffer.length[idx].tolist())) > 1          # lengths differ: chunks do too
+    chunks = slot.buffer.batches(idx, max_chunks=3, overhead=0)
+    assert len(chunks) > 1
+    learners = [trainer.learner, copy.deepcopy(trainer.learner)]
+    stats = [learners[0].update(slot.buffer.batch(idx), slot.slot_entity, trainer.task_rep(0)),
+             learners[1].update(chunks, slot.slot_entity, trainer.task_rep(0))]
+    assert "role_loss" not in stats[0]                                # update 1, role_interval 2
+    assert stats[0]["td_loss"] == pytest.approx(stats[1]["td_loss"], rel=1e-5)
+    assert stats[0]["grad_norm"] == pytest.approx(stats[1]["grad_norm"], rel=1e-4)
+    for (k, a), (_, b) in zip(learners[0].model.state_dict().items(), learners[1].model.state_dict().items()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=k)

@@ -60,6 +60,8 @@ class TrainSection:
                                         # more copies batch the acting: 16 give 1.4x 8 on 3m)
     episodes_per_iteration: int = 8     # episodes collected per task between two updates (pymarl)
     batch_episodes: int = 32            # episodes per TD update
+    length_chunks: int = 4              # a batch's episodes run in up to this many chunks of
+                                        # similar length (less padding; same loss); 1 = one piece
     buffer_episodes: int = 5000         # replay capacity per task
     lr: float = 5e-4                    # Adam
     gamma: float = 0.99

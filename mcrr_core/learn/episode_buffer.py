@@ -2,7 +2,8 @@
 
 Episode slot k holds observations at t = 0..length (the last one is the observation after the
 final step, needed to bootstrap through a time-out), and actions, rewards and flags at
-t = 0..length-1. Sampling trims the batch to its longest episode: no wasted padding.
+t = 0..length-1. Sampling trims the batch to its longest episode, and ``batches`` splits a
+sample into chunks of similar length, each trimmed to its own longest episode.
 Entity features are kept in float16 (values are normalised to [-1, 1]) to fit several tasks'
 buffers in memory.
 """
@@ -16,6 +17,43 @@ import torch
 from ..env.combat_env import CombatEnv
 
 OBS_STORAGE_DTYPE = {"obs_entities": np.float16}
+
+
+# Fixed cost of running one more chunk through the networks, in episode-steps of padded work
+# (Python and kernel-launch overhead of a forward and backward pass; measured ~15-20 ms on one
+# core against ~0.15-0.3 ms per episode-step on the M maps).
+CHUNK_OVERHEAD_STEPS = 64
+
+
+def length_chunks(lengths: np.ndarray, max_chunks: int,
+                  overhead: int = CHUNK_OVERHEAD_STEPS) -> list[np.ndarray]:
+    """Split episodes into at most ``max_chunks`` groups to minimise the padded work
+    sum over groups of (episodes x longest length + overhead). Returns index arrays into
+    ``lengths`` (positions, not buffer slots), longest group first. Exact: dynamic programming
+    over the episodes sorted by length (a best split is always contiguous in that order)."""
+    order = np.argsort(-lengths, kind="stable")            # longest first
+    sorted_len = lengths[order]
+    n = len(order)
+    k_max = max(1, min(max_chunks, n))
+    inf = float("inf")
+    # best[k][j]: least cost of covering the first j episodes with k groups; cut[k][j]: where
+    # the last group starts. A group [i, j) costs (j - i) * sorted_len[i] + overhead.
+    best = [[inf] * (n + 1) for _ in range(k_max + 1)]
+    cut = [[0] * (n + 1) for _ in range(k_max + 1)]
+    best[0][0] = 0.0
+    for k in range(1, k_max + 1):
+        for j in range(1, n + 1):
+            for i in range(k - 1, j):
+                cost = best[k - 1][i] + (j - i) * float(sorted_len[i]) + overhead
+                if cost < best[k][j]:
+                    best[k][j], cut[k][j] = cost, i
+    k = min(range(1, k_max + 1), key=lambda kk: best[kk][n])
+    groups, j = [], n
+    while k > 0:
+        i = cut[k][j]
+        groups.append(order[i:j])
+        j, k = i, k - 1
+    return groups[::-1]
 
 
 @dataclass
@@ -68,6 +106,12 @@ class EpisodeBuffer:
 
     def sample_indices(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return rng.choice(self.size, size=n, replace=self.size < n)
+
+    def batches(self, idx: np.ndarray, max_chunks: int,
+                overhead: int = CHUNK_OVERHEAD_STEPS) -> list[EpisodeBatch]:
+        """The episodes ``idx`` as up to ``max_chunks`` batches of similar length (see
+        ``length_chunks``); together they are the same sample as ``batch(idx)``."""
+        return [self.batch(idx[part]) for part in length_chunks(self.length[idx], max_chunks, overhead)]
 
     def batch(self, idx: np.ndarray) -> EpisodeBatch:
         T = int(self.length[idx].max())

@@ -20,6 +20,6 @@ def run_task_iteration(slot, model: MCRRModel, learner: Learner, z_task: torch.T
     stats = slot.collector.collect(model, z_task, epsilon, tc.episodes_per_iteration, slot.buffer)
     losses = None
     if slot.buffer.size >= tc.batch_episodes:
-        batch = slot.buffer.batch(slot.buffer.sample_indices(tc.batch_episodes, rng))
+        batch = slot.buffer.batches(slot.buffer.sample_indices(tc.batch_episodes, rng), tc.length_chunks)
         losses = learner.update(batch, slot.slot_entity, z_task)
     return stats, losses

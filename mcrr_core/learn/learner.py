@@ -10,7 +10,7 @@ from ..nets import contrastive_role_loss, kmeans_labels
 from .config import TrainSection
 from .episode_buffer import EpisodeBatch
 from .model import MCRRModel
-from .td_loss import double_q_next, masked_td_loss, td_targets
+from .td_loss import double_q_next, masked_td_error_sum, td_targets
 
 
 def _slice_time(obs: dict[str, torch.Tensor], start: int, stop: int | None) -> dict[str, torch.Tensor]:
@@ -40,8 +40,42 @@ class Learner:
         # TD updates between target copies: one update per episodes_per_iteration episodes
         self.target_interval = max(1, cfg.target_update_episodes // cfg.episodes_per_iteration)
 
-    def update(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None) -> dict:
-        """One TD update on one task's batch (+ contrastive every role_interval updates)."""
+    def update(self, batches: EpisodeBatch | list[EpisodeBatch], slot_entity: torch.Tensor,
+               z_task: torch.Tensor | None) -> dict:
+        """One TD update on one task's sample (+ contrastive every role_interval updates).
+
+        ``batches`` is one batch or the chunks of one sample (``EpisodeBuffer.batches``): the
+        loss is the masked mean over all their real steps, so chunking changes only the padded
+        work, not the loss or its gradient (episodes are independent, and padding after an
+        episode's end never reaches its earlier steps through the causal GRU)."""
+        model, cfg = self.model, self.cfg
+        chunks = [batches] if isinstance(batches, EpisodeBatch) else list(batches)
+        n_filled = sum(float(b.filled.sum()) for b in chunks)
+        denominator = max(n_filled, 1.0)
+        self.optimizer.zero_grad(set_to_none=True)
+        td_total = q_tot_total = 0.0
+        embeddings = []
+        for batch in chunks:
+            td_sum, q_tot_sum, embedding = self._td_chunk(batch, slot_entity, z_task)
+            (td_sum / denominator).backward()
+            td_total += float(td_sum.detach())
+            q_tot_total += q_tot_sum
+            embeddings.append((embedding, batch.obs, batch.filled))
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.td_params, cfg.grad_clip)
+        self.optimizer.step()
+        self.updates += 1
+        stats = {"td_loss": td_total / denominator, "grad_norm": float(grad_norm),
+                 "q_tot": q_tot_total / denominator}
+        if self.role_optimizer is not None and self.updates % cfg.role_interval == 0:
+            stats["role_loss"] = self.contrastive_update(embeddings)
+        if self.updates % self.target_interval == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        return stats
+
+    def _td_chunk(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None
+                  ) -> tuple[torch.Tensor, float, torch.Tensor]:
+        """Sum of squared TD errors over the chunk's real steps (with its graph), the sum of
+        its Q_tot, and the agent embeddings [B, T+1, N, H] (detached) for the role update."""
         model, cfg = self.model, self.cfg
         obs = batch.obs                                    # [B, T+1, ...]
         online = model.agent_sequence(obs, slot_entity, z_task)
@@ -57,29 +91,25 @@ class Learner:
             q_tot_next, _ = self.target.mix(q_next, obs_next,
                                             None if target.role is None else target.role[:, 1:])
             y = td_targets(batch.reward, batch.terminated, q_tot_next, cfg.gamma)
-        td = masked_td_loss(q_tot, y, batch.filled)
-        self.optimizer.zero_grad(set_to_none=True)
-        td.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.td_params, cfg.grad_clip)
-        self.optimizer.step()
-        self.updates += 1
-        stats = {"td_loss": float(td.detach()), "grad_norm": float(grad_norm),
-                 "q_tot": float((q_tot.detach() * batch.filled).sum() / batch.filled.sum())}
-        if self.role_optimizer is not None and self.updates % cfg.role_interval == 0:
-            stats["role_loss"] = self.contrastive_update(online.embedding.detach(), obs, batch.filled)
-        if self.updates % self.target_interval == 0:
-            self.target.load_state_dict(self.model.state_dict())
-        return stats
+        td_sum = masked_td_error_sum(q_tot, y, batch.filled)
+        q_tot_sum = float((q_tot.detach() * batch.filled).sum())
+        return td_sum, q_tot_sum, online.embedding.detach()
 
-    def contrastive_update(self, embedding: torch.Tensor, obs: dict[str, torch.Tensor],
-                           filled: torch.Tensor) -> float:
-        """k-means per (episode, step) over its living agents' embeddings e [B, T+1, N, H], then
-        L_role on the online role encoder against the momentum keys (ACORM; see role_encoder.py)."""
-        B, T1, N, H = embedding.shape
-        step_valid = torch.cat([filled, torch.zeros_like(filled[:, :1])], dim=1) > 0   # [B, T+1]
-        rows = step_valid.unsqueeze(-1) & obs["ally_alive"]                          # [B, T+1, N]
-        group = torch.arange(B * T1).reshape(B, T1, 1).expand(B, T1, N)[rows]
-        e = embedding[rows]                                                          # [M, H]
+    def contrastive_update(self, chunks: list[tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]]
+                           ) -> float:
+        """k-means per (episode, step) over its living agents' embeddings, then L_role on the
+        online role encoder against the momentum keys (ACORM; see role_encoder.py).
+        ``chunks``: (embedding [B, T+1, N, H], obs, filled [B, T]) per chunk of the sample."""
+        rows_e, rows_group, offset = [], [], 0
+        for embedding, obs, filled in chunks:
+            B, T1, N, H = embedding.shape
+            step_valid = torch.cat([filled, torch.zeros_like(filled[:, :1])], dim=1) > 0   # [B, T+1]
+            rows = step_valid.unsqueeze(-1) & obs["ally_alive"]                          # [B, T+1, N]
+            group = offset + torch.arange(B * T1).reshape(B, T1, 1).expand(B, T1, N)[rows]
+            rows_e.append(embedding[rows])                                               # [M, H]
+            rows_group.append(group)
+            offset += B * T1
+        e, group = torch.cat(rows_e), torch.cat(rows_group)
         labels = kmeans_labels(e, self.cfg.n_clusters, seed=self.seed + self.updates, group=group)
         role = self.model.role
         loss_value = 0.0

@@ -24,7 +24,12 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next
     return reward + gamma * (1.0 - terminated) * q_tot_target_next
 
 
-def masked_td_loss(q_tot: torch.Tensor, targets: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
-    """Mean squared TD error over real (filled) steps; padding contributes nothing. [B, T] -> []."""
+def masked_td_error_sum(q_tot: torch.Tensor, targets: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
+    """Sum of squared TD errors over real (filled) steps; padding contributes nothing. [B, T] -> []."""
     err = (q_tot - targets.detach()) * filled
-    return (err ** 2).sum() / filled.sum().clamp_min(1.0)
+    return (err ** 2).sum()
+
+
+def masked_td_loss(q_tot: torch.Tensor, targets: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
+    """Mean squared TD error over real (filled) steps. [B, T] -> []."""
+    return masked_td_error_sum(q_tot, targets, filled) / filled.sum().clamp_min(1.0)

@@ -196,7 +196,8 @@ class Trainer:
                 self.env_steps += stats["env_steps"]
                 slot.recent_wins.append(stats["win_rate"])
                 if slot.buffer.size >= tc.batch_episodes:
-                    batch = slot.buffer.batch(slot.buffer.sample_indices(tc.batch_episodes, self.rng))
+                    batch = slot.buffer.batches(slot.buffer.sample_indices(tc.batch_episodes, self.rng),
+                                                 tc.length_chunks)
                     self.last_losses = self.learner.update(batch, slot.slot_entity, self.task_rep(slot.index))
             self.iterations += 1
             self.wall_time = base_wall + time.perf_counter() - start_wall
