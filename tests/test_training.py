@@ -76,6 +76,11 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     for (k, a), (_, b) in zip(straight.model.state_dict().items(), resumed.model.state_dict().items()):
         assert torch.equal(a, b), k
     assert straight.last_eval == resumed.last_eval
+    history = load_trained(tmp_path / "b" / "model").checkpoint.provenance["history"]
+    assert [(h["from_env_steps"], h["to_env_steps"]) for h in history] == [
+        (0, history[0]["to_env_steps"]), (history[0]["to_env_steps"], resumed.env_steps)]
+    assert 0 < history[0]["to_env_steps"] < resumed.env_steps
+    assert all("git_commit" in h and h["command"] for h in history)
 
 
 def test_model_checkpoint_round_trip_is_exact(tmp_path):

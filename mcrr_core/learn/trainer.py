@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import resource
 import signal
+import sys
 import threading
 import time
 from collections import deque
@@ -127,6 +128,11 @@ class Trainer:
         self.cpu_time = 0.0
         self.last_eval: dict = {}
         self.last_losses: dict = {}
+        # Provenance of a run that spans several processes (resumes, sessions, code versions):
+        # one record per process, this one last. The code version is read now, at start.
+        self.history: list[dict] = []
+        self.segment = {"command": list(sys.argv if command is None else command), **ckpt.git_info(),
+                        "from_env_steps": 0, "started_unix": time.time()}
 
     # ------------------------------------------------------------------ stages
     def task_rep(self, k: int) -> torch.Tensor | None:
@@ -263,7 +269,11 @@ class Trainer:
                                            "updates": self.learner.updates,
                                            **{f"env_steps/{s.name}": s.env_steps for s in self.tasks}},
                                     wall_time_s=self.wall_time, cpu_time_s=self.cpu_time,
-                                    evaluation=self.last_eval, command=self.command)
+                                    evaluation=self.last_eval, command=self.command,
+                                    history=self._history())
+
+    def _history(self) -> list[dict]:
+        return self.history + [dict(self.segment, to_env_steps=self.env_steps)]
 
     def _model_weights(self) -> dict[str, torch.Tensor]:
         w = {f"model.{k}": v for k, v in self.model.state_dict().items()}
@@ -307,6 +317,7 @@ class Trainer:
             "task_env_steps": [s.env_steps for s in self.tasks],
             "recent_wins": [list(s.recent_wins) for s in self.tasks],
             "buffers_saved": self.cfg.train.save_buffers,
+            "history": self._history(),
             "rng": ckpt.capture_rng_state(self._generators())}
         ckpt.save_checkpoint(path, config=self._config_record(), weights=weights,
                              task_reps=self._task_reps_record(), train_state=train_state,
@@ -353,6 +364,12 @@ class Trainer:
             setattr(self, key, ts[key])
         self.episodes = ts.get("episodes", 0)    # not recorded by the first checkpoints
         self.learner.updates = ts["updates"]
+        # resume states written before the history was kept know only their last process
+        self.history = ts.get("history") or [
+            {"command": c.provenance.get("command"), "git_commit": c.provenance.get("git_commit"),
+             "git_dirty": c.provenance.get("git_dirty"), "to_env_steps": ts["env_steps"],
+             "note": "earlier processes of this run were not recorded"}]
+        self.segment["from_env_steps"] = self.env_steps
         ckpt.restore_rng_state(ts["rng"], self._generators())
         self._trim_metrics()
         log(f"resumed {path} at step {self.env_steps:,} (iteration {self.iterations})"
