@@ -145,7 +145,14 @@ def cmd_transfer(args) -> int:
     from .learn.evaluation import transfer_tasks
     from .learn.loading import load_trained
     loaded = load_trained(args.checkpoint)
-    fitted = transfer_tasks(loaded, args.task, seed=args.seed)
+    tasks = list(args.task or [])
+    if args.unseen:
+        from .env.maps import maps_of_series
+        tasks += [m.name for m in maps_of_series(loaded.series)
+                  if m.name not in loaded.source_tasks and m.name not in tasks]
+    if not tasks:
+        raise SystemExit("mcrr transfer: name tasks with --task T... or use --unseen")
+    fitted = transfer_tasks(loaded, tasks, seed=args.seed)
     for task, entry in fitted.items():
         ws = ", ".join(f"{k} {v:.3f}" for k, v in sorted(entry["weights"].items(), key=lambda kv: -kv[1]))
         print(f"{task}: w = {ws}  (forward-model loss {entry['fit_loss']:.4f})")
@@ -227,7 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("transfer", help="fit task representations of unseen tasks (explainer frozen)")
     s.add_argument("checkpoint")
-    s.add_argument("--task", nargs="+", required=True)
+    s.add_argument("--task", nargs="+", help="unseen tasks of the checkpoint's series")
+    s.add_argument("--unseen", action="store_true",
+                   help="every task of the series that is not a source task")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=cmd_transfer)
 

@@ -282,3 +282,16 @@ def test_chunked_update_equals_the_whole_batch_update():
     assert stats[0]["grad_norm"] == pytest.approx(stats[1]["grad_norm"], rel=1e-4)
     for (k, a), (_, b) in zip(learners[0].model.state_dict().items(), learners[1].model.state_dict().items()):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=k)
+
+
+def test_transfer_unseen_fits_every_other_task_of_the_series(tmp_path, capsys):
+    from mcrr_core.cli import main
+    from mcrr_core.env.maps import maps_of_series
+    path = Trainer(tiny_config("mcrr", steps=300), tmp_path, log=quiet).train()
+    assert main(["transfer", str(path), "--unseen"]) == 0
+    loaded = load_trained(path)
+    unseen = [m.name for m in maps_of_series("M") if m.name not in ("3m", "4m")]
+    assert all(loaded.has_task_rep(t) for t in unseen)
+    assert f"{unseen[-1]}: w = " in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="--unseen"):
+        main(["transfer", str(path)])
