@@ -190,10 +190,10 @@ def cmd_replay(args) -> int:
 
 def cmd_report(args) -> int:
     use_threads()
-    from .report import build_tables, evaluate_runs, to_markdown, write_csv
+    from .report import build_tables, evaluate_runs, finetune_markdown, to_markdown, write_csv
     results = evaluate_runs(args.runs, episodes=args.episodes, seeds=args.seeds, cache_path=args.cache)
     tables = build_tables(results)
-    md = to_markdown(tables)
+    md = "\n".join([to_markdown(tables)] + [finetune_markdown(f) for f in args.finetune or []])
     print(md)
     if args.markdown:
         Path(args.markdown).write_text(md)
@@ -258,6 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=32)
     s.add_argument("--seeds", type=_seed_list, default=[0, 1, 2], help="evaluation seeds")
     s.add_argument("--cache", default="reports/eval-cache.json", help="stored evaluations (JSON)")
+    s.add_argument("--finetune", action="append", metavar="CURVES_JSON",
+                   help="add the fine-tuning curves written by `mcrr finetune` (repeatable)")
     s.add_argument("--markdown", help="also write the Markdown table here")
     s.add_argument("--csv", help="also write the table as CSV")
     s.set_defaults(func=cmd_report)

@@ -122,3 +122,35 @@ def write_csv(tables: dict[str, list[dict]], path: str | Path) -> None:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         w.writerows(rows)
+
+
+def finetune_markdown(curves_path: str | Path) -> str:
+    """The fine-tuning section of the report (paper Figure 2) from ``mcrr finetune``'s
+    curves.json: greedy win rate per evaluation for each arm, then a summary per arm."""
+    import json
+    path = Path(curves_path)
+    try:
+        data = json.loads(path.read_text())
+        task, curves = data["task"], {k: [(int(s), float(w)) for s, w in v] for k, v in data["curves"].items()}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a curves.json written by `mcrr finetune` ({e})") from None
+    arms = list(curves)
+    out = [f"### Fine-tuning on {task} (paper Figure 2)\n",
+           f"From `{data.get('checkpoint', '?')}`; curves from `{path}`, plot `{path.with_name('curves.html')}`. "
+           "Each arm is evaluated (greedy) at the first iteration boundary after every interval, "
+           "so its step counts are its own.\n",
+           "| evaluation | " + " | ".join(f"{a}: env steps | {a}: win rate" for a in arms) + " |",
+           "|---|" + "---|---|" * len(arms)]
+    for i in range(max(len(v) for v in curves.values())):
+        cells = []
+        for a in arms:
+            pts = curves[a]
+            cells += [f"{pts[i][0]:,}", f"{pts[i][1]:.2f}"] if i < len(pts) else ["", ""]
+        out.append(f"| {i} | " + " | ".join(cells) + " |")
+    out += ["", "| arm | final win rate | mean over the curve | first evaluation >= 0.5 |", "|---|---|---|---|"]
+    for a in arms:
+        pts = curves[a]
+        first = next((f"{s:,} steps" for s, w in pts if w >= 0.5), "never")
+        out.append(f"| {a} | {pts[-1][1]:.2f} | {np.mean([w for _, w in pts]):.2f} | {first} |")
+    out.append("")
+    return "\n".join(out)

@@ -27,3 +27,25 @@ def test_report_table_shape(tmp_path, capsys):
     assert "evaluating" not in capsys.readouterr().out       # served from the cache
     with open(tmp_path / "t.csv") as f:
         assert len(list(csv.DictReader(f))) == 16
+
+
+def test_report_adds_the_finetuning_section(tmp_path):
+    import json
+
+    import pytest
+
+    from mcrr_core.report import finetune_markdown
+    f = tmp_path / "curves.json"
+    f.write_text(json.dumps({"task": "4m_vs_5m", "checkpoint": "checkpoints/x", "curves": {
+        "role-aided initialisation": [[10_050, 0.25], [20_100, 0.75]],
+        "from scratch": [[10_010, 0.0], [20_030, 0.5], [30_000, 0.5]]}}))
+    md = finetune_markdown(f)
+    assert "Fine-tuning on 4m_vs_5m" in md
+    assert "| 1 | 20,100 | 0.75 | 20,030 | 0.50 |" in md
+    assert "| 2 |  |  | 30,000 | 0.50 |" in md
+    # final, mean over the curve, first evaluation at or above 0.5
+    assert "| role-aided initialisation | 0.75 | 0.50 | 20,100 steps |" in md
+    assert "| from scratch | 0.50 | 0.33 | 20,030 steps |" in md
+    f.write_text("{}")
+    with pytest.raises(ValueError, match="curves.json: not a curves.json"):
+        finetune_markdown(f)
