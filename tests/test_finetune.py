@@ -27,5 +27,9 @@ def test_finetune_writes_both_curves(tmp_path):
     assert set(curves) == {"role-aided initialisation", "from scratch"}
     assert all(len(points) >= 2 for points in curves.values())
     assert (out / "curves.html").stat().st_size > 10_000
+    import xml.etree.ElementTree as ET
+    svg = ET.parse(out / "curves.svg").getroot()             # well-formed, one line per arm
+    lines = svg.findall("{http://www.w3.org/2000/svg}polyline")
+    assert [len(p.get("points").split()) for p in lines] == [len(p) for p in curves.values()]
     with open(out / "curves.csv") as f:
         assert len(list(csv.DictReader(f))) == sum(len(p) for p in curves.values())

@@ -1,7 +1,7 @@
 """`mcrr finetune CKPT --task T`: the paper's Figure 2 on one unseen task. Two runs of the same
 network and settings on T, one starting from the multi-task weights and T's fitted task
 representation ("role-aided initialisation"), one from scratch; their greedy win-rate curves
-are written as JSON, CSV and an interactive plot (HTML)."""
+are written as JSON, CSV, an interactive plot (HTML) and a static one (SVG)."""
 from __future__ import annotations
 
 import copy
@@ -33,6 +33,10 @@ def plot(curves: dict[str, list[tuple[int, float]]], task: str, path: Path) -> N
                       xaxis_title="env steps", yaxis_title="greedy win rate", yaxis_range=[-0.02, 1.02],
                       template="plotly_white")
     fig.write_html(str(path), include_plotlyjs=True)
+    from .svg_chart import line_chart_svg
+    path.with_suffix(".svg").write_text(line_chart_svg(
+        curves, f"Fine-tuning on {task}: role-aided initialisation vs from scratch",
+        "env steps", "greedy win rate"))
 
 
 def run(args) -> int:
@@ -62,5 +66,5 @@ def run(args) -> int:
         for label, points in curves.items():
             w.writerows([label, s, v] for s, v in points)
     plot(curves, args.task, out / "curves.html")
-    print(f"curves: {out / 'curves.html'} (and curves.csv, curves.json)")
+    print(f"curves: {out / 'curves.html'} (and curves.svg, curves.csv, curves.json)")
     return 0
