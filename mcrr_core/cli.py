@@ -202,6 +202,12 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_curves(args) -> int:
+    from .report import learning_curves_markdown
+    print(learning_curves_markdown(args.run, every=args.every), end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mcrr", description="MCRR role studio: train, transfer and look inside MCRR.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -252,6 +258,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
     s.add_argument("--out", help="trace folder (default recordings/<checkpoint>-<task>-s<seed>)")
     s.set_defaults(func=cmd_replay)
+
+    s = sub.add_parser("curves", help="learning curves of a run: greedy win rate (mean return) per source task")
+    s.add_argument("run", help="run directory or checkpoint (reads its metrics.jsonl)")
+    s.add_argument("--every", type=int, default=100_000, help="one row per this many env steps")
+    s.set_defaults(func=cmd_curves)
 
     s = sub.add_parser("report", help="win-rate table in the paper's layout, beside the paper's numbers")
     s.add_argument("runs", nargs="+", help="checkpoints or run directories")

@@ -154,3 +154,36 @@ def finetune_markdown(curves_path: str | Path) -> str:
         out.append(f"| {a} | {pts[-1][1]:.2f} | {np.mean([w for _, w in pts]):.2f} | {first} |")
     out.append("")
     return "\n".join(out)
+
+
+def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
+    """Greedy win rate (and mean return) per source task against env steps, from a run's or a
+    checkpoint's metrics.jsonl: the evaluation nearest to each multiple of ``every``, and the
+    last one."""
+    from .atomic_io import read_jsonl
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        raise ValueError(f"{path}: no metrics.jsonl (expected a run directory or a checkpoint)")
+    records = [r for r in read_jsonl(path) if r.get("eval")]
+    if not records:
+        raise ValueError(f"{path}: no evaluation records yet")
+    tasks = list(records[-1]["eval"])
+    for config in (Path(run_dir) / "config.json", Path(run_dir) / "model" / "config.json"):
+        if config.exists():        # the run's own task order (evaluations are stored sorted)
+            order = json.loads(config.read_text()).get("source_tasks", [])
+            tasks = [t for t in order if t in tasks] + [t for t in tasks if t not in order]
+            break
+    picked, last_mark = [], -1
+    for r in records:
+        mark = r["env_steps"] // every
+        if mark > last_mark:
+            picked.append(r)
+            last_mark = mark
+    if picked[-1] is not records[-1]:
+        picked.append(records[-1])
+    out = [f"| env steps | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for r in picked:
+        cells = [f"{r['eval'][t]['win_rate']:.2f} ({r['eval'][t]['return']:.1f})" if t in r["eval"] else "-"
+                 for t in tasks]
+        out.append(f"| {r['env_steps']:,} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"

@@ -49,3 +49,25 @@ def test_report_adds_the_finetuning_section(tmp_path):
     f.write_text("{}")
     with pytest.raises(ValueError, match="curves.json: not a curves.json"):
         finetune_markdown(f)
+
+
+def test_learning_curves_pick_one_evaluation_per_interval(tmp_path):
+    import json
+
+    import pytest
+
+    from mcrr_core.report import learning_curves_markdown
+    ev = lambda w: {"5m": {"win_rate": w, "return": 10 * w}, "10m_vs_11m": {"win_rate": w / 2, "return": 5 * w}}
+    rows = [{"env_steps": s, "eval": ev(w)} for s, w in [(100, 0.0), (60_000, 0.25), (110_000, 0.5),
+                                                         (150_000, 0.75), (230_000, 1.0)]]
+    rows.insert(2, {"env_steps": 80_000, "losses": {}})          # a record without evaluation
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (tmp_path / "config.json").write_text(json.dumps({"source_tasks": ["5m", "10m_vs_11m"]}))
+    md = learning_curves_markdown(tmp_path, every=100_000)
+    lines = md.splitlines()
+    assert lines[0] == "| env steps | 5m | 10m_vs_11m |"
+    assert [l.split(" | ")[0] for l in lines[2:]] == ["| 100", "| 110,000", "| 230,000"]
+    assert "| 110,000 | 0.50 (5.0) | 0.25 (2.5) |" in md
+    (tmp_path / "metrics.jsonl").unlink()
+    with pytest.raises(ValueError, match="no metrics.jsonl"):
+        learning_curves_markdown(tmp_path)
