@@ -23,7 +23,12 @@ def test_finetune_writes_both_curves(tmp_path):
     out = tmp_path / "ft"
     assert main(["finetune", str(ckpt), "--task", "5m", "--steps", "600", "--eval-interval", "300",
                  "--out", str(out)]) == 0
-    curves = json.loads((out / "curves.json").read_text())["curves"]
+    written = json.loads((out / "curves.json").read_text())
+    curves = written["curves"]
+    from mcrr_core.learn.loading import load_trained
+    arm_train = {arm: load_trained(out / arm / "model").cfg.train for arm in ("init", "scratch")}
+    assert written["init_epsilon"] == arm_train["init"].eps_start == arm_train["init"].eps_end == 0.05
+    assert arm_train["scratch"].eps_start == 1.0
     assert set(curves) == {"role-aided initialisation", "from scratch"}
     assert all(len(points) >= 2 for points in curves.values())
     assert (out / "curves.html").stat().st_size > 10_000

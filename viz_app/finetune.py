@@ -17,6 +17,10 @@ def add_arguments(p) -> None:
     p.add_argument("--eval-interval", type=int, default=10_000)
     p.add_argument("--out", help="output folder (default runs/finetune-<checkpoint>-<task>)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--init-epsilon", type=float, default=None,
+                   help="exploration of the initialised arm: constant epsilon (default: the "
+                        "config's eps_end; it already has a policy, and annealing from 1.0 "
+                        "overwrites it with random-play data). The scratch arm keeps the schedule.")
 
 
 def curves_of(run_dir: Path, task: str) -> list[tuple[int, float]]:
@@ -50,16 +54,19 @@ def run(args) -> int:
     base = copy.deepcopy(init.cfg.to_dict())
     base["run"].update(source_tasks=[args.task], total_env_steps=args.steps, seed=args.seed, init_from="")
     base["train"].update(eval_interval_steps=args.eval_interval, save_buffers=False)
-    arms = {"role-aided initialisation": dict(base["run"], init_from=str(init.path), name="init"),
-            "from scratch": dict(base["run"], name="scratch")}
+    init_eps = base["train"].get("eps_end", 0.05) if args.init_epsilon is None else args.init_epsilon
+    arms = {"role-aided initialisation": (dict(base["run"], init_from=str(init.path), name="init"),
+                                          dict(base["train"], eps_start=init_eps, eps_end=init_eps)),
+            "from scratch": (dict(base["run"], name="scratch"), base["train"])}
     curves = {}
-    for label, run_section in arms.items():
-        cfg = config_from_dict(dict(base, run=run_section))
+    for label, (run_section, train_section) in arms.items():
+        cfg = config_from_dict(dict(base, run=run_section, train=train_section))
         run_dir = out / run_section["name"]
         print(f"finetune: {label} on {args.task} for {args.steps:,} steps -> {run_dir}")
         Trainer(cfg, run_dir).train()
         curves[label] = curves_of(run_dir, args.task)
-    (out / "curves.json").write_text(json.dumps({"task": args.task, "checkpoint": str(init.path), "curves": curves}))
+    (out / "curves.json").write_text(json.dumps({"task": args.task, "checkpoint": str(init.path),
+                                                 "init_epsilon": init_eps, "curves": curves}))
     with open(out / "curves.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["arm", "env_steps", "win_rate"])
