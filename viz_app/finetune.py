@@ -63,7 +63,11 @@ def run(args) -> int:
         cfg = config_from_dict(dict(base, run=run_section, train=train_section))
         run_dir = out / run_section["name"]
         print(f"finetune: {label} on {args.task} for {args.steps:,} steps -> {run_dir}")
-        Trainer(cfg, run_dir).train()
+        trainer = Trainer(cfg, run_dir)
+        trainer.train()
+        if trainer.stopped_by:             # interrupted: stop here, not go on to the next arm
+            print(f"finetune: stopped by {trainer.stopped_by} during the {label} arm; no curves written")
+            return 1
         curves[label] = curves_of(run_dir, args.task)
     (out / "curves.json").write_text(json.dumps({"task": args.task, "checkpoint": str(init.path),
                                                  "init_epsilon": init_eps, "curves": curves}))

@@ -128,6 +128,7 @@ class Trainer:
         self.cpu_time = 0.0
         self.last_eval: dict = {}
         self.last_losses: dict = {}
+        self.stopped_by: str | None = None      # the signal that stopped train() early, if any
         # Provenance of a run that spans several processes (resumes, sessions, code versions):
         # one record per process, this one last. The code version is read now, at start.
         self.history: list[dict] = []
@@ -225,6 +226,7 @@ class Trainer:
             if stop_after_iterations is not None and self.iterations >= stop_after_iterations:
                 return self.save_resume()
             if stop.requested:
+                self.stopped_by = stop.requested
                 self.log(f"stopping at step {self.env_steps:,} ({stop.requested}); "
                          f"continue with: mcrr train --resume --out {self.out}")
                 self.save_resume()
