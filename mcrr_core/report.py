@@ -136,8 +136,11 @@ def finetune_markdown(curves_path: str | Path) -> str:
         raise ValueError(f"{path}: not a curves.json written by `mcrr finetune` ({e})") from None
     arms = list(curves)
     out = [f"### Fine-tuning on {task} (paper Figure 2)\n",
-           f"From `{data.get('checkpoint', '?')}`; curves from `{path}`, plots `{path.with_name('curves.svg')}` and `{path.with_name('curves.html')}` (interactive). "
-           "Each arm is evaluated (greedy) at the first iteration boundary after every interval, "
+           f"From `{data.get('checkpoint', '?')}`; curves from `{path}`"
+           + "".join(f", plot `{p}`" for p in (path.with_name("curves.svg"), path.with_name("curves.html"))
+                     if p.exists())
+           + (f"; the initialised arm explored at epsilon {data['init_epsilon']}" if "init_epsilon" in data else "")
+           + ". Each arm is evaluated (greedy) at the first iteration boundary after every interval, "
            "so its step counts are its own.\n",
            "| evaluation | " + " | ".join(f"{a}: env steps | {a}: win rate" for a in arms) + " |",
            "|---|" + "---|---|" * len(arms)]
