@@ -3,18 +3,17 @@
 version of the same curves is the Plotly HTML next to it."""
 from __future__ import annotations
 
+import math
 from xml.sax.saxutils import escape
 
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 
 
 def _nice_step(span: float, target_ticks: int = 5) -> float:
+    """A tick spacing of 1, 2, 2.5 or 5 times a power of ten giving about ``target_ticks``."""
     raw = span / max(1, target_ticks)
-    magnitude = 10 ** len(str(int(raw))) / 10 if raw >= 1 else 1.0
-    for m in (1, 2, 2.5, 5, 10):
-        if raw <= m * magnitude:
-            return m * magnitude
-    return 10 * magnitude
+    magnitude = 10.0 ** math.floor(math.log10(raw)) if raw > 0 else 1.0
+    return next(m * magnitude for m in (1, 2, 2.5, 5, 10) if raw <= m * magnitude)
 
 
 def line_chart_svg(curves: dict[str, list[tuple[float, float]]], title: str, x_label: str,

@@ -48,7 +48,7 @@ class Learner:
         loss is the masked mean over all their real steps, so chunking changes only the padded
         work, not the loss or its gradient (episodes are independent, and padding after an
         episode's end never reaches its earlier steps through the causal GRU)."""
-        model, cfg = self.model, self.cfg
+        cfg = self.cfg
         chunks = [batches] if isinstance(batches, EpisodeBatch) else list(batches)
         n_filled = sum(float(b.filled.sum()) for b in chunks)
         denominator = max(n_filled, 1.0)
