@@ -127,7 +127,6 @@ def write_csv(tables: dict[str, list[dict]], path: str | Path) -> None:
 def finetune_markdown(curves_path: str | Path) -> str:
     """The fine-tuning section of the report (paper Figure 2) from ``mcrr finetune``'s
     curves.json: greedy win rate per evaluation for each arm, then a summary per arm."""
-    import json
     path = Path(curves_path)
     try:
         data = json.loads(path.read_text())
@@ -161,8 +160,8 @@ def finetune_markdown(curves_path: str | Path) -> str:
 
 def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
     """Greedy win rate (and mean return) per source task against env steps, from a run's or a
-    checkpoint's metrics.jsonl: the evaluation nearest to each multiple of ``every``, and the
-    last one."""
+    checkpoint's metrics.jsonl: the first evaluation at or after each multiple of ``every``,
+    and the last one."""
     from .atomic_io import read_jsonl
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
@@ -184,7 +183,7 @@ def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
             last_mark = mark
     if picked[-1] is not records[-1]:
         picked.append(records[-1])
-    out = [f"| env steps | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    out = ["| env steps | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
     for r in picked:
         cells = [f"{r['eval'][t]['win_rate']:.2f} ({r['eval'][t]['return']:.1f})" if t in r["eval"] else "-"
                  for t in tasks]

@@ -195,17 +195,14 @@ class Trainer:
         steps_at_print, episodes_at_print, time_at_print = self.env_steps, self.episodes, time.perf_counter()
         while self.env_steps < total:
             for slot in self.tasks:
-                stats = slot.collector.collect(self.model, self.task_rep(slot.index),
-                                               epsilon(cfg, slot.env_steps), tc.episodes_per_iteration,
-                                               slot.buffer)
+                stats, losses = run_task_iteration(slot, self.model, self.learner, self.task_rep(slot.index),
+                                                   epsilon(cfg, slot.env_steps), tc, self.rng)
                 slot.env_steps += stats["env_steps"]
                 self.episodes += stats["episodes"]
                 self.env_steps += stats["env_steps"]
                 slot.recent_wins.append(stats["win_rate"])
-                if slot.buffer.size >= tc.batch_episodes:
-                    batch = slot.buffer.batches(slot.buffer.sample_indices(tc.batch_episodes, self.rng),
-                                                 tc.length_chunks)
-                    self.last_losses = self.learner.update(batch, slot.slot_entity, self.task_rep(slot.index))
+                if losses is not None:
+                    self.last_losses = losses
             self.iterations += 1
             self.wall_time = base_wall + time.perf_counter() - start_wall
             self.cpu_time = base_cpu + cpu_seconds() - start_cpu
