@@ -100,10 +100,13 @@ def cmd_train(args) -> int:
     from .learn.config import load_config
     from .learn.trainer import Trainer
     if args.resume:
+        if args.set or args.seed is not None:
+            raise SystemExit("mcrr train --resume: a run continues with its own config; "
+                             "--set and --seed only apply when a run starts")
         out = args.out or _default_out(args.config)
         trainer = Trainer.resume(out, command=sys.argv, threads=args.threads)
     else:
-        cfg = load_config(args.config)
+        cfg = _train_config(args)
         if args.threads:
             cfg.run.threads = args.threads
         out = Path(args.out) if args.out else Path("runs") / cfg.run.name
@@ -114,6 +117,18 @@ def cmd_train(args) -> int:
     print(f"training {trainer.cfg.run.variant} on {', '.join(trainer.cfg.run.source_tasks)} -> {trainer.out}")
     trainer.train()
     return 0
+
+
+def _train_config(args):
+    """The config file with --seed (also suffixing run.name with -s<seed>) and --set applied."""
+    from .learn.config import load_config
+    if args.config is None:
+        raise SystemExit("mcrr train: give --config FILE (configs/*.toml)")
+    overrides = list(args.set or [])
+    if args.seed is not None:
+        name = load_config(args.config).run.name
+        overrides = [f"run.seed={args.seed}", f'run.name="{name}-s{args.seed}"'] + overrides
+    return load_config(args.config, overrides)
 
 
 def _default_out(config_path):
@@ -228,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="run directory (default runs/<run.name>)")
     s.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     s.add_argument("--threads", type=int, help="torch threads (overrides run.threads; use 1 when runs share cores)")
+    s.add_argument("--seed", type=int, help="training seed (sets run.seed and appends -s<seed> to run.name)")
+    s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
+                   help="change one config field (TOML value), e.g. --set train.lr=1e-3; repeatable")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("evaluate", help="greedy win rate and return of a checkpoint on tasks")

@@ -190,6 +190,31 @@ def test_config_errors_name_the_field(tmp_path):
         load_config(f)
 
 
+def test_config_extends_merges_field_by_field_and_overrides_apply(tmp_path):
+    (tmp_path / "base.toml").write_text('[run]\nseed = 3\ntotal_env_steps = 500\n[train]\nlr = 1e-3\n')
+    (tmp_path / "child.toml").write_text('extends = "base.toml"\n[run]\nname = "child"\nseed = 4\n')
+    cfg = load_config(tmp_path / "child.toml")
+    assert (cfg.run.name, cfg.run.seed, cfg.run.total_env_steps, cfg.train.lr) == ("child", 4, 500, 1e-3)
+    cfg = load_config(tmp_path / "child.toml", ["run.seed=7", "run.variant=mattar", "train.lr=2e-4"])
+    assert (cfg.run.seed, cfg.run.variant, cfg.train.lr, cfg.run.total_env_steps) == (7, "mattar", 2e-4, 500)
+    with pytest.raises(ValueError, match=r"train.lr: expected float"):
+        load_config(tmp_path / "child.toml", ["train.lr=fast"])
+    with pytest.raises(ValueError, match=r"expected SECTION.FIELD=VALUE"):
+        load_config(tmp_path / "child.toml", ["lr=1"])
+    (tmp_path / "base.toml").write_text('extends = "child.toml"\n')
+    with pytest.raises(ValueError, match=r"extends itself"):
+        load_config(tmp_path / "child.toml")
+
+
+def test_train_seed_flag_names_the_run_after_the_seed():
+    import argparse
+    from mcrr_core.cli import _train_config
+    args = argparse.Namespace(config="configs/M-mattar.toml", seed=2, set=["run.total_env_steps=1000"])
+    cfg = _train_config(args)
+    assert (cfg.run.name, cfg.run.seed, cfg.run.variant, cfg.run.total_env_steps) == ("mattar-M-s2", 2, "mattar", 1000)
+    assert cfg.model.hidden == load_config("configs/M.toml").model.hidden
+
+
 def test_shipped_configs_load():
     from pathlib import Path
     for path in sorted(Path("configs").glob("*.toml")):

@@ -1,7 +1,11 @@
 """Run configuration as data: TOML files under configs/ map onto these dataclasses.
 
-Every field has a default; a config file only names what it changes. Unknown sections or
-fields, and values of the wrong type, are refused with a one-line error naming the field.
+Every field has a default; a config file only names what it changes. A file may start from
+another with `extends = "other.toml"` (a path relative to the file): its tables are merged
+field by field over the other's, so a variant or a seed is a few lines, not a copy. On the
+command line, `--set section.field=VALUE` (VALUE in TOML syntax; bare words are strings)
+changes one field more. Unknown sections or fields, and values of the wrong type, are refused
+with a one-line error naming the field.
 """
 from __future__ import annotations
 
@@ -167,9 +171,52 @@ def config_from_dict(raw: dict, where: str = "") -> TrainConfig:
     return _build(TrainConfig, raw, where).validate()
 
 
-def load_config(path: str | Path) -> TrainConfig:
+def merge_tables(base: dict, over: dict) -> dict:
+    """`over` on top of `base`, table by table (nested dicts merge; other values replace)."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_tables(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_config_tables(path: str | Path, _chain: tuple[Path, ...] = ()) -> dict:
+    """The raw tables of a config file with its `extends` chain resolved."""
     path = Path(path)
+    if path.resolve() in _chain:
+        raise ValueError(f"{path}: extends itself through {' -> '.join(p.name for p in _chain)}")
     raw = read_toml(path, "config file")
+    parent = raw.pop("extends", None)
+    if parent is None:
+        return raw
+    if not isinstance(parent, str):
+        raise ValueError(f"{path}: extends: expected the path of another config file (a string)")
+    base = read_config_tables(path.parent / parent, _chain + (path.resolve(),))
+    return merge_tables(base, raw)
+
+
+def parse_override(text: str) -> dict:
+    """'train.lr=1e-3' -> {'train': {'lr': 0.001}}; the value is TOML, a bare word a string."""
+    import tomllib
+    key, sep, value = text.partition("=")
+    parts = key.strip().split(".")
+    if not sep or len(parts) != 2 or not all(parts):
+        raise ValueError(f"--set {text!r}: expected SECTION.FIELD=VALUE, e.g. run.seed=1")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return {parts[0]: {parts[1]: parsed}}
+
+
+def load_config(path: str | Path, overrides: list[str] = ()) -> TrainConfig:
+    """The config of `path` (extends resolved), with `--set` overrides applied in order."""
+    path = Path(path)
+    raw = read_config_tables(path)
+    for text in overrides:
+        raw = merge_tables(raw, parse_override(text))
     try:
         return config_from_dict(raw)
     except ValueError as e:
