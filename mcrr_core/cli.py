@@ -205,10 +205,12 @@ def cmd_replay(args) -> int:
 
 def cmd_report(args) -> int:
     use_threads()
-    from .report import build_tables, evaluate_runs, finetune_markdown, to_markdown, write_csv
+    from .report import (build_tables, comparison_markdown, evaluate_runs, finetune_markdown, to_markdown,
+                         write_csv)
     results = evaluate_runs(args.runs, episodes=args.episodes, seeds=args.seeds, cache_path=args.cache)
     tables = build_tables(results)
-    md = "\n".join([to_markdown(tables)] + [finetune_markdown(f) for f in args.finetune or []])
+    md = "\n".join([to_markdown(tables), comparison_markdown(results)]
+                    + [finetune_markdown(f) for f in args.finetune or []])
     print(md)
     if args.markdown:
         Path(args.markdown).write_text(md)

@@ -44,7 +44,8 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
         for task in tasks:
             kind = loaded.task_kind(task)
             row = {"checkpoint": str(loaded.path), "name": loaded.name, "variant": loaded.cfg.run.variant,
-                   "series": loaded.series, "task": task, "kind": kind}
+                   "series": loaded.series, "task": task, "kind": kind, "training_seed": loaded.cfg.run.seed,
+                   "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps")}
             if not loaded.has_task_rep(task):
                 results.append(dict(row, win_rate=None, win_rate_std=None, note="not fitted (mcrr transfer)"))
                 continue
@@ -96,6 +97,82 @@ def build_tables(results: list[dict]) -> dict[str, list[dict]]:
                 rows.append(row)
         tables[series] = rows
     return tables
+
+
+def _paper_mean(series: str, split: str, column: str) -> float | None:
+    """Mean over a split's tasks of the paper's numbers in one column (None if any is missing)."""
+    values = []
+    for (s, _task), row in paper_numbers().items():
+        if s == series and row.get("split") == split:
+            value = row.get(column, "-")
+            if value in ("-", ""):
+                return None
+            values.append(float(value.split("±")[0]))
+    return float(np.mean(values)) if values else None
+
+
+PAPER_ORDERING = ("mcrr", "no_role", "mattar")   # the paper's claim on unseen tasks: >= in this order
+
+
+def comparison_markdown(results: list[dict]) -> str:
+    """Per series: each run's mean source and unseen win rate, the methods' means over their
+    training runs, and whether the paper's ordering mcrr >= no_role >= mattar holds here."""
+    out = []
+    for series in sorted({r["series"] for r in results}):
+        rs = [r for r in results if r["series"] == series]
+        runs = list(dict.fromkeys(r["checkpoint"] for r in rs))
+        per_run = []
+        for ckpt in runs:
+            mine = [r for r in rs if r["checkpoint"] == ckpt]
+            means = {}
+            for split in ("source", "unseen"):
+                vals = [r["win_rate"] for r in mine if r["kind"] == split and r["win_rate"] is not None]
+                means[split] = (float(np.mean(vals)) if vals else None, len(vals),
+                                sum(r["kind"] == split for r in mine))
+            per_run.append((mine[0], means))
+        out.append(f"### {series} series: methods compared\n")
+        out.append("| run | variant | training seed | env steps | mean source win rate | mean unseen win rate |")
+        out.append("|---|---|---|---|---|---|")
+        for first, means in per_run:
+            cells = []
+            for split in ("source", "unseen"):
+                mean, n, total = means[split]
+                cells.append("n/a" if mean is None else f"{mean:.2f}" + ("" if n == total else f" ({n} of {total} tasks)"))
+            steps = f"{first['env_steps']:,}" if first.get("env_steps") else "?"
+            out.append(f"| {first['name']} | {first['variant']} | {first.get('training_seed', '?')} | {steps} | "
+                       + " | ".join(cells) + " |")
+        out.append("")
+        by_method = {}
+        for first, means in per_run:
+            mean, n, total = means["unseen"]
+            if mean is not None and n == total:
+                by_method.setdefault(first["variant"], []).append(mean)
+        if not by_method:
+            continue
+        out.append("| method | training runs | mean unseen win rate (± over runs) | paper |")
+        out.append("|---|---|---|---|")
+        for m in [m for m in METHOD_ORDER if m in by_method]:
+            v = np.array(by_method[m])
+            paper = _paper_mean(series, "unseen", PAPER_COLUMN[m]) if m in PAPER_COLUMN else None
+            out.append(f"| {m} | {len(v)} | {v.mean():.2f}±{v.std():.2f} | "
+                       + ("-" if paper is None else f"{paper:.2f}") + " |")
+        out.append("")
+        present = [m for m in PAPER_ORDERING if m in by_method]
+        if len(present) >= 2:
+            means = [float(np.mean(by_method[m])) for m in present]
+            holds = all(a >= b for a, b in zip(means, means[1:]))
+            chain = " >= ".join(f"{m} {x:.2f}" for m, x in zip(present, means))
+            verdict = "holds" if holds else "does not hold"
+            fewest = min(len(by_method[m]) for m in present)
+            steps = {first["env_steps"] for first, _ in per_run if first["variant"] in present}
+            caveats = []
+            if fewest < 3:
+                caveats.append(f"only {fewest} training run(s) for some method; the check needs 3 seeds each")
+            if len(steps) > 1 and None not in steps and max(steps) > 1.05 * min(steps):
+                caveats.append(f"unequal budgets ({min(steps):,} to {max(steps):,} env steps)")
+            out.append(f"Paper's ordering on unseen tasks ({' >= '.join(present)}): **{verdict}** here "
+                       f"({chain}" + ("; " + "; ".join(caveats) if caveats else "") + ").\n")
+    return "\n".join(out)
 
 
 def to_markdown(tables: dict[str, list[dict]]) -> str:

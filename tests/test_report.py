@@ -71,3 +71,26 @@ def test_learning_curves_pick_one_evaluation_per_interval(tmp_path):
     (tmp_path / "metrics.jsonl").unlink()
     with pytest.raises(ValueError, match="no metrics.jsonl"):
         learning_curves_markdown(tmp_path)
+
+
+def test_comparison_averages_training_runs_and_checks_the_papers_ordering():
+    from mcrr_core.report import comparison_markdown
+
+    def run(name, variant, seed, source, unseen, steps=1_000_000):
+        rows = [{"checkpoint": name, "name": name, "variant": variant, "series": "M", "training_seed": seed,
+                 "env_steps": steps, "task": t, "kind": "source", "win_rate": source} for t in ("5m", "8m_vs_9m")]
+        return rows + [{"checkpoint": name, "name": name, "variant": variant, "series": "M", "training_seed": seed,
+                        "env_steps": steps, "task": t, "kind": "unseen", "win_rate": w}
+                       for t, w in zip(("3m", "7m_vs_8m"), unseen)]
+
+    results = (run("a0", "mcrr", 0, 1.0, (1.0, 0.4)) + run("a1", "mcrr", 1, 1.0, (1.0, 0.2))
+               + run("b0", "mattar", 0, 0.5, (1.0, 0.5), steps=1_500_000))
+    md = comparison_markdown(results)
+    assert "| a1 | mcrr | 1 | 1,000,000 | 1.00 | 0.60 |" in md
+    assert "| mcrr | 2 | 0.65±0.05 |" in md                     # mean and spread over the two runs
+    assert "**does not hold** here (mcrr 0.65 >= mattar 0.75" in md
+    assert "the check needs 3 seeds each" in md and "unequal budgets" in md
+    # an unseen task without a fitted representation keeps the run out of the method mean
+    results[-1]["win_rate"] = None
+    md = comparison_markdown(results)
+    assert "(1 of 2 tasks)" in md and "\n| mattar | 1 |" not in md and "ordering" not in md
