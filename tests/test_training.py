@@ -17,8 +17,10 @@ from mcrr_core.learn.trainer import Trainer
 
 
 def tiny_config(variant="mcrr", tasks=("3m", "4m"), steps=1500, **train):
+    from mcrr_core.env.maps import get_map
     return config_from_dict({
         "run": {"name": f"t-{variant}", "variant": variant, "source_tasks": list(tasks), "seed": 3,
+                "series": get_map(tasks[0]).series,
                 "total_env_steps": steps, "threads": 1},
         "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
         "train": {"envs_per_task": 4, "episodes_per_iteration": 4, "batch_episodes": 4,
@@ -34,14 +36,16 @@ def quiet(*_):
 
 
 @pytest.mark.parametrize("variant,tasks", [("mcrr", ("3m", "4m")), ("no_role", ("3m", "4m")),
-                                           ("mattar", ("3m", "4m")), ("qmix", ("3m",))])
+                                           ("mattar", ("3m", "4m")), ("qmix", ("3m",)),
+                                           # the other series: mixed unit types; medivacs heal (MMM2)
+                                           ("mcrr", ("2s3z", "3s5z_vs_3s6z")), ("mcrr", ("MMM", "MMM2"))])
 def test_each_variant_trains_and_evaluates(tmp_path, variant, tasks):
     trainer = Trainer(tiny_config(variant, tasks, steps=800), tmp_path, log=quiet)
     path = trainer.train()
     assert trainer.learner.updates > 0 and np.isfinite(trainer.last_losses["td_loss"])
     loaded = load_trained(path)
     assert loaded.cfg.run.variant == variant
-    result = evaluate_checkpoint(loaded, "3m", episodes=4)
+    result = evaluate_checkpoint(loaded, tasks[0], episodes=4)
     assert 0.0 <= result["win_rate"] <= 1.0
     records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert records and set(records[-1]["eval"]) == set(tasks)
