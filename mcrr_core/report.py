@@ -114,25 +114,48 @@ def _paper_mean(series: str, split: str, column: str) -> float | None:
 PAPER_ORDERING = ("mcrr", "no_role", "mattar")   # the paper's claim on unseen tasks: >= in this order
 
 
+def run_means(results: list[dict]) -> list[tuple[dict, dict]]:
+    """One entry per checkpoint: (its first result row, {split: (mean win rate or None,
+    tasks evaluated, tasks of the split)})."""
+    out = []
+    for ckpt in dict.fromkeys(r["checkpoint"] for r in results):
+        mine = [r for r in results if r["checkpoint"] == ckpt]
+        means = {}
+        for split in ("source", "unseen"):
+            vals = [r["win_rate"] for r in mine if r["kind"] == split and r["win_rate"] is not None]
+            means[split] = (float(np.mean(vals)) if vals else None, len(vals), sum(r["kind"] == split for r in mine))
+        out.append((mine[0], means))
+    return out
+
+
+def ordering_verdict(by_method: dict[str, list[float]], budgets: set) -> str | None:
+    """Whether the paper's ordering holds on the methods' mean unseen win rates, with caveats."""
+    present = [m for m in PAPER_ORDERING if m in by_method]
+    if len(present) < 2:
+        return None
+    means = [float(np.mean(by_method[m])) for m in present]
+    verdict = "holds" if all(a >= b for a, b in zip(means, means[1:])) else "does not hold"
+    caveats = []
+    fewest = min(len(by_method[m]) for m in present)
+    if fewest < 3:
+        caveats.append(f"only {fewest} training run(s) for some method; the check needs 3 seeds each")
+    if len(budgets) > 1 and None not in budgets and max(budgets) > 1.05 * min(budgets):
+        caveats.append(f"unequal budgets ({min(budgets):,} to {max(budgets):,} env steps)")
+    chain = " >= ".join(f"{m} {x:.2f}" for m, x in zip(present, means))
+    return (f"Paper's ordering on unseen tasks ({' >= '.join(present)}): **{verdict}** here "
+            f"({chain}" + "".join("; " + c for c in caveats) + ").\n")
+
+
 def comparison_markdown(results: list[dict]) -> str:
     """Per series: each run's mean source and unseen win rate, the methods' means over their
-    training runs, and whether the paper's ordering mcrr >= no_role >= mattar holds here."""
+    training runs beside the paper's, and whether the paper's ordering holds here."""
     out = []
     for series in sorted({r["series"] for r in results}):
-        rs = [r for r in results if r["series"] == series]
-        runs = list(dict.fromkeys(r["checkpoint"] for r in rs))
-        per_run = []
-        for ckpt in runs:
-            mine = [r for r in rs if r["checkpoint"] == ckpt]
-            means = {}
-            for split in ("source", "unseen"):
-                vals = [r["win_rate"] for r in mine if r["kind"] == split and r["win_rate"] is not None]
-                means[split] = (float(np.mean(vals)) if vals else None, len(vals),
-                                sum(r["kind"] == split for r in mine))
-            per_run.append((mine[0], means))
+        per_run = run_means([r for r in results if r["series"] == series])
         out.append(f"### {series} series: methods compared\n")
         out.append("| run | variant | training seed | env steps | mean source win rate | mean unseen win rate |")
         out.append("|---|---|---|---|---|---|")
+        by_method, budgets = {}, set()
         for first, means in per_run:
             cells = []
             for split in ("source", "unseen"):
@@ -141,12 +164,12 @@ def comparison_markdown(results: list[dict]) -> str:
             steps = f"{first['env_steps']:,}" if first.get("env_steps") else "?"
             out.append(f"| {first['name']} | {first['variant']} | {first.get('training_seed', '?')} | {steps} | "
                        + " | ".join(cells) + " |")
-        out.append("")
-        by_method = {}
-        for first, means in per_run:
             mean, n, total = means["unseen"]
-            if mean is not None and n == total:
+            if mean is not None and n == total:          # only runs with every unseen task evaluated
                 by_method.setdefault(first["variant"], []).append(mean)
+                if first["variant"] in PAPER_ORDERING:
+                    budgets.add(first.get("env_steps"))
+        out.append("")
         if not by_method:
             continue
         out.append("| method | training runs | mean unseen win rate (± over runs) | paper |")
@@ -157,21 +180,9 @@ def comparison_markdown(results: list[dict]) -> str:
             out.append(f"| {m} | {len(v)} | {v.mean():.2f}±{v.std():.2f} | "
                        + ("-" if paper is None else f"{paper:.2f}") + " |")
         out.append("")
-        present = [m for m in PAPER_ORDERING if m in by_method]
-        if len(present) >= 2:
-            means = [float(np.mean(by_method[m])) for m in present]
-            holds = all(a >= b for a, b in zip(means, means[1:]))
-            chain = " >= ".join(f"{m} {x:.2f}" for m, x in zip(present, means))
-            verdict = "holds" if holds else "does not hold"
-            fewest = min(len(by_method[m]) for m in present)
-            steps = {first["env_steps"] for first, _ in per_run if first["variant"] in present}
-            caveats = []
-            if fewest < 3:
-                caveats.append(f"only {fewest} training run(s) for some method; the check needs 3 seeds each")
-            if len(steps) > 1 and None not in steps and max(steps) > 1.05 * min(steps):
-                caveats.append(f"unequal budgets ({min(steps):,} to {max(steps):,} env steps)")
-            out.append(f"Paper's ordering on unseen tasks ({' >= '.join(present)}): **{verdict}** here "
-                       f"({chain}" + ("; " + "; ".join(caveats) if caveats else "") + ").\n")
+        verdict = ordering_verdict(by_method, budgets)
+        if verdict:
+            out.append(verdict)
     return "\n".join(out)
 
 
