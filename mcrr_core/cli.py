@@ -115,7 +115,7 @@ def cmd_train(args) -> int:
                              f"or --out to start a new one")
         trainer = Trainer(cfg, out, command=sys.argv)
     print(f"training {trainer.cfg.run.variant} on {', '.join(trainer.cfg.run.source_tasks)} -> {trainer.out}")
-    trainer.train()
+    trainer.train(until_env_steps=args.until)
     return 0
 
 
@@ -245,6 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="run directory (default runs/<run.name>)")
     s.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     s.add_argument("--threads", type=int, help="torch threads (overrides run.threads; use 1 when runs share cores)")
+    s.add_argument("--until", type=int, metavar="ENV_STEPS",
+                   help="pause once the run has this many env steps (saves resume/ and model/; "
+                        "continue later with --resume), e.g. to give runs equal budgets")
     s.add_argument("--seed", type=int, help="training seed (sets run.seed and appends -s<seed> to run.name)")
     s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                    help="change one config field (TOML value), e.g. --set train.lr=1e-3; repeatable")

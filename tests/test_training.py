@@ -324,3 +324,14 @@ def test_transfer_unseen_fits_every_other_task_of_the_series(tmp_path, capsys):
     assert f"{unseen[-1]}: w = " in capsys.readouterr().out
     with pytest.raises(SystemExit, match="--unseen"):
         main(["transfer", str(path)])
+
+
+def test_until_pauses_at_a_step_budget_and_the_run_continues(tmp_path):
+    trainer = Trainer(tiny_config("mattar", steps=900), tmp_path, log=quiet)
+    trainer.train(until_env_steps=300)
+    assert 300 <= trainer.env_steps < 900 and trainer.stopped_by == "--until 300"
+    assert (tmp_path / "model" / "weights.safetensors").exists()
+    again = Trainer.resume(tmp_path, log=quiet)
+    assert again.env_steps == trainer.env_steps
+    again.train()
+    assert again.env_steps >= 900 and again.stopped_by is None

@@ -128,7 +128,7 @@ class Trainer:
         self.cpu_time = 0.0
         self.last_eval: dict = {}
         self.last_losses: dict = {}
-        self.stopped_by: str | None = None      # the signal that stopped train() early, if any
+        self.stopped_by: str | None = None      # what stopped train() early (a signal, --until), if any
         # Provenance of a run that spans several processes (resumes, sessions, code versions):
         # one record per process, this one last. The code version is read now, at start.
         self.history: list[dict] = []
@@ -178,13 +178,15 @@ class Trainer:
         self.evaluations += 1
         return results
 
-    def train(self, stop_after_iterations: int | None = None) -> Path:
+    def train(self, stop_after_iterations: int | None = None, until_env_steps: int | None = None) -> Path:
         """Train to run.total_env_steps (or pause after a number of iterations: saves resume/).
-        SIGTERM or Ctrl-C stops at the end of the current iteration after saving resume/ and model/."""
+        until_env_steps pauses at the first iteration boundary at or past that many env steps
+        (resume/ and model/ saved; equal budgets across runs). SIGTERM or Ctrl-C stops at the
+        end of the current iteration after saving resume/ and model/."""
         with StopOnSignal() as stop:
-            return self._train(stop_after_iterations, stop)
+            return self._train(stop_after_iterations, until_env_steps, stop)
 
-    def _train(self, stop_after_iterations, stop) -> Path:
+    def _train(self, stop_after_iterations, until_env_steps, stop) -> Path:
         cfg, tc = self.cfg, self.cfg.train
         start_wall, start_cpu = time.perf_counter(), cpu_seconds()
         base_wall, base_cpu = self.wall_time, self.cpu_time
@@ -222,6 +224,8 @@ class Trainer:
                 self.next_save += tc.save_interval_steps
             if stop_after_iterations is not None and self.iterations >= stop_after_iterations:
                 return self.save_resume()
+            if until_env_steps is not None and self.env_steps >= until_env_steps and self.env_steps < total:
+                stop.requested = f"--until {until_env_steps:,}"
             if stop.requested:
                 self.stopped_by = stop.requested
                 self.log(f"stopping at step {self.env_steps:,} ({stop.requested}); "
