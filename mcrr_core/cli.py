@@ -220,8 +220,11 @@ def cmd_report(args) -> int:
 
 
 def cmd_curves(args) -> int:
-    from .report import learning_curves_markdown
-    print(learning_curves_markdown(args.run, every=args.every), end="")
+    from .report import compare_curves_markdown, learning_curves_markdown
+    if len(args.run) == 1:
+        print(learning_curves_markdown(args.run[0], every=args.every), end="")
+    else:
+        print(compare_curves_markdown(args.run, every=args.every), end="")
     return 0
 
 
@@ -282,8 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="trace folder (default recordings/<checkpoint>-<task>-s<seed>)")
     s.set_defaults(func=cmd_replay)
 
-    s = sub.add_parser("curves", help="learning curves of a run: greedy win rate (mean return) per source task")
-    s.add_argument("run", help="run directory or checkpoint (reads its metrics.jsonl)")
+    s = sub.add_parser("curves", help="learning curves of runs: greedy win rate (mean return) per source task")
+    s.add_argument("run", nargs="+", help="run directories or checkpoints (reads their metrics.jsonl); "
+                                          "several: one table per source task, runs side by side")
     s.add_argument("--every", type=int, default=100_000, help="one row per this many env steps")
     s.set_defaults(func=cmd_curves)
 

@@ -246,10 +246,8 @@ def finetune_markdown(curves_path: str | Path) -> str:
     return "\n".join(out)
 
 
-def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
-    """Greedy win rate (and mean return) per source task against env steps, from a run's or a
-    checkpoint's metrics.jsonl: the first evaluation at or after each multiple of ``every``,
-    and the last one."""
+def read_curve(run_dir: str | Path) -> tuple[list[str], list[dict]]:
+    """(source tasks in the run's order, evaluation records) of a run's or checkpoint's metrics.jsonl."""
     from .atomic_io import read_jsonl
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
@@ -263,12 +261,23 @@ def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
             order = json.loads(config.read_text()).get("source_tasks", [])
             tasks = [t for t in order if t in tasks] + [t for t in tasks if t not in order]
             break
-    picked, last_mark = [], -1
+    return tasks, records
+
+
+def pick_per_interval(records: list[dict], every: int) -> dict[int, dict]:
+    """interval index k -> the first evaluation at or after k * every (and before (k+1) * every)."""
+    picked = {}
     for r in records:
-        mark = r["env_steps"] // every
-        if mark > last_mark:
-            picked.append(r)
-            last_mark = mark
+        picked.setdefault(r["env_steps"] // every, r)
+    return picked
+
+
+def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
+    """Greedy win rate (and mean return) per source task against env steps, from a run's or a
+    checkpoint's metrics.jsonl: the first evaluation at or after each multiple of ``every``,
+    and the last one."""
+    tasks, records = read_curve(run_dir)
+    picked = list(pick_per_interval(records, every).values())
     if picked[-1] is not records[-1]:
         picked.append(records[-1])
     out = ["| env steps | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
@@ -277,3 +286,27 @@ def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
                  for t in tasks]
         out.append(f"| {r['env_steps']:,} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
+
+
+def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000) -> str:
+    """Several runs side by side: one table per source task, a row per multiple of ``every``
+    (each run's first evaluation in that interval) and a last row with each run's last one."""
+    curves = {Path(d).name: read_curve(d) for d in run_dirs}
+    tasks = list(dict.fromkeys(t for ts, _ in curves.values() for t in ts))
+    picked = {name: pick_per_interval(records, every) for name, (_, records) in curves.items()}
+    marks = sorted({k for p in picked.values() for k in p})
+    out = []
+    for task in tasks:
+        out.append(f"{task}: greedy win rate (mean return)\n")
+        out.append("| >= env steps | " + " | ".join(curves) + " |")
+        out.append("|---|" + "---|" * len(curves))
+
+        def cell(r):
+            return "-" if r is None or task not in r["eval"] else \
+                f"{r['eval'][task]['win_rate']:.2f} ({r['eval'][task]['return']:.1f})"
+        for k in marks:
+            out.append(f"| {k * every:,} | " + " | ".join(cell(picked[n].get(k)) for n in curves) + " |")
+        out.append("| last | " + " | ".join(cell(records[-1]) + f" at {records[-1]['env_steps']:,}"
+                                            for _, records in curves.values()) + " |")
+        out.append("")
+    return "\n".join(out)

@@ -94,3 +94,20 @@ def test_comparison_averages_training_runs_and_checks_the_papers_ordering():
     results[-1]["win_rate"] = None
     md = comparison_markdown(results)
     assert "(1 of 2 tasks)" in md and "\n| mattar | 1 |" not in md and "ordering" not in md
+
+
+def test_curves_of_several_runs_side_by_side(tmp_path):
+    import json
+
+    from mcrr_core.report import compare_curves_markdown
+    for name, points in {"a": [(100, 0.0), (120_000, 0.5), (250_000, 1.0)], "b": [(90, 0.25), (205_000, 0.75)]}.items():
+        d = tmp_path / name
+        d.mkdir()
+        rows = [{"env_steps": s, "eval": {"5m": {"win_rate": w, "return": 20 * w}}} for s, w in points]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    md = compare_curves_markdown([tmp_path / "a", tmp_path / "b"], every=100_000)
+    assert "| >= env steps | a | b |" in md
+    assert "| 0 | 0.00 (0.0) | 0.25 (5.0) |" in md
+    assert "| 100,000 | 0.50 (10.0) | - |" in md                   # b has no evaluation in [100k, 200k)
+    assert "| 200,000 | 1.00 (20.0) | 0.75 (15.0) |" in md
+    assert "| last | 1.00 (20.0) at 250,000 | 0.75 (15.0) at 205,000 |" in md
