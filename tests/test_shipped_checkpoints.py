@@ -22,8 +22,8 @@ def test_shipped_checkpoint_loads_matches_config_and_replays(path, tmp_path):
     loaded = load_trained(path)
     cfg = config_from_dict(loaded.checkpoint.config["train_config"])
     assert cfg.run.source_tasks == loaded.source_tasks
-    for task in loaded.source_tasks:
-        assert loaded.has_task_rep(task)
+    missing = [t for t in loaded.series_tasks if not loaded.has_task_rep(t)]
+    assert not missing, f"{path.name}: no fitted representation for {missing} (mcrr transfer --unseen)"
     prov = loaded.checkpoint.provenance
     assert prov["steps"]["env_steps"] > 0 and prov["command"] and prov["seeds"]
     assert not any(name.endswith("_buffer.safetensors") for name in loaded.checkpoint.manifest["files"])

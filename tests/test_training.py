@@ -326,6 +326,16 @@ def test_transfer_unseen_fits_every_other_task_of_the_series(tmp_path, capsys):
         main(["transfer", str(path)])
 
 
+def test_transfer_from_one_source_task_is_the_source_representation(tmp_path):
+    from mcrr_core.learn.evaluation import transfer_tasks
+    path = Trainer(tiny_config("mcrr", ("3m",), steps=200), tmp_path, log=quiet).train()
+    lines = []
+    fitted = transfer_tasks(load_trained(path), ["5m"], log=lines.append)
+    assert fitted["5m"]["weights"] == {"3m": 1.0} and fitted["5m"]["fit_loss"] is None
+    assert torch.allclose(load_trained(path).task_rep("5m"), load_trained(path).task_rep("3m"))
+    assert not any("collecting" in line for line in lines)
+
+
 def test_until_pauses_at_a_step_budget_and_the_run_continues(tmp_path):
     trainer = Trainer(tiny_config("mattar", steps=900), tmp_path, log=quiet)
     trainer.train(until_env_steps=300)

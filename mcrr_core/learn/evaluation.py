@@ -38,7 +38,12 @@ def transfer_tasks(loaded: LoadedModel, tasks: list[str], seed: int = 0, log=pri
         loaded.check_task(task)
         if task in sources:
             raise ValueError(f"{task} is a source task of {loaded.path}; transfer fits unseen tasks")
-        weights, z_new, history = fit_unseen_task(loaded.forward_model, reps, task, loaded.cfg, seed=seed, log=log)
+        if len(sources) == 1:      # the simplex over one source is a point: w = 1, nothing to fit
+            log(f"transfer: {task}: one source task ({sources[0]}), so w = 1 without fitting")
+            weights, z_new, history = [1.0], reps[0], []
+        else:
+            weights, z_new, history = fit_unseen_task(loaded.forward_model, reps, task, loaded.cfg, seed=seed,
+                                                      log=log)
         fitted[task] = {"z": z_new.tolist(), "weights": {s: float(w) for s, w in zip(sources, weights)},
                         "kind": "fitted", "fit_loss": history[-1] if history else None}
     save_fitted_task_reps(loaded, fitted)
