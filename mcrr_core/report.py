@@ -172,7 +172,7 @@ def comparison_markdown(results: list[dict]) -> str:
         out.append("")
         if not by_method:
             continue
-        out.append("| method | training runs | mean unseen win rate (± over runs) | paper |")
+        out.append("| method | training runs | mean unseen win rate (± over runs) | paper (mean of its unseen rows) |")
         out.append("|---|---|---|---|")
         for m in [m for m in METHOD_ORDER if m in by_method]:
             v = np.array(by_method[m])
