@@ -272,6 +272,14 @@ def pick_per_interval(records: list[dict], every: int) -> dict[int, dict]:
     return picked
 
 
+def _curve_cell(record: dict | None, task: str) -> str:
+    """'win rate (mean return)' of one evaluation record on a task, '-' where it has none."""
+    if record is None or task not in record["eval"]:
+        return "-"
+    result = record["eval"][task]
+    return f"{result['win_rate']:.2f} ({result['return']:.1f})"
+
+
 def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
     """Greedy win rate (and mean return) per source task against env steps, from a run's or a
     checkpoint's metrics.jsonl: the first evaluation at or after each multiple of ``every``,
@@ -282,9 +290,7 @@ def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
         picked.append(records[-1])
     out = ["| env steps | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
     for r in picked:
-        cells = [f"{r['eval'][t]['win_rate']:.2f} ({r['eval'][t]['return']:.1f})" if t in r["eval"] else "-"
-                 for t in tasks]
-        out.append(f"| {r['env_steps']:,} | " + " | ".join(cells) + " |")
+        out.append(f"| {r['env_steps']:,} | " + " | ".join(_curve_cell(r, t) for t in tasks) + " |")
     return "\n".join(out) + "\n"
 
 
@@ -300,13 +306,9 @@ def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000) ->
         out.append(f"{task}: greedy win rate (mean return)\n")
         out.append("| >= env steps | " + " | ".join(curves) + " |")
         out.append("|---|" + "---|" * len(curves))
-
-        def cell(r):
-            return "-" if r is None or task not in r["eval"] else \
-                f"{r['eval'][task]['win_rate']:.2f} ({r['eval'][task]['return']:.1f})"
         for k in marks:
-            out.append(f"| {k * every:,} | " + " | ".join(cell(picked[n].get(k)) for n in curves) + " |")
-        out.append("| last | " + " | ".join(cell(records[-1]) + f" at {records[-1]['env_steps']:,}"
+            out.append(f"| {k * every:,} | " + " | ".join(_curve_cell(picked[n].get(k), task) for n in curves) + " |")
+        out.append("| last | " + " | ".join(_curve_cell(records[-1], task) + f" at {records[-1]['env_steps']:,}"
                                             for _, records in curves.values()) + " |")
         out.append("")
     return "\n".join(out)
