@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from mcrr_core.env.combat_env import CombatEnv
-from mcrr_core.env.layout import (ENT_HEALTH, ENTITY_DIM, MOVE_E, N_BASIC_ACTIONS, OWN_DIM, STOP,
-                                  STATE_ENTITY_DIM)
+from mcrr_core.env.layout import (ENT_HEALTH, ENTITY_DIM, MOVE_E, MOVE_N, N_BASIC_ACTIONS, OWN_DIM,
+                                  STATE_ENTITY_DIM, STOP)
 from mcrr_core.env.maps import MapError, MapSpec, get_map, load_map_file, maps_of_series
 from mcrr_core.env.scripted import focus_fire, random_legal
 from mcrr_core.env.smac_views import flat_obs, flat_state
@@ -16,9 +16,10 @@ STEP_SECONDS = 8 / 22.4
 RULES = Rules()
 
 
-def scenario(allies, enemies, positions, limit=100, opponent="hold_position", **fields):
+def scenario(allies, enemies, positions, limit=100, opponent="hold_position", opponent_decides="loop",
+             **fields):
     spec = MapSpec(name="test", series="test", allies=tuple(allies), enemies=tuple(enemies),
-                   limit=limit, opponent=opponent)
+                   limit=limit, opponent=opponent, opponent_decides=opponent_decides)
     env = CombatEnv(spec, batch_size=1, seed=0, auto_reset=False)
     env.reset()
     env.place(np.array(positions, dtype=float), **fields)
@@ -267,6 +268,46 @@ def test_scripted_focus_fire_beats_random():
     assert mean_return("ff") > 2 * mean_return("random")
 
 
+def test_opponent_clock_loop_reacts_within_a_step_step_waits_for_the_next():
+    # An enemy walks west toward the agents' side; an agent off its path comes into sight
+    # (9) a few loops into the step. Deciding every loop, the enemy turns toward it at once;
+    # deciding every step, it walks straight on until the step ends, like an agent would.
+    start = [[12.0, 21.0], [20.0, 16.0]]                 # 9.43 apart, 8.5 after one step west
+    y_after = {}
+    for clock in ("loop", "step"):
+        env = scenario([("marine", 1)], [("marine", 1)], start, opponent="attack_move",
+                       opponent_decides=clock)
+        env.step(np.array([[STOP]]))
+        y_after[clock] = env.pos[0, 1, 1]
+        assert env.pos[0, 1, 0] < 20.0                    # it walked west either way
+    assert y_after["step"] == pytest.approx(16.0)
+    assert y_after["loop"] > 16.0 + 0.1
+
+
+def test_attack_move_fires_on_arrival_smax_heuristic_only_after_deciding_again():
+    # the enemy sees the agent 6.5 away (beyond its reach 5 + 2 x 0.375 = 5.75)
+    hp_after = {}
+    for opponent, clock in (("attack_move", "loop"), ("smax_heuristic", "loop"), ("smax_heuristic", "step")):
+        env = scenario([("marine", 1)], [("marine", 1)], [[10, 16], [16.5, 16]], opponent=opponent,
+                       opponent_decides=clock)
+        env.step(np.array([[STOP]]))
+        hp_after[opponent, clock] = env.hp[0, 0]
+        assert env.pos[0, 1, 0] < 16.5 - 0.7            # it closed in either way
+    assert hp_after["attack_move", "loop"] == pytest.approx(45 - 6)
+    assert hp_after["smax_heuristic", "loop"] == pytest.approx(45 - 6)   # next loop finds it in range
+    assert hp_after["smax_heuristic", "step"] == pytest.approx(45)      # walked the whole step
+
+
+def test_closest_script_attacks_the_closest_enemy_in_range_else_walks_toward_it():
+    from mcrr_core.env.scripted import closest
+    # agent at (10, 16); enemies at 5.5 (north-east) and 4.0 (east): attack the one at 4.0
+    env = scenario([("marine", 1)], [("marine", 2)], [[10, 16], [13.9, 19.9], [14, 16]])
+    assert closest(env.last_obs, env.slot_entity).tolist() == [[N_BASIC_ACTIONS + 1]]
+    # only one enemy, in sight (8 north) but out of shoot range: walk north toward it
+    env = scenario([("marine", 1)], [("marine", 1)], [[10, 16], [10, 24]])
+    assert closest(env.last_obs, env.slot_entity).tolist() == [[MOVE_N]]
+
+
 def test_illegal_action_is_refused_clearly():
     env = scenario([("marine", 1)], [("marine", 1)], [[5, 16], [28, 16]])
     with pytest.raises(ValueError, match=r"actions\[0, 0\] = 6 is not available"):
@@ -285,6 +326,9 @@ def test_unknown_map_and_malformed_map_files(tmp_path):
         load_map_file(bad)
     bad.write_text('[maps.x]\nallies = { marine = 2 }\nlimit = 60\n')
     with pytest.raises(MapError, match=r"maps.x.enemies: missing required field"):
+        load_map_file(bad)
+    bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\nopponent_decides = "tick"\n')
+    with pytest.raises(MapError, match=r"maps.x.opponent_decides: expected one of loop, step, got 'tick'"):
         load_map_file(bad)
     bad.write_text('[maps.x\n')
     with pytest.raises(MapError, match=r"bad.toml: not valid TOML"):
@@ -307,3 +351,15 @@ def test_unit_table_matches_spec():
     z = UNIT_TYPES_DATA["zealot"]
     assert (z.hp, z.shield, z.armor, z.damage, z.hits, z.cooldown) == (100, 50, 1, 8, 2, 0.86)
     assert UNIT_TYPES_DATA["stalker"].bonus_vs_armored == 5
+
+
+def test_play_many_episodes_reports_rates_and_clock(capsys):
+    from mcrr_core.cli import main
+    assert main(["play", "3m", "--policy", "closest", "--episodes", "8", "--opponent-decides", "step"]) == 0
+    out = capsys.readouterr().out
+    assert "deciding every step" in out
+    rate = float(out.split("win rate ")[1].split(",")[0])
+    assert 0.0 <= rate <= 1.0 and "8 episodes" in out
+    assert main(["play", "3m", "--policy", "random"]) == 0
+    out = capsys.readouterr().out
+    assert any(w in out for w in ("won after", "lost after", "time-out after"))

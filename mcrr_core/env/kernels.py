@@ -52,12 +52,14 @@ def _defeated(alive, healer, b, lo, hi):
 @njit(cache=True, nogil=True)
 def _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
                      hp_max, bio, air, hits_air, weapon_range, radius, healer,
-                     destination, sight, hold_position):
+                     destination, sight, hold_position, chase_by_moving):
     """Scripted built-in AI, SMAC style: attack-move toward the agents' side.
 
     Combat units keep a target while it lives and stays in weapon range; otherwise they take the
     closest agent in weapon range, else chase the closest agent in sight, else walk to
-    `destination` (with hold_position: stay, and only fire at agents in weapon range).
+    `destination` (with hold_position: stay, and only fire at agents in weapon range; with
+    chase_by_moving, SMAX's heuristic: walk toward the closest agent in sight with a move order,
+    so the unit fires only after a later decision finds the agent in range).
     Medivacs go to and heal the most damaged friendly bio unit in sight, else
     follow their team's centroid.
     """
@@ -121,8 +123,13 @@ def _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
         elif hold_position:
             order[b, u] = ORDER_STOP
             target[b, u] = -1
+        elif best_in_sight >= 0 and chase_by_moving:
+            order[b, u] = ORDER_MOVE                      # walk toward it; fire only once in range
+            target[b, u] = -1
+            move_point[b, u, 0] = pos[b, best_in_sight, 0]
+            move_point[b, u, 1] = pos[b, best_in_sight, 1]
         elif best_in_sight >= 0:
-            order[b, u] = ORDER_ATTACK
+            order[b, u] = ORDER_ATTACK                    # attack-move: walk and fire on arrival
             target[b, u] = best_in_sight
         else:
             order[b, u] = ORDER_MOVE
@@ -138,13 +145,16 @@ def step_kernel(actions, active, n_agents, slot_unit,
                 hp_max, shield_max, armor, armored, bio, air, hits_air, damage, bonus_vs_armored,
                 hits, weapon_cooldown, weapon_range, speed, radius, healer, heal_rate,
                 heal_hp_per_energy, energy_max, energy_regen,
-                destination, hold_position, width, height, limit, loops_per_step, dt, sight, move_amount,
+                destination, hold_position, chase_by_moving, opponent_period, width, height, limit,
+                loops_per_step, dt, sight, move_amount,
                 shield_regen_delay, shield_regen_rate, min_damage,
                 death_value, win_value, reward_scale,
                 reward, terminated, truncated, won, dead_allies, dead_enemies, scratch_pos):
     """Advance every active copy by one env step (loops_per_step game loops).
 
     actions [B, N] int64 must be legal (the Python wrapper checks on request).
+    opponent_period: the built-in AI chooses orders every that many game loops (1: every loop,
+    as SC2's; loops_per_step: once per env step, like the agents).
     Writes reward [B] (SMAC reward_only_positive, scaled), terminated/truncated/won [B] bool,
     dead_allies/dead_enemies [B] int64. scratch_pos [B, U, 2] is working memory.
     """
@@ -185,9 +195,10 @@ def step_kernel(actions, active, n_agents, slot_unit,
                 order[b, i] = ORDER_STOP
                 target[b, i] = -1
         for _loop in range(loops_per_step):
-            _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
-                             hp_max, bio, air, hits_air, weapon_range, radius, healer,
-                             destination, sight, hold_position)
+            if _loop % opponent_period == 0:
+                _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
+                                 hp_max, bio, air, hits_air, weapon_range, radius, healer,
+                                 destination, sight, hold_position, chase_by_moving)
             # --- intents, all from the state at the start of the loop (simultaneous resolution)
             for u in range(U):
                 scratch_pos[b, u, 0] = pos[b, u, 0]

@@ -13,6 +13,9 @@ TOML file with the same shape in a folder named by the environment variable MCRR
     difficulty = "Hard"                # optional, free text
     paper_role = "unseen"              # optional: "source" | "unseen"
     opponent = "attack_move"           # optional: "attack_move" (SMAC built-in AI) | "hold_position"
+                                       # | "smax_heuristic" (chases with move orders, as SMAX's enemy)
+    opponent_decides = "loop"          # optional: "loop" (every game loop, as SC2's AI) | "step"
+                                       # (once per env step, on the agents' clock, as SMAX's)
 """
 from __future__ import annotations
 
@@ -26,8 +29,10 @@ from .layout import UNIT_TYPES
 
 PACKAGE_MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
 SERIES_ORDER = ("SZ", "M", "MMM")
-MAP_FIELDS = {"allies", "enemies", "limit", "difficulty", "paper_role", "width", "height", "series", "opponent"}
-OPPONENTS = ("attack_move", "hold_position")  # scripted enemy policies, see kernels.py
+MAP_FIELDS = {"allies", "enemies", "limit", "difficulty", "paper_role", "width", "height", "series", "opponent",
+              "opponent_decides"}
+OPPONENTS = ("attack_move", "hold_position", "smax_heuristic")  # scripted enemy policies, kernels.py
+OPPONENT_CLOCKS = ("loop", "step")            # how often the scripted enemy chooses its orders
 
 
 class MapError(ValueError):
@@ -46,6 +51,7 @@ class MapSpec:
     width: float = 32.0
     height: float = 32.0
     opponent: str = "attack_move"           # the scripted enemy policy is part of the task
+    opponent_decides: str = "loop"          # "loop": every game loop (SC2) | "step": every env step
     source_file: str = ""
 
     @property
@@ -117,6 +123,10 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
     opponent = table.get("opponent", "attack_move")
     if opponent not in OPPONENTS:
         raise MapError(f"{where}.opponent: expected one of {', '.join(OPPONENTS)}, got {opponent!r}")
+    opponent_decides = table.get("opponent_decides", "loop")
+    if opponent_decides not in OPPONENT_CLOCKS:
+        raise MapError(f"{where}.opponent_decides: expected one of {', '.join(OPPONENT_CLOCKS)}, "
+                       f"got {opponent_decides!r}")
     size = {}
     for field in ("width", "height"):
         value = table.get(field, 32.0)
@@ -128,7 +138,7 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
         allies=_parse_side(table["allies"], f"{where}.allies"),
         enemies=_parse_side(table["enemies"], f"{where}.enemies"),
         limit=limit, difficulty=str(table.get("difficulty", "")), paper_role=role, opponent=opponent,
-        source_file=source, **size,
+        opponent_decides=opponent_decides, source_file=source, **size,
     )
     if spec.n_agents + spec.n_enemies > 64:
         raise MapError(f"{where}: at most 64 units per map, got {spec.n_agents + spec.n_enemies}")

@@ -1,14 +1,19 @@
 """Scripted policies for the agents' side (for demos, tests and baselines), vectorised over copies.
 
 `focus_fire`: attack the weakest enemy in shoot range (medivacs: heal the most damaged ally in
-range); with nothing in range, walk east toward the enemy's side. `random_legal`: uniformly
-random among the available actions.
+range); with nothing in range, walk east toward the enemy's side.
+`closest`: the agents' mirror of the built-in AI (and of SMAX's heuristic): attack the closest
+enemy in shoot range, else walk toward the closest enemy in sight, else east.
+`random_legal`: uniformly random among the available actions.
+
+Every policy maps (observation, env, rng) to [B, N] legal actions; SCRIPTED_POLICIES names them.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .layout import ENT_HEALTH, MOVE_E, N_BASIC_ACTIONS, STOP
+from .layout import (ENT_DIST, ENT_DX, ENT_DY, ENT_HEALTH, ENT_IS_ENEMY, MOVE_E, MOVE_N, MOVE_S,
+                     MOVE_W, N_BASIC_ACTIONS, STOP)
 from .combat_env import Observation
 
 
@@ -37,3 +42,34 @@ def focus_fire(obs: Observation, slot_entity: np.ndarray) -> np.ndarray:
     actions = np.where(avail[..., MOVE_E], MOVE_E, STOP)
     actions = np.where(has_target, N_BASIC_ACTIONS + best_slot, actions)
     return np.where(avail[..., 0] & ~avail[..., STOP], 0, actions)
+
+
+def closest(obs: Observation, slot_entity: np.ndarray) -> np.ndarray:
+    """[B, N] actions of the closest-target script (medivacs: heal the closest ally in range)."""
+    avail = obs.avail_actions                                    # [B, N, 6+S]
+    entities = obs.obs_entities                                  # [B, N, E, F]
+    n_agents = slot_entity.shape[0]
+    agent_index = np.arange(n_agents)[:, None]
+    slot_dist = entities[:, agent_index, np.maximum(slot_entity, 0), ENT_DIST]   # [B, N, S]
+    slot_dist = np.where(avail[..., N_BASIC_ACTIONS:], slot_dist, np.inf)
+    best_slot = slot_dist.argmin(-1)
+    has_target = np.isfinite(slot_dist.min(-1))
+    enemy_seen = obs.obs_entity_mask & (entities[..., ENT_IS_ENEMY] > 0)          # [B, N, E]
+    seen_dist = np.where(enemy_seen, entities[..., ENT_DIST], np.inf)
+    nearest = seen_dist.argmin(-1)[..., None]
+    dx = np.take_along_axis(entities[..., ENT_DX], nearest, 2)[..., 0]
+    dy = np.take_along_axis(entities[..., ENT_DY], nearest, 2)[..., 0]
+    toward = np.where(np.abs(dx) >= np.abs(dy), np.where(dx > 0, MOVE_E, MOVE_W),
+                      np.where(dy > 0, MOVE_N, MOVE_S))
+    actions = np.where(np.isfinite(seen_dist.min(-1)), toward, MOVE_E)
+    actions = np.where(has_target, N_BASIC_ACTIONS + best_slot, actions)
+    legal = np.take_along_axis(avail, actions[..., None], 2)[..., 0]
+    actions = np.where(legal, actions, STOP)
+    return np.where(avail[..., 0] & ~avail[..., STOP], 0, actions)
+
+
+SCRIPTED_POLICIES = {
+    "focus_fire": lambda obs, env, rng: focus_fire(obs, env.slot_entity),
+    "closest": lambda obs, env, rng: closest(obs, env.slot_entity),
+    "random": lambda obs, env, rng: random_legal(obs, rng),
+}
