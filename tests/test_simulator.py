@@ -363,3 +363,11 @@ def test_play_many_episodes_reports_rates_and_clock(capsys):
     assert main(["play", "3m", "--policy", "random"]) == 0
     out = capsys.readouterr().out
     assert any(w in out for w in ("won after", "lost after", "time-out after"))
+
+
+def test_example_map_with_the_smax_like_opponent_loads():
+    from pathlib import Path
+    path = Path(__file__).resolve().parent.parent / "examples" / "maps" / "smax_opponent.toml"
+    spec = get_map(f"{path}:5m_vs_6m_smax")
+    assert (spec.n_agents, spec.n_enemies, spec.series) == (5, 6, "M")
+    assert (spec.opponent, spec.opponent_decides, spec.paper_role) == ("smax_heuristic", "step", None)
