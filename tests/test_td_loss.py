@@ -28,3 +28,26 @@ def test_double_q_picks_with_online_and_values_with_target():
     assert double_q_next(online, target, avail).item() == 2.0   # ... valued by the target net
     avail = torch.tensor([[[[True, False, True]]]])             # unavailable actions are never picked
     assert double_q_next(online, target, avail).item() == 9.0
+
+
+def test_td_lambda_targets_by_hand_and_lambda_zero_is_one_step():
+    from mcrr_core.learn.td_loss import td_lambda_targets
+    gamma, lam = 0.5, 0.5
+    # episode 0: 3 steps ending terminal; episode 1: 2 real steps then padding (a time-out)
+    reward = torch.tensor([[1.0, 2.0, 3.0], [0.5, 0.25, 0.0]])
+    terminated = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    filled = torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, 0.0]])
+    q_next = torch.tensor([[10.0, 20.0, 30.0], [4.0, 8.0, 99.0]])
+    y = td_lambda_targets(reward, terminated, q_next, filled, gamma, lam)
+    # episode 0, backward: y2 = 3 (terminal); y1 = 2 + 0.5*(0.5*20 + 0.5*3) = 7.75;
+    #                      y0 = 1 + 0.5*(0.5*10 + 0.5*7.75) = 5.4375
+    # episode 1: y1 = 0.25 + 0.5*8 = 4.25 (last real step: bootstrap only);
+    #            y0 = 0.5 + 0.5*(0.5*4 + 0.5*4.25) = 2.5625
+    expected = torch.tensor([[5.4375, 7.75, 3.0], [2.5625, 4.25, 0.0 + 0.5 * 99.0]])
+    assert torch.allclose(y[:, :2], expected[:, :2]) and y[0, 2] == 3.0
+    assert torch.equal(td_lambda_targets(reward, terminated, q_next, filled, gamma, 0.0),
+                       td_targets(reward, terminated, q_next, gamma))
+    # lambda = 1: Monte Carlo return inside the episode, bootstrapped only at its last real step
+    y1 = td_lambda_targets(reward, terminated, q_next, filled, gamma, 1.0)
+    assert y1[0, 0].item() == pytest.approx(1 + 0.5 * 2 + 0.25 * 3)
+    assert y1[1, 0].item() == pytest.approx(0.5 + 0.5 * (0.25 + 0.5 * 8))

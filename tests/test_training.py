@@ -189,6 +189,9 @@ def test_config_errors_name_the_field(tmp_path):
     f.write_text('[run]\nvariant = "maddpg"\n')
     with pytest.raises(ValueError, match=r"run.variant: expected one of mcrr, no_role, mattar, qmix"):
         load_config(f)
+    f.write_text('[train]\ntd_lambda = 1.5\n')
+    with pytest.raises(ValueError, match=r"train.td_lambda: expected a number in \[0, 1\], got 1.5"):
+        load_config(f)
     f.write_text('[tarin]\n')
     with pytest.raises(ValueError, match=r"tarin: unknown field"):
         load_config(f)
@@ -293,8 +296,10 @@ def test_length_chunks_split_the_sample_where_padding_is_wasted():
     assert sorted(np.concatenate(groups).tolist()) == list(range(32))
 
 
-def test_chunked_update_equals_the_whole_batch_update():
-    cfg = tiny_config("mcrr", tasks=("3m",), batch_episodes=12)
+@pytest.mark.parametrize("td_lambda", [0.0, 0.6])
+def test_chunked_update_equals_the_whole_batch_update(td_lambda):
+    # TD(lambda) returns run inside each episode, so chunking by length changes nothing either
+    cfg = tiny_config("mcrr", tasks=("3m",), batch_episodes=12, td_lambda=td_lambda)
     trainer = Trainer(cfg, "/nonexistent-unused", log=quiet)
     trainer.prepare_task_representations()
     slot = trainer.tasks[0]

@@ -69,6 +69,8 @@ class TrainSection:
     buffer_episodes: int = 5000         # replay capacity per task
     lr: float = 5e-4                    # Adam
     gamma: float = 0.99
+    td_lambda: float = 0.0              # TD(lambda) targets; 0 = one-step QMIX (the paper's);
+                                        # pymarl2 uses 0.6 on hard SMAC maps
     grad_clip: float = 10.0
     target_update_episodes: int = 200   # target networks copied every this many collected episodes
                                         # of a task (pymarl's target_update_interval, in episodes):
@@ -131,6 +133,8 @@ class TrainConfig:
                                  f"{self.run.series!r}")
         if self.run.variant == "qmix" and len(self.run.source_tasks) != 1:
             raise ValueError("run.variant: qmix is the single-task reference; give one source task")
+        if not 0.0 <= self.train.td_lambda <= 1.0:
+            raise ValueError(f"train.td_lambda: expected a number in [0, 1], got {self.train.td_lambda}")
         if self.train.target_update_episodes < self.train.episodes_per_iteration:
             raise ValueError("train.target_update_episodes: must be >= train.episodes_per_iteration")
         return self

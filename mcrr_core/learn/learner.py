@@ -10,7 +10,7 @@ from ..nets import contrastive_role_loss, kmeans_labels
 from .config import TrainSection
 from .episode_buffer import EpisodeBatch
 from .model import MCRRModel
-from .td_loss import double_q_next, masked_td_error_sum, td_targets
+from .td_loss import double_q_next, masked_td_error_sum, td_lambda_targets
 
 
 def _slice_time(obs: dict[str, torch.Tensor], start: int, stop: int | None) -> dict[str, torch.Tensor]:
@@ -90,7 +90,8 @@ class Learner:
             q_next = double_q_next(online.q[:, 1:].detach(), target.q[:, 1:], avail[:, 1:])
             q_tot_next, _ = self.target.mix(q_next, obs_next,
                                             None if target.role is None else target.role[:, 1:])
-            y = td_targets(batch.reward, batch.terminated, q_tot_next, cfg.gamma)
+            y = td_lambda_targets(batch.reward, batch.terminated, q_tot_next, batch.filled,
+                                  cfg.gamma, cfg.td_lambda)
         td_sum = masked_td_error_sum(q_tot, y, batch.filled)
         q_tot_sum = float((q_tot.detach() * batch.filled).sum())
         return td_sum, q_tot_sum, online.embedding.detach()

@@ -24,6 +24,30 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next
     return reward + gamma * (1.0 - terminated) * q_tot_target_next
 
 
+def td_lambda_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next: torch.Tensor,
+                      filled: torch.Tensor, gamma: float, td_lambda: float) -> torch.Tensor:
+    """TD(lambda) targets (pymarl2's trick for hard SMAC maps), backward over each episode:
+
+        y_t = r_t + gamma * (1 - terminated_t) * [(1 - lambda) * Q_next_t + lambda * y_{t+1}]
+
+    where Q_next_t = Q_tot^target(s_{t+1}); at an episode's last real step (the next step is
+    padding, or the buffer ends) y_t bootstraps from Q_next_t alone, so a time-out still
+    bootstraps and a terminal step does not. lambda = 0 is ``td_targets``. All [B, T].
+    """
+    if td_lambda == 0.0:
+        return td_targets(reward, terminated, q_tot_target_next, gamma)
+    T = reward.shape[1]
+    next_real = torch.cat([filled[:, 1:], torch.zeros_like(filled[:, :1])], dim=1) > 0   # [B, T]
+    targets = torch.empty_like(reward)
+    y_next = torch.zeros_like(reward[:, 0])
+    for t in range(T - 1, -1, -1):
+        blend = (1.0 - td_lambda) * q_tot_target_next[:, t] + td_lambda * y_next
+        ahead = torch.where(next_real[:, t], blend, q_tot_target_next[:, t])
+        targets[:, t] = reward[:, t] + gamma * (1.0 - terminated[:, t]) * ahead
+        y_next = targets[:, t]
+    return targets
+
+
 def masked_td_error_sum(q_tot: torch.Tensor, targets: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
     """Sum of squared TD errors over real (filled) steps; padding contributes nothing. [B, T] -> []."""
     err = (q_tot - targets.detach()) * filled
