@@ -47,7 +47,7 @@ def cmd_play(args) -> int:
     import numpy as np
     from .env.combat_env import CombatEnv
     from .env.maps import get_map
-    from .env.scripted import SCRIPTED_POLICIES
+    from .env.scripted import play_scripted
     spec = get_map(args.map)
     if args.opponent:
         spec = dataclasses.replace(spec, opponent=args.opponent)
@@ -56,42 +56,20 @@ def cmd_play(args) -> int:
     if args.episodes < 1:
         raise SystemExit(f"--episodes: expected a positive number of episodes, got {args.episodes}")
     env = CombatEnv(spec, batch_size=args.episodes, seed=args.seed, auto_reset=False)
-    policy = SCRIPTED_POLICIES[args.policy]
-    obs = env.reset()
-    rng = np.random.default_rng(args.seed)
     print(f"{env.map.name}: {env.map.describe_side('allies')} (agents, scripted {args.policy}) vs "
-          f"{env.map.describe_side('enemies')} (built-in AI '{env.map.opponent}', deciding every "
+          f"{env.map.describe_side('enemies')} (built-in AI '{spec.opponent}', deciding every "
           f"{spec.opponent_decides}), limit {env.limit} steps")
-    done = np.zeros(env.batch_size, dtype=bool)
-    won, ret = np.zeros_like(done), np.zeros(env.batch_size)
-    length = np.zeros(env.batch_size, dtype=np.int64)
-    dead_allies = np.zeros(env.batch_size, dtype=np.int64)
-    dead_enemies = np.zeros_like(dead_allies)
-    removed = np.zeros(env.batch_size)              # fraction of the enemies' hp + shields removed
-    enemy_max = (env.units.hp_max + env.units.shield_max)[env.n_agents:].sum()
-    while not done.all():
-        actions = policy(obs, env, rng)
-        actions[done] = np.where(obs.avail_actions[done, :, 1], 1, 0)   # finished copies idle
-        res = env.step(actions)
-        obs = res.obs
-        ending = res.done & ~done
-        won |= res.won & ending
-        ret[ending] = res.episode_return[ending]
-        length[ending] = res.episode_length[ending]
-        dead_allies[ending], dead_enemies[ending] = res.dead_allies[ending], res.dead_enemies[ending]
-        left = (env.hp + env.shield)[:, env.n_agents:].sum(1)
-        removed[ending] = 1.0 - left[ending] / enemy_max
-        done |= res.done
+    o = play_scripted(env, args.policy, np.random.default_rng(args.seed))
     if args.episodes == 1:
-        outcome = "won" if won[0] else ("time-out" if length[0] >= env.limit else "lost")
-        print(f"{outcome} after {int(length[0])} steps; return {ret[0]:.2f} "
-              f"(max 20); dead allies {int(dead_allies[0])}/{env.n_agents}, "
-              f"dead enemies {int(dead_enemies[0])}/{env.n_enemies}")
+        outcome = "won" if o.won[0] else ("time-out" if o.truncated[0] else "lost")
+        print(f"{outcome} after {int(o.length[0])} steps; return {o.episode_return[0]:.2f} "
+              f"(max 20); dead allies {int(o.dead_allies[0])}/{env.n_agents}, "
+              f"dead enemies {int(o.dead_enemies[0])}/{env.n_enemies}")
     else:
-        print(f"{args.episodes} episodes: win rate {won.mean():.3f}, mean return {ret.mean():.2f} "
-              f"(max 20), mean dead allies {dead_allies.mean():.2f}/{env.n_agents}, "
-              f"mean dead enemies {dead_enemies.mean():.2f}/{env.n_enemies}, "
-              f"enemy health removed {removed.mean():.3f}")
+        print(f"{args.episodes} episodes: win rate {o.won.mean():.3f}, mean return "
+              f"{o.episode_return.mean():.2f} (max 20), mean dead allies {o.dead_allies.mean():.2f}/"
+              f"{env.n_agents}, mean dead enemies {o.dead_enemies.mean():.2f}/{env.n_enemies}, "
+              f"enemy health removed {o.health_removed.mean():.3f}")
     return 0
 
 
@@ -262,6 +240,7 @@ def cmd_curves(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .env.maps import OPPONENT_CLOCKS, OPPONENTS     # data only: no simulator import
     p = argparse.ArgumentParser(prog="mcrr", description="MCRR role studio: train, transfer and look inside MCRR.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -275,9 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--policy", choices=["focus_fire", "closest", "random"], default="focus_fire")
     s.add_argument("--episodes", type=int, default=1, help="play this many at once; print win rate and means")
-    s.add_argument("--opponent", choices=["attack_move", "hold_position", "smax_heuristic"],
-                   help="override the map's built-in AI policy")
-    s.add_argument("--opponent-decides", choices=["loop", "step"],
+    s.add_argument("--opponent", choices=OPPONENTS, help="override the map's built-in AI policy")
+    s.add_argument("--opponent-decides", choices=OPPONENT_CLOCKS,
                    help="override the map's clock of the built-in AI (every game loop or every env step)")
     s.set_defaults(func=cmd_play)
 

@@ -10,11 +10,13 @@ Every policy maps (observation, env, rng) to [B, N] legal actions; SCRIPTED_POLI
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .layout import (ENT_DIST, ENT_DX, ENT_DY, ENT_HEALTH, ENT_IS_ENEMY, MOVE_E, MOVE_N, MOVE_S,
                      MOVE_W, N_BASIC_ACTIONS, STOP)
-from .combat_env import Observation
+from .combat_env import CombatEnv, Observation
 
 
 def random_legal_actions(avail: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -73,3 +75,42 @@ SCRIPTED_POLICIES = {
     "closest": lambda obs, env, rng: closest(obs, env.slot_entity),
     "random": lambda obs, env, rng: random_legal(obs, rng),
 }
+
+
+@dataclass
+class ScriptedOutcome:
+    """One finished episode per simulator copy, all [B]."""
+    won: np.ndarray
+    truncated: np.ndarray           # ended by the step limit
+    episode_return: np.ndarray
+    length: np.ndarray
+    dead_allies: np.ndarray
+    dead_enemies: np.ndarray
+    health_removed: np.ndarray      # fraction of the enemies' hp + shields removed
+
+
+def play_scripted(env: CombatEnv, policy_name: str, rng: np.random.Generator) -> ScriptedOutcome:
+    """Play one episode in every copy of env (built with auto_reset=False) with a named policy."""
+    policy = SCRIPTED_POLICIES[policy_name]
+    B = env.batch_size
+    out = ScriptedOutcome(*(np.zeros(B, dtype=bool) for _ in range(2)), np.zeros(B),
+                          *(np.zeros(B, dtype=np.int64) for _ in range(3)), np.zeros(B))
+    enemy_max = (env.units.hp_max + env.units.shield_max)[env.n_agents:].sum()
+    obs = env.reset()
+    done = np.zeros(B, dtype=bool)
+    while not done.all():
+        actions = policy(obs, env, rng)
+        actions[done] = np.where(obs.avail_actions[done, :, STOP], STOP, 0)   # finished copies idle
+        res = env.step(actions)
+        obs = res.obs
+        ending = res.done & ~done
+        out.won[ending] = res.won[ending]
+        out.truncated[ending] = res.truncated[ending]
+        out.episode_return[ending] = res.episode_return[ending]
+        out.length[ending] = res.episode_length[ending]
+        out.dead_allies[ending] = res.dead_allies[ending]
+        out.dead_enemies[ending] = res.dead_enemies[ending]
+        enemy_left = (env.hp + env.shield)[:, env.n_agents:].sum(1)
+        out.health_removed[ending] = 1.0 - enemy_left[ending] / enemy_max
+        done |= res.done
+    return out
