@@ -93,8 +93,9 @@ def play_scripted(env: CombatEnv, policy_name: str, rng: np.random.Generator) ->
     """Play one episode in every copy of env (built with auto_reset=False) with a named policy."""
     policy = SCRIPTED_POLICIES[policy_name]
     B = env.batch_size
-    out = ScriptedOutcome(*(np.zeros(B, dtype=bool) for _ in range(2)), np.zeros(B),
-                          *(np.zeros(B, dtype=np.int64) for _ in range(3)), np.zeros(B))
+    flags, counts = (lambda: np.zeros(B, dtype=bool)), (lambda: np.zeros(B, dtype=np.int64))
+    out = ScriptedOutcome(won=flags(), truncated=flags(), episode_return=np.zeros(B), length=counts(),
+                          dead_allies=counts(), dead_enemies=counts(), health_removed=np.zeros(B))
     enemy_max = (env.units.hp_max + env.units.shield_max)[env.n_agents:].sum()
     obs = env.reset()
     done = np.zeros(B, dtype=bool)
