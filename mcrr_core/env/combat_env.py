@@ -104,6 +104,10 @@ class CombatEnv:
         self._ally_offsets = formation_offsets(m.ally_units, +1.0)
         self._enemy_offsets = formation_offsets(m.enemy_units, -1.0)
         self._destination = np.array([m.width / 4, m.height / 2])   # enemies attack-move here
+        # the map's built-in AI as the kernel's flags (kernels.py)
+        self._hold_position = m.opponent == "hold_position"
+        self._chase_by_moving = m.opponent == "smax_heuristic"
+        self._opponent_period = 1 if m.opponent_decides == "loop" else rules.loops_per_step
         self._max_reward = (M * rules.reward_death_value + rules.reward_win
                             + float((self.units.hp_max[N:] + self.units.shield_max[N:]).sum()))
         self._reward_scale = rules.reward_scale_rate / self._max_reward
@@ -223,9 +227,8 @@ class CombatEnv:
             u.hp_max, u.shield_max, u.armor, u.armored, u.bio, u.air, u.hits_air, u.damage,
             u.bonus_vs_armored, u.hits, u.cooldown, u.weapon_range, u.speed, u.radius, u.healer,
             u.heal_rate, u.heal_hp_per_energy, u.energy_max, u.energy_regen,
-            self._destination, self.map.opponent == "hold_position",
-            self.map.opponent == "smax_heuristic",
-            1 if self.map.opponent_decides == "loop" else r.loops_per_step, self.map.width, self.map.height,
+            self._destination, self._hold_position, self._chase_by_moving, self._opponent_period,
+            self.map.width, self.map.height,
             self.limit, r.loops_per_step, r.loop_seconds, r.sight_range, r.move_amount,
             r.shield_regen_delay, r.shield_regen_rate, r.min_damage, r.reward_death_value,
             r.reward_win, self._reward_scale,

@@ -104,6 +104,14 @@ def _parse_side(raw, where: str) -> tuple[tuple[str, int], ...]:
     return tuple(side)
 
 
+def _choice(table: dict, field: str, allowed: tuple[str, ...], where: str) -> str:
+    """table[field] (default: the first allowed value), which must be one of allowed."""
+    value = table.get(field, allowed[0])
+    if value not in allowed:
+        raise MapError(f"{where}.{field}: expected one of {', '.join(allowed)}, got {value!r}")
+    return value
+
+
 def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
     where = f"{source}: maps.{name}"
     if not isinstance(table, dict):
@@ -120,13 +128,8 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
     role = table.get("paper_role")
     if role not in (None, "source", "unseen"):
         raise MapError(f"{where}.paper_role: expected \"source\" or \"unseen\", got {role!r}")
-    opponent = table.get("opponent", "attack_move")
-    if opponent not in OPPONENTS:
-        raise MapError(f"{where}.opponent: expected one of {', '.join(OPPONENTS)}, got {opponent!r}")
-    opponent_decides = table.get("opponent_decides", "loop")
-    if opponent_decides not in OPPONENT_CLOCKS:
-        raise MapError(f"{where}.opponent_decides: expected one of {', '.join(OPPONENT_CLOCKS)}, "
-                       f"got {opponent_decides!r}")
+    opponent = _choice(table, "opponent", OPPONENTS, where)
+    opponent_decides = _choice(table, "opponent_decides", OPPONENT_CLOCKS, where)
     size = {}
     for field in ("width", "height"):
         value = table.get(field, 32.0)
