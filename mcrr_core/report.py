@@ -18,8 +18,13 @@ from .learn.evaluation import evaluate_checkpoint
 from .learn.loading import load_trained
 
 PAPER_TABLES = Path(__file__).with_name("data") / "paper_tables.csv"
-PAPER_COLUMN = {"mcrr": "Our", "no_role": "w/o Role", "mattar": "MATTAR"}
-METHOD_ORDER = ("mcrr", "no_role", "mattar", "qmix")
+PAPER_COLUMN = {"mcrr": "Our", "no_role": "w/o Role", "mattar": "MATTAR", "refil": "REFIL",
+                "updet-b": "UPDeT-b", "updet-m": "UPDeT-m"}
+# Table columns. updet checkpoints are single-source runs: their column pair is the best
+# (updet-b) and the mean (updet-m) over the source tasks they were trained on (the paper's
+# UPDeT-b / UPDeT-m), after averaging training seeds of the same source task.
+METHOD_ORDER = ("mcrr", "no_role", "mattar", "qmix", "refil", "updet-b", "updet-m")
+UPDET_REDUCTION = {"updet-b": max, "updet-m": lambda values: float(np.mean(values))}
 
 
 def paper_numbers() -> dict[tuple[str, str], dict[str, str]]:
@@ -45,6 +50,7 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
             kind = loaded.task_kind(task)
             row = {"checkpoint": str(loaded.path), "name": loaded.name, "variant": loaded.cfg.run.variant,
                    "series": loaded.series, "task": task, "kind": kind, "training_seed": loaded.cfg.run.seed,
+                   "sources": ",".join(loaded.source_tasks),
                    "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps")}
             if not loaded.has_task_rep(task):
                 results.append(dict(row, win_rate=None, win_rate_std=None, note="not fitted (mcrr transfer)"))
@@ -65,22 +71,56 @@ def _fmt(mean, std) -> str:
     return "n/a" if mean is None else f"{mean:.2f}±{std:.2f}"
 
 
+def _column_values(rs: list[dict], method: str, task: str) -> list[dict]:
+    """The evaluations behind one cell: the runs of a variant (seeds), or for updet-b/-m one
+    value per source task (its seeds averaged), reduced to a single best or mean value."""
+    if method not in UPDET_REDUCTION:
+        return [r for r in rs if r["variant"] == method and r["task"] == task and r["win_rate"] is not None]
+    by_source: dict[str, list[float]] = {}
+    for r in rs:
+        if r["variant"] == "updet" and r["task"] == task and r["win_rate"] is not None:
+            by_source.setdefault(r.get("sources", r["checkpoint"]), []).append(r["win_rate"])
+    if not by_source:
+        return []
+    per_source = [float(np.mean(v)) for v in by_source.values()]
+    spread = float(np.std(per_source)) if method == "updet-m" else 0.0
+    return [{"win_rate": UPDET_REDUCTION[method](per_source), "win_rate_std": spread,
+             "note": f"over {len(per_source)} source task(s)"}]
+
+
+def _methods_present(rs: list[dict]) -> list[str]:
+    variants = {r["variant"] for r in rs}
+    return [m for m in METHOD_ORDER if m in variants or (m in UPDET_REDUCTION and "updet" in variants)]
+
+
+def _task_splits(series: str, rs: list[dict]) -> dict[str, str]:
+    """task -> "source" | "unseen": as the multi-task runs of the report were trained; for a
+    report of single-source updet runs alone, the paper's split of the series' maps (each such
+    run would call the other source tasks unseen)."""
+    kinds = {r["task"]: r["kind"] for r in rs if r["variant"] != "updet"}
+    if not kinds:
+        kinds = {m.name: m.paper_role for m in maps_of_series(series) if m.paper_role}
+    for r in rs:
+        kinds.setdefault(r["task"], r["kind"])
+    return kinds
+
+
 def build_tables(results: list[dict]) -> dict[str, list[dict]]:
     """series -> rows (one per task: split, task, then per method ours and paper)."""
     paper = paper_numbers()
     tables = {}
     for series in sorted({r["series"] for r in results}):
         rs = [r for r in results if r["series"] == series]
-        methods = [m for m in METHOD_ORDER if any(r["variant"] == m for r in rs)]
+        methods = _methods_present(rs)
         # several runs of one variant (seeds): mean of their means, spread over runs
         rows = []
         task_order = [m.name for m in maps_of_series(series)]
-        kinds = {r["task"]: r["kind"] for r in rs}
+        kinds = _task_splits(series, rs)
         for split in ("source", "unseen"):
             for task in [t for t in task_order if kinds.get(t) == split]:
                 row = {"series": series, "split": split, "task": task}
                 for m in methods:
-                    vals = [r for r in rs if r["variant"] == m and r["task"] == task and r["win_rate"] is not None]
+                    vals = _column_values(rs, m, task)
                     if not vals:
                         row[m] = "n/a"
                     elif len(vals) == 1:
@@ -146,6 +186,20 @@ def ordering_verdict(by_method: dict[str, list[float]], budgets: set) -> str | N
             f"({chain}" + "".join("; " + c for c in caveats) + ").\n")
 
 
+def _updet_unseen_means(series: str, rs: list[dict], runs: dict[str, int]) -> dict[str, list[float]]:
+    """updet-b / updet-m: the mean over the series' unseen tasks of the per-task best / mean over
+    single-source updet runs (only when every unseen task has them); records their run count."""
+    updet_runs = {r["checkpoint"] for r in rs if r["variant"] == "updet"}
+    unseen = [t for t, kind in _task_splits(series, rs).items() if kind == "unseen"]
+    out = {}
+    for m in UPDET_REDUCTION if updet_runs and unseen else ():
+        cells = [_column_values(rs, m, t) for t in unseen]
+        if all(cells):
+            out[m] = [float(np.mean([c[0]["win_rate"] for c in cells]))]
+            runs[m] = len(updet_runs)
+    return out
+
+
 def comparison_markdown(results: list[dict]) -> str:
     """Per series: each run's mean source and unseen win rate, the methods' means over their
     training runs beside the paper's, and whether the paper's ordering holds here."""
@@ -165,10 +219,13 @@ def comparison_markdown(results: list[dict]) -> str:
             out.append(f"| {first['name']} | {first['variant']} | {first.get('training_seed', '?')} | {steps} | "
                        + " | ".join(cells) + " |")
             mean, n, total = means["unseen"]
-            if mean is not None and n == total:          # only runs with every unseen task evaluated
+            # only runs with every unseen task evaluated; updet runs count through updet-b/-m
+            if mean is not None and n == total and first["variant"] != "updet":
                 by_method.setdefault(first["variant"], []).append(mean)
                 if first["variant"] in PAPER_ORDERING:
                     budgets.add(first.get("env_steps"))
+        runs = {m: len(v) for m, v in by_method.items()}
+        by_method.update(_updet_unseen_means(series, [r for r in results if r["series"] == series], runs))
         out.append("")
         if not by_method:
             continue
@@ -177,7 +234,7 @@ def comparison_markdown(results: list[dict]) -> str:
         for m in [m for m in METHOD_ORDER if m in by_method]:
             v = np.array(by_method[m])
             paper = _paper_mean(series, "unseen", PAPER_COLUMN[m]) if m in PAPER_COLUMN else None
-            out.append(f"| {m} | {len(v)} | {v.mean():.2f}±{v.std():.2f} | "
+            out.append(f"| {m} | {runs[m]} | {v.mean():.2f}±{v.std():.2f} | "
                        + ("-" if paper is None else f"{paper:.2f}") + " |")
         out.append("")
         verdict = ordering_verdict(by_method, budgets)

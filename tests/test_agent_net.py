@@ -1,9 +1,11 @@
-"""AgentNet + QHead: population invariance, entity-order equivariance, masking, step == sequence."""
+"""AgentNet + QHead: population invariance, entity-order equivariance, masking, step == sequence.
+The same properties are asserted of the updet variant's TransformerAgentNet."""
 import pytest
 import torch
 
 from mcrr_core.env import layout
 from mcrr_core.nets import UNAVAILABLE_Q, AgentNet, EntityAttention, QHead
+from mcrr_core.nets.transformer_agent import TransformerAgentNet
 
 H, HEADS, ROLE, TASK = 16, 4, 8, 8   # small widths keep the tests fast; nothing depends on them
 
@@ -36,9 +38,13 @@ def random_inputs(b, t, n, m, seed=0):
     return own_in, entities, mask
 
 
-def make_nets(use_role=True, use_task=True, seed=0):
+AGENT_NETS = {"gru": AgentNet, "transformer": TransformerAgentNet}
+every_agent_net = pytest.mark.parametrize("arch", list(AGENT_NETS))
+
+
+def make_nets(use_role=True, use_task=True, seed=0, arch="gru"):
     torch.manual_seed(seed)
-    return AgentNet(hidden=H, heads=HEADS), QHead(H, ROLE, TASK, use_role, use_task)
+    return AGENT_NETS[arch](hidden=H, heads=HEADS), QHead(H, ROLE, TASK, use_role, use_task)
 
 
 def run_q(agent, head, own_in, entities, mask, slots, seed=1):
@@ -49,8 +55,9 @@ def run_q(agent, head, own_in, entities, mask, slots, seed=1):
     return out, head(out.embedding, out.entity_embedding, slots, z=z, z_task=z_task), (z, z_task)
 
 
-def test_population_invariance_one_instance_all_maps():
-    agent, head = make_nets()
+@every_agent_net
+def test_population_invariance_one_instance_all_maps(arch):
+    agent, head = make_nets(arch=arch)
     n_params = sum(p.numel() for p in agent.parameters()) + sum(p.numel() for p in head.parameters())
     b, t = 2, 3
     for name, (n, m, healers) in MAPS.items():
@@ -78,8 +85,9 @@ def test_population_invariance_one_instance_all_maps():
         p.numel() for p in head.parameters())
 
 
-def test_entity_order_equivariance():
-    agent, head = make_nets()
+@every_agent_net
+def test_entity_order_equivariance(arch):
+    agent, head = make_nets(arch=arch)
     n, m, healers = MAPS["MMM2"]
     e = n - 1 + m
     own_in, entities, mask = random_inputs(2, 4, n, m, seed=3)
@@ -123,6 +131,21 @@ def test_attention_weights_masked_softmax():
     assert (sums[~seen] == 0).all() and (~seen).any()
 
 
+def test_transformer_attention_reads_only_visible_entities():
+    """The hidden token's weights on the entity tokens are 0 on invisible entities and leave the
+    rest of the mass to the own and hidden tokens; the outputs do not depend on what an
+    invisible entity's features say."""
+    agent, _ = make_nets(arch="transformer")
+    own_in, entities, mask = random_inputs(2, 3, 5, 5, seed=5)
+    out = agent.forward_sequence(own_in, entities, mask)
+    w = out.attention                                                       # [B, T, N, h, E]
+    assert (w[~mask.unsqueeze(-2).expand_as(w)] == 0).all()
+    assert (w.sum(-1) < 1).all() and (w.sum(-1) >= 0).all()
+    noise = torch.randn_like(entities) * (~mask).unsqueeze(-1)             # only invisible ones
+    other = agent.forward_sequence(own_in, entities + noise, mask)
+    torch.testing.assert_close(other.embedding, out.embedding)
+
+
 def test_entity_attention_all_masked_rows_are_zero():
     torch.manual_seed(0)
     att = EntityAttention(query_dim=6, key_dim=5, embed_dim=8, heads=2, out_dim=7)
@@ -144,9 +167,10 @@ def test_entity_attention_all_masked_rows_are_zero():
     torch.testing.assert_close(w[0, 0], ref)
 
 
+@every_agent_net
 @pytest.mark.parametrize("with_h0", [False, True])
-def test_forward_sequence_equals_repeated_step(with_h0):
-    agent, _ = make_nets()
+def test_forward_sequence_equals_repeated_step(with_h0, arch):
+    agent, _ = make_nets(arch=arch)
     b, t, n, m = 2, 6, 4, 3
     own_in, entities, mask = random_inputs(b, t, n, m, seed=11)
     h0 = torch.randn(b, n, H) if with_h0 else None

@@ -111,3 +111,32 @@ def test_curves_of_several_runs_side_by_side(tmp_path):
     assert "| 100,000 | 0.50 (10.0) | - |" in md                   # b has no evaluation in [100k, 200k)
     assert "| 200,000 | 1.00 (20.0) | 0.75 (15.0) |" in md
     assert "| last | 1.00 (20.0) at 250,000 | 0.75 (15.0) at 205,000 |" in md
+
+
+def test_updet_columns_are_best_and_mean_over_single_source_runs():
+    """UPDeT-b / UPDeT-m (paper): per task, the best and the mean over the source tasks that
+    single-source updet runs were trained on, after averaging seeds of one source task."""
+    from mcrr_core.report import comparison_markdown
+
+    def rows(name, variant, sources, seed, rates):
+        return [{"checkpoint": name, "name": name, "variant": variant, "series": "M", "training_seed": seed,
+                 "sources": sources, "env_steps": 500_000, "task": t, "win_rate": w, "win_rate_std": 0.0,
+                 "kind": "source" if t in sources.split(",") else "unseen"} for t, w in rates.items()]
+
+    results = (rows("m", "mcrr", "5m,8m_vs_9m", 0, {"5m": 1.0, "8m_vs_9m": 0.5, "3m": 0.9})
+               + rows("u5a", "updet", "5m", 0, {"5m": 0.8, "8m_vs_9m": 0.0, "3m": 0.6})
+               + rows("u5b", "updet", "5m", 1, {"5m": 1.0, "8m_vs_9m": 0.2, "3m": 0.2})
+               + rows("u8", "updet", "8m_vs_9m", 0, {"5m": 0.1, "8m_vs_9m": 0.7, "3m": 0.0}))
+    by_task = {r["task"]: r for r in build_tables(results)["M"]}
+    assert by_task["8m_vs_9m"]["split"] == "source"           # the multi-task run's split
+    assert by_task["3m"]["updet-b"] == "0.40±0.00"             # max(mean(0.6, 0.2), 0.0)
+    assert by_task["3m"]["updet-m"] == "0.20±0.20"             # mean and spread over 2 sources
+    assert by_task["5m"]["updet-b"] == "0.90±0.00"
+    assert by_task["5m"]["updet-b (paper)"] == paper_numbers()[("M", "5m")]["UPDeT-b"]
+    assert by_task["5m"]["updet-m (paper)"] == paper_numbers()[("M", "5m")]["UPDeT-m"]
+    assert "refil" not in by_task["5m"]
+    md = comparison_markdown(results)
+    assert "| updet-b | 3 | 0.40±0.00 |" in md and "| updet-m | 3 | 0.20±0.00 |" in md
+    # updet runs alone: rows follow the paper's split of the series
+    alone = {r["task"]: r["split"] for r in build_tables([r for r in results if r["variant"] == "updet"])["M"]}
+    assert alone["8m_vs_9m"] == "source" and alone["3m"] == "unseen"

@@ -37,6 +37,8 @@ def quiet(*_):
 
 @pytest.mark.parametrize("variant,tasks", [("mcrr", ("3m", "4m")), ("no_role", ("3m", "4m")),
                                            ("mattar", ("3m", "4m")), ("qmix", ("3m",)),
+                                           # the paper's other baselines
+                                           ("refil", ("3m", "4m")), ("updet", ("3m",)),
                                            # the other series: mixed unit types; medivacs heal (MMM2)
                                            ("mcrr", ("2s3z", "3s5z_vs_3s6z")), ("mcrr", ("MMM", "MMM2"))])
 def test_each_variant_trains_and_evaluates(tmp_path, variant, tasks):
@@ -187,7 +189,7 @@ def test_config_errors_name_the_field(tmp_path):
     with pytest.raises(ValueError, match=r"c.toml: train.lr: expected float"):
         load_config(f)
     f.write_text('[run]\nvariant = "maddpg"\n')
-    with pytest.raises(ValueError, match=r"run.variant: expected one of mcrr, no_role, mattar, qmix"):
+    with pytest.raises(ValueError, match=r"run.variant: expected one of mcrr, no_role, mattar, qmix, refil, updet"):
         load_config(f)
     f.write_text('[train]\ntd_lambda = 1.5\n')
     with pytest.raises(ValueError, match=r"train.td_lambda: expected a number in \[0, 1\], got 1.5"):

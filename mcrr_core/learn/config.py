@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..toml_io import read_toml
 
-VARIANTS = ("mcrr", "no_role", "mattar", "qmix")
+VARIANTS = ("mcrr", "no_role", "mattar", "qmix", "refil", "updet")
 
 
 @dataclass(frozen=True)
@@ -24,11 +24,17 @@ class VariantFlags:
     role_in_q: bool        # z_i^t is an input of the individual Q-network
     role_in_mixer: bool    # z_i^t indexes the mixer's attention (the paper's "w/o Role" drops it)
     task_rep: bool         # task representations (MATTAR stage)
+    agent_net: str = "gru"           # "gru": entity attention + GRU; "transformer": UPDeT's
+    imagined_groups: bool = False    # REFIL's randomized entity groups and imagined TD loss
 
     @staticmethod
     def of(variant: str) -> "VariantFlags":
+        # refil and updet are the paper's other baselines: no role module, no task
+        # representations; they transfer through their population-invariant networks alone.
         table = {"mcrr": (True, True, True, True), "no_role": (True, True, False, True),
-                 "mattar": (False, False, False, True), "qmix": (False, False, False, False)}
+                 "mattar": (False, False, False, True), "qmix": (False, False, False, False),
+                 "refil": (False, False, False, False, "gru", True),
+                 "updet": (False, False, False, False, "transformer")}
         if variant not in table:
             raise ValueError(f"run.variant: expected one of {', '.join(VARIANTS)}, got {variant!r}")
         return VariantFlags(*table[variant])
@@ -37,7 +43,7 @@ class VariantFlags:
 @dataclass
 class RunSection:
     name: str = "run"
-    variant: str = "mcrr"               # mcrr | no_role | mattar | qmix
+    variant: str = "mcrr"               # mcrr | no_role | mattar | qmix | refil | updet
     series: str = "M"                   # task series: SZ | M | MMM (or a custom map file's); the
                                         # tools evaluate and transfer on every task of it
     source_tasks: list[str] = field(default_factory=lambda: ["3m"])
@@ -56,6 +62,7 @@ class ModelSection:
     task_dim: int = 8                   # task representation width (>= number of source tasks)
     mixer_embed: int = 32               # mixer token / hypernetwork width
     mixer_heads: int = 1
+    transformer_depth: int = 2          # blocks of the updet variant's agent network (UPDeT: 2)
 
 
 @dataclass
@@ -72,6 +79,7 @@ class TrainSection:
     td_lambda: float = 0.0              # TD(lambda) targets; 0 = one-step QMIX (the paper's);
                                         # pymarl2 uses 0.6 on hard SMAC maps
     grad_clip: float = 10.0
+    imagined_weight: float = 0.5        # refil: loss = (1 - w) TD + w imagined TD (REFIL's lambda)
     target_update_episodes: int = 200   # target networks copied every this many collected episodes
                                         # of a task (pymarl's target_update_interval, in episodes):
                                         # every target_update_episodes / episodes_per_iteration updates
@@ -135,6 +143,10 @@ class TrainConfig:
             raise ValueError("run.variant: qmix is the single-task reference; give one source task")
         if not 0.0 <= self.train.td_lambda <= 1.0:
             raise ValueError(f"train.td_lambda: expected a number in [0, 1], got {self.train.td_lambda}")
+        if not 0.0 <= self.train.imagined_weight <= 1.0:
+            raise ValueError(f"train.imagined_weight: expected a number in [0, 1], got {self.train.imagined_weight}")
+        if self.model.transformer_depth < 1:
+            raise ValueError(f"model.transformer_depth: expected at least 1, got {self.model.transformer_depth}")
         if self.train.target_update_episodes < self.train.episodes_per_iteration:
             raise ValueError("train.target_update_episodes: must be >= train.episodes_per_iteration")
         return self

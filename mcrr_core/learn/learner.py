@@ -9,6 +9,7 @@ import torch
 from ..nets import contrastive_role_loss, kmeans_labels
 from .config import TrainSection
 from .episode_buffer import EpisodeBatch
+from .imagined import imagined_q_tot, sample_unit_groups
 from .model import MCRRModel
 from .td_loss import double_q_next, masked_td_error_sum, td_lambda_targets
 
@@ -55,8 +56,10 @@ class Learner:
         self.optimizer.zero_grad(set_to_none=True)
         td_total = q_tot_total = 0.0
         embeddings = []
+        # refil's random groups: drawn from (seed, update) so a resumed run draws the same ones
+        groups = torch.Generator().manual_seed(self.seed * 1_000_003 + self.updates)
         for batch in chunks:
-            td_sum, q_tot_sum, embedding = self._td_chunk(batch, slot_entity, z_task)
+            td_sum, q_tot_sum, embedding = self._td_chunk(batch, slot_entity, z_task, groups)
             (td_sum / denominator).backward()
             td_total += float(td_sum.detach())
             q_tot_total += q_tot_sum
@@ -72,10 +75,11 @@ class Learner:
             self.target.load_state_dict(self.model.state_dict())
         return stats
 
-    def _td_chunk(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None
-                  ) -> tuple[torch.Tensor, float, torch.Tensor]:
+    def _td_chunk(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None,
+                  groups: torch.Generator) -> tuple[torch.Tensor, float, torch.Tensor]:
         """Sum of squared TD errors over the chunk's real steps (with its graph), the sum of
-        its Q_tot, and the agent embeddings [B, T+1, N, H] (detached) for the role update."""
+        its Q_tot, and the agent embeddings [B, T+1, N, H] (detached) for the role update.
+        Variant refil: the sum is (1 - w) TD + w imagined TD (``imagined.py``)."""
         model, cfg = self.model, self.cfg
         obs = batch.obs                                    # [B, T+1, ...]
         online = model.agent_sequence(obs, slot_entity, z_task)
@@ -93,6 +97,12 @@ class Learner:
             y = td_lambda_targets(batch.reward, batch.terminated, q_tot_next, batch.filled,
                                   cfg.gamma, cfg.td_lambda)
         td_sum = masked_td_error_sum(q_tot, y, batch.filled)
+        if model.flags.imagined_groups:
+            n_units = obs["ally_alive"].shape[-1] + obs["enemy_alive"].shape[-1]
+            unit_group = sample_unit_groups(batch.actions.shape[0], n_units, groups)
+            q_imagined = imagined_q_tot(model, obs, batch.actions, slot_entity, z_task, unit_group)
+            w = cfg.imagined_weight
+            td_sum = (1 - w) * td_sum + w * masked_td_error_sum(q_imagined, y, batch.filled)
         q_tot_sum = float((q_tot.detach() * batch.filled).sum())
         return td_sum, q_tot_sum, online.embedding.detach()
 

@@ -1,6 +1,7 @@
 """MCRR's networks joined into one module, with the variant's flags deciding what is used.
 
-    agent:   AgentNet      o_i^t, a_i^{t-1}, e_i^{t-1} -> e_i^t (entity attention + GRU)
+    agent:   AgentNet      o_i^t, a_i^{t-1}, e_i^{t-1} -> e_i^t (entity attention + GRU), or
+             TransformerAgentNet (UPDeT's; variant updet)
     role:    RoleEncoder   e_i^t -> z_i^t (+ momentum copy and W)      [role_encoder]
     q_head:  QHead         [e_i^t, z_i^t, z_task] -> Q_i over the env's action layout
     mixer:   RoleMixer     Q_i, state, z_i^t -> Q_tot (monotone, PIN)
@@ -14,6 +15,7 @@ from torch import nn
 
 from ..nets import AgentNet, QHead, RoleEncoder
 from ..nets.mixer import RoleMixer
+from ..nets.transformer_agent import TransformerAgentNet
 from .config import ModelSection, VariantFlags
 
 
@@ -35,7 +37,10 @@ class MCRRModel(nn.Module):
     def __init__(self, cfg: ModelSection, flags: VariantFlags):
         super().__init__()
         self.flags = flags
-        self.agent = AgentNet(hidden=cfg.hidden, heads=cfg.heads)
+        if flags.agent_net == "transformer":
+            self.agent = TransformerAgentNet(hidden=cfg.hidden, heads=cfg.heads, depth=cfg.transformer_depth)
+        else:
+            self.agent = AgentNet(hidden=cfg.hidden, heads=cfg.heads)
         self.role = RoleEncoder(hidden=cfg.hidden, role_dim=cfg.role_dim) if flags.role_encoder else None
         self.q_head = QHead(hidden=cfg.hidden, role_dim=cfg.role_dim, task_dim=cfg.task_dim,
                             use_role=flags.role_in_q, use_task=flags.task_rep)

@@ -41,7 +41,25 @@ class AgentNetOutput(NamedTuple):
     attention: torch.Tensor         # weights          [B, T, N, heads, E]
 
 
-class AgentNet(nn.Module):
+class SequenceAgentNet(nn.Module):
+    """Base of the agent networks: ``step`` (acting) is ``forward_sequence`` with T = 1, through
+    the same code and weights, hence the same numbers as training sees."""
+
+    def forward_sequence(self, own_in, entities, mask, h0=None) -> AgentNetOutput:
+        raise NotImplementedError
+
+    def step(self, own_in: torch.Tensor, entities: torch.Tensor, mask: torch.Tensor,
+             h: torch.Tensor | None = None) -> AgentNetOutput:
+        """One timestep for acting: own_in [B, N, 18], entities [B, N, E, 14], mask [B, N, E],
+        h [B, N, H] or None. Returns the outputs without the T dim (embedding [B, N, H], ...)."""
+        out = self.forward_sequence(own_in.unsqueeze(1), entities.unsqueeze(1),
+                                    mask.unsqueeze(1), h)
+        return AgentNetOutput(embedding=out.embedding.squeeze(1), hidden=out.hidden,
+                              entity_embedding=out.entity_embedding.squeeze(1),
+                              attention=out.attention.squeeze(1))
+
+
+class AgentNet(SequenceAgentNet):
     """Shared, population-invariant recurrent agent network.
 
     Args:
@@ -82,14 +100,3 @@ class AgentNet(nn.Module):
         emb = seq.reshape(b, n, t, self.hidden).permute(0, 2, 1, 3)   # [B, T, N, H]
         return AgentNetOutput(embedding=emb, hidden=h_last.reshape(b, n, self.hidden),
                               entity_embedding=ent, attention=weights)
-
-    def step(self, own_in: torch.Tensor, entities: torch.Tensor, mask: torch.Tensor,
-             h: torch.Tensor | None = None) -> AgentNetOutput:
-        """One timestep for acting: own_in [B, N, 18], entities [B, N, E, 14], mask [B, N, E],
-        h [B, N, H] or None. Returns the outputs without the T dim (embedding [B, N, H], ...).
-        Same code path as ``forward_sequence`` with T = 1, hence the same numbers."""
-        out = self.forward_sequence(own_in.unsqueeze(1), entities.unsqueeze(1),
-                                    mask.unsqueeze(1), h)
-        return AgentNetOutput(embedding=out.embedding.squeeze(1), hidden=out.hidden,
-                              entity_embedding=out.entity_embedding.squeeze(1),
-                              attention=out.attention.squeeze(1))

@@ -44,8 +44,9 @@ from mcrr_core.nets.agent_net import mlp
 class SharedKeyAttention(nn.Module):
     """Multi-head scaled dot-product attention of a set of queries over one masked token set.
 
-    forward(queries [*, Q, query_dim], tokens [*, T, token_dim], key_mask [*, T] bool)
+    forward(queries [*, Q, query_dim], tokens [*, T, token_dim], key_mask [*, T] or [*, Q, T] bool)
       -> out [*, Q, embed], weights [*, Q, T] (mean over heads; exactly 0 on masked keys).
+    A key mask with a Q dim gives every query its own set of keys (REFIL's imagined groups).
     A row with no valid key gets all-zero weights and a zero attended value (callers here
     always keep one valid key, so this is only a guard against NaN).
     """
@@ -70,7 +71,8 @@ class SharedKeyAttention(nn.Module):
         k = self.k(tokens).view(*lead, n_t, h, d).transpose(-3, -2)
         v = self.v(tokens).view(*lead, n_t, h, d).transpose(-3, -2)
         logits = q @ k.transpose(-1, -2) / math.sqrt(d)  # [*, H, Q, T]
-        valid = key_mask.unsqueeze(-2).unsqueeze(-3)  # [*, 1, 1, T]
+        per_query = key_mask.dim() == queries.dim()
+        valid = key_mask.unsqueeze(-3) if per_query else key_mask.unsqueeze(-2).unsqueeze(-3)  # [*, 1, Q|1, T]
         # finfo.min (not -inf) keeps all-masked rows finite; exp(min - max) is exactly 0.
         logits = logits.masked_fill(~valid, torch.finfo(logits.dtype).min)
         weights = torch.softmax(logits, dim=-1) * valid  # [*, H, Q, T]
@@ -128,9 +130,42 @@ class RoleMixer(nn.Module):
         if self.use_role and role is None:
             raise ValueError("RoleMixer(use_role=True) needs the role representations")
         lead = q_chosen.shape[:-1]
-        n_agents, n_enemies = q_chosen.shape[-1], state_enemy.shape[-2]
-        # Flatten leading dims to one batch dim L.
-        q_chosen = q_chosen.reshape(-1, n_agents)  # [L, N]
+        n_agents = q_chosen.shape[-1]
+        queries, tokens, key_mask, alive = self._encode(state_env, state_ally, state_enemy, ally_alive,
+                                                        enemy_alive, role)
+        h, attn = self.attention(queries, tokens, key_mask)  # [L,N,D], [L,N,T]
+        q_tot = self._mix(q_chosen.reshape(-1, n_agents), h, alive, h, alive)
+        return q_tot.reshape(lead), attn.reshape(*lead, n_agents, attn.shape[-1])
+
+    def imagined(self, q_within: torch.Tensor, q_interact: torch.Tensor, state_env: torch.Tensor,
+                 state_ally: torch.Tensor, state_enemy: torch.Tensor, ally_alive: torch.Tensor,
+                 enemy_alive: torch.Tensor, unit_group: torch.Tensor, role: torch.Tensor | None = None):
+        """REFIL's imagined Q_tot (variant refil): the 2N utilities of agents that see only their
+        own group (``q_within``) or only the other group (``q_interact``), both [*, N], mixed with
+        per-agent weights w1 whose attention reads the same groups of state tokens; b1, w2, b2
+        come from the full state as in ``forward``. unit_group [*, N+M] bool: the group of every
+        ally then every enemy. Returns Q_tot [*]; monotone in all 2N utilities."""
+        lead = q_within.shape[:-1]
+        n_agents = q_within.shape[-1]
+        queries, tokens, key_mask, alive = self._encode(state_env, state_ally, state_enemy, ally_alive,
+                                                        enemy_alive, role)
+        h, _ = self.attention(queries, tokens, key_mask)  # [L, N, D]: pooled weights from the full state
+        group = unit_group.reshape(-1, unit_group.shape[-1])                        # [L, N+M]
+        same = group[:, :n_agents].unsqueeze(-1) == group.unsqueeze(1)              # [L, N, N+M]
+        env_valid = torch.ones_like(same[..., :1])
+        unit_valid = key_mask[:, 1:].unsqueeze(1)                                   # [L, 1, N+M]
+        within = torch.cat([env_valid, same & unit_valid], dim=-1)                  # [L, N, 1+N+M]
+        interact = torch.cat([env_valid, ~same & unit_valid], dim=-1)
+        h_groups, _ = self.attention(torch.cat([queries, queries], dim=1), tokens,
+                                     torch.cat([within, interact], dim=1))          # [L, 2N, D]
+        q = torch.cat([q_within.reshape(-1, n_agents), q_interact.reshape(-1, n_agents)], dim=1)
+        q_tot = self._mix(q, h_groups, torch.cat([alive, alive], dim=1), h, alive)
+        return q_tot.reshape(lead)
+
+    def _encode(self, state_env, state_ally, state_enemy, ally_alive, enemy_alive, role):
+        """Flatten leading dims to L; -> queries [L, N, D], tokens [L, 1+N+M, D], key_mask
+        [L, 1+N+M] bool (env token always valid, dead units masked), alive [L, N, 1] float."""
+        n_agents, n_enemies = state_ally.shape[-2], state_enemy.shape[-2]
         state_env = state_env.reshape(-1, 1, state_env.shape[-1])  # [L, 1, ENV]
         state_ally = state_ally.reshape(-1, n_agents, state_ally.shape[-1])  # [L, N, SE]
         state_enemy = state_enemy.reshape(-1, n_enemies, state_enemy.shape[-1])  # [L, M, SE]
@@ -145,15 +180,17 @@ class RoleMixer(nn.Module):
         query_in = ally_tok
         if self.use_role:
             query_in = torch.cat([ally_tok, role.reshape(-1, n_agents, self.role_dim)], dim=-1)
-        h, attn = self.attention(self.query_net(query_in), tokens, key_mask)  # [L,N,D], [L,N,T]
+        alive = ally_alive.unsqueeze(-1).to(ally_tok.dtype)  # [L, N, 1]
+        return self.query_net(query_in), tokens, key_mask, alive
 
-        alive = ally_alive.unsqueeze(-1).to(h.dtype)  # [L, N, 1]
-        w1 = torch.abs(self.hyper_w1(h)) * alive  # [L, N, D]; dead agents do not mix
+    def _mix(self, q: torch.Tensor, h_w1: torch.Tensor, alive_w1: torch.Tensor, h: torch.Tensor,
+             alive: torch.Tensor) -> torch.Tensor:
+        """Q_tot [L] of utilities q [L, U] with w1 from h_w1 [L, U, D] (alive_w1 [L, U, 1]) and the
+        pooled hypernetworks from h [L, N, D] over the living agents (alive [L, N, 1])."""
+        w1 = torch.abs(self.hyper_w1(h_w1)) * alive_w1  # [L, U, D]; dead agents do not mix
         pooled = (h * alive).sum(1) / alive.sum(1).clamp(min=1.0)  # [L, D]
         b1 = self.hyper_b1(pooled)  # [L, D]
         w2 = torch.abs(self.hyper_w2(pooled))  # [L, D]
         b2 = self.hyper_b2(pooled).squeeze(-1)  # [L]
-
-        hidden = F.elu(torch.einsum("ln,lnd->ld", q_chosen, w1) + b1)  # [L, D]
-        q_tot = (hidden * w2).sum(-1) + b2  # [L]
-        return q_tot.reshape(lead), attn.reshape(*lead, n_agents, attn.shape[-1])
+        hidden = F.elu(torch.einsum("lu,lud->ld", q, w1) + b1)  # [L, D]
+        return (hidden * w2).sum(-1) + b2  # [L]
