@@ -118,3 +118,23 @@ def test_same_seed_same_trace(checkpoint, tmp_path):
 def test_unseen_task_without_representation_is_fitted_or_refused(checkpoint, tmp_path):
     with pytest.raises(ValueError, match="run `mcrr transfer"):
         replay_checkpoint(checkpoint, "1s8z", out_dir=tmp_path, fit_missing=False, log=lambda *_: None)
+
+
+@pytest.mark.parametrize("variant", ["refil", "updet"])
+def test_baseline_variants_replay_without_roles(variant, tmp_path):
+    """The paper's other baselines replay like the rest: no role vectors (clusters come from the
+    embeddings), attention zero on entities the agent does not see; updet's entity weights
+    leave the rest of the mass on its own and recurrent-state tokens."""
+    from mcrr_core.env.combat_env import CombatEnv
+    ckpt = save_untrained_checkpoint(tmp_path / variant, variant=variant, source_tasks=("2s3z",),
+                                     hidden=16, heads=2, mixer_embed=8)
+    trace = replay_checkpoint(ckpt, "3s5z", episodes=1, seed=0, out_dir=tmp_path / "rec", log=lambda *_: None)[0]
+    assert trace.header["variant"] == variant and trace.role.shape[-1] == 0
+    assert trace.header["cluster_on"] == "embedding"
+    env = CombatEnv("3s5z", batch_size=1, seed=0, auto_reset=False)
+    obs = env.reset()
+    for t in range(trace.n_steps):
+        mask, att = obs.obs_entity_mask[0], trace.entity_attention[t]        # [N, E], [N, heads, E]
+        assert np.all(att.transpose(1, 0, 2)[:, ~mask] == 0)
+        assert np.all(att.sum(-1) <= 1 + 1e-5)
+        obs = env.step(trace.action[t][None]).obs
