@@ -87,17 +87,21 @@ class TransformerAgentNet(SequenceAgentNet):
         key_valid = torch.cat([always, mask.bool(), always], dim=-1)  # [B, T, N, E+2]
         h = own.new_zeros(b * n, self.hidden) if h0 is None else h0.reshape(b * n, self.hidden)
         hidden_out, entity_out, attention = [], [], []
+        # unbind, not own[:, step]: each indexing's backward would zero-fill the whole sequence
+        own_steps, ent_steps = own.unbind(1), ent.unbind(1)
         for step in range(t):
-            x = torch.cat([own[:, step].reshape(b * n, 1, self.hidden),
-                           ent[:, step].reshape(b * n, e, self.hidden),
+            x = torch.cat([own_steps[step].reshape(b * n, 1, self.hidden),
+                           ent_steps[step].reshape(b * n, e, self.hidden),
                            h.unsqueeze(1)], dim=1)                    # [B*N, E+2, H]
             valid = key_valid[:, step].reshape(b * n, e + 2)
             for block in self.blocks:
                 x, weights = block(x, valid)
-            h = x[:, -1]                                              # [B*N, H]
+            # one split, not two slices (the same zero-filling in the backward)
+            _, ent_t, h_t = torch.split(x, [1, e, 1], dim=1)
+            h = h_t.squeeze(1)                                        # [B*N, H]
             hidden_out.append(h)
-            entity_out.append(x[:, 1:-1])                             # [B*N, E, H]
-            attention.append(weights[:, :, -1, 1:-1])                 # [B*N, heads, E]
+            entity_out.append(ent_t)                                  # [B*N, E, H]
+            attention.append(weights[:, :, -1, 1:-1].detach())        # [B*N, heads, E] (replays)
         emb = torch.stack(hidden_out, 1).reshape(b, n, t, self.hidden).transpose(1, 2)
         ent_out = torch.stack(entity_out, 1).reshape(b, n, t, e, self.hidden).transpose(1, 2)
         attn = torch.stack(attention, 1).reshape(b, n, t, self.heads, e).transpose(1, 2)
