@@ -119,16 +119,9 @@ def test_refil_loss_is_the_weighted_sum_of_its_parts(weight):
 
 def _targets(learner, batch, slot_entity):
     """TD targets as Learner._td_chunk makes them (double Q, target mixer, one-step)."""
-    from mcrr_core.learn.learner import _slice_time
-    from mcrr_core.learn.td_loss import double_q_next, td_lambda_targets
-    model, obs = learner.model, batch.obs
     with torch.no_grad():
-        online = model.agent_sequence(obs, slot_entity, None)
-        target = learner.target.agent_sequence(obs, slot_entity, None)
-        q_next = double_q_next(online.q[:, 1:], target.q[:, 1:], obs["avail_actions"][:, 1:])
-        q_tot_next, _ = learner.target.mix(q_next, _slice_time(obs, 1, None), None)
-        return td_lambda_targets(batch.reward, batch.terminated, q_tot_next, batch.filled,
-                                 learner.cfg.gamma, learner.cfg.td_lambda)
+        online = learner.model.agent_sequence(batch.obs, slot_entity, None)
+    return learner.td_targets(batch, online.q, slot_entity, None)
 
 
 def test_imagined_weight_out_of_range_is_refused():

@@ -14,6 +14,8 @@ by ``RoleMixer.imagined`` and regressed on the same TD targets as the real Q_tot
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import torch
 
 from .model import MCRRModel
@@ -27,9 +29,11 @@ def sample_unit_groups(batch: int, n_units: int, generator: torch.Generator) -> 
     return torch.rand(batch, n_units, generator=generator) < p
 
 
+@lru_cache(maxsize=None)
 def entity_units(n_agents: int, n_enemies: int) -> torch.Tensor:
     """[N, E] int64: the unit index (allies 0..N-1, then enemies N..N+M-1) of each entity of each
-    agent's observation (other allies in global order with itself skipped, then the enemies)."""
+    agent's observation (other allies in global order with itself skipped, then the enemies).
+    Cached per map size (built by a Python loop; every refil update needs it); do not modify."""
     allies = torch.arange(n_agents)
     other = torch.stack([torch.cat([allies[:i], allies[i + 1:]]) for i in range(n_agents)])   # [N, N-1]
     enemies = (n_agents + torch.arange(n_enemies)).expand(n_agents, n_enemies)                # [N, M]

@@ -57,7 +57,8 @@ class Learner:
         td_total = q_tot_total = 0.0
         embeddings = []
         # refil's random groups: drawn from (seed, update) so a resumed run draws the same ones
-        groups = torch.Generator().manual_seed(self.seed * 1_000_003 + self.updates)
+        groups = (torch.Generator().manual_seed(self.seed * 1_000_003 + self.updates)
+                  if self.model.flags.imagined_groups else None)
         for batch in chunks:
             td_sum, q_tot_sum, embedding = self._td_chunk(batch, slot_entity, z_task, groups)
             (td_sum / denominator).backward()
@@ -76,26 +77,16 @@ class Learner:
         return stats
 
     def _td_chunk(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None,
-                  groups: torch.Generator) -> tuple[torch.Tensor, float, torch.Tensor]:
+                  groups: torch.Generator | None) -> tuple[torch.Tensor, float, torch.Tensor]:
         """Sum of squared TD errors over the chunk's real steps (with its graph), the sum of
         its Q_tot, and the agent embeddings [B, T+1, N, H] (detached) for the role update.
         Variant refil: the sum is (1 - w) TD + w imagined TD (``imagined.py``)."""
         model, cfg = self.model, self.cfg
         obs = batch.obs                                    # [B, T+1, ...]
         online = model.agent_sequence(obs, slot_entity, z_task)
-        with torch.no_grad():
-            target = self.target.agent_sequence(obs, slot_entity, z_task)
-        avail = obs["avail_actions"]
         q_chosen = torch.gather(online.q[:, :-1], -1, batch.actions.unsqueeze(-1)).squeeze(-1)  # [B,T,N]
-        obs_now = _slice_time(obs, 0, -1)
-        obs_next = _slice_time(obs, 1, None)
-        q_tot, _ = model.mix(q_chosen, obs_now, None if online.role is None else online.role[:, :-1])
-        with torch.no_grad():
-            q_next = double_q_next(online.q[:, 1:].detach(), target.q[:, 1:], avail[:, 1:])
-            q_tot_next, _ = self.target.mix(q_next, obs_next,
-                                            None if target.role is None else target.role[:, 1:])
-            y = td_lambda_targets(batch.reward, batch.terminated, q_tot_next, batch.filled,
-                                  cfg.gamma, cfg.td_lambda)
+        q_tot, _ = model.mix(q_chosen, _slice_time(obs, 0, -1), None if online.role is None else online.role[:, :-1])
+        y = self.td_targets(batch, online.q, slot_entity, z_task)
         td_sum = masked_td_error_sum(q_tot, y, batch.filled)
         if model.flags.imagined_groups:
             n_units = obs["ally_alive"].shape[-1] + obs["enemy_alive"].shape[-1]
@@ -105,6 +96,19 @@ class Learner:
             td_sum = (1 - w) * td_sum + w * masked_td_error_sum(q_imagined, y, batch.filled)
         q_tot_sum = float((q_tot.detach() * batch.filled).sum())
         return td_sum, q_tot_sum, online.embedding.detach()
+
+    @torch.no_grad()
+    def td_targets(self, batch: EpisodeBatch, online_q: torch.Tensor, slot_entity: torch.Tensor,
+                   z_task: torch.Tensor | None) -> torch.Tensor:
+        """TD targets y [B, T]: double Q (argmax of the online Q [B, T+1, N, A] at t+1, valued
+        by the target networks), the target mixer, one-step or TD(lambda) returns."""
+        obs = batch.obs
+        target = self.target.agent_sequence(obs, slot_entity, z_task)
+        q_next = double_q_next(online_q[:, 1:].detach(), target.q[:, 1:], obs["avail_actions"][:, 1:])
+        q_tot_next, _ = self.target.mix(q_next, _slice_time(obs, 1, None),
+                                        None if target.role is None else target.role[:, 1:])
+        return td_lambda_targets(batch.reward, batch.terminated, q_tot_next, batch.filled,
+                                 self.cfg.gamma, self.cfg.td_lambda)
 
     def contrastive_update(self, chunks: list[tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]]
                            ) -> float:
