@@ -344,9 +344,12 @@ def test_transfer_from_one_source_task_is_the_source_representation(tmp_path):
 
 
 def test_until_pauses_at_a_step_budget_and_the_run_continues(tmp_path):
-    trainer = Trainer(tiny_config("mattar", steps=900), tmp_path, log=quiet)
+    lines = []
+    trainer = Trainer(tiny_config("mattar", steps=900), tmp_path, log=lines.append)
     trainer.train(until_env_steps=300)
     assert 300 <= trainer.env_steps < 900 and trainer.stopped_by == "--until 300"
+    progress = [line for line in lines if "ETA" in line]
+    assert progress and all("/900 (--until 300) |" in line for line in progress)  # the ETA counts to the pause
     assert (tmp_path / "model" / "weights.safetensors").exists()
     again = Trainer.resume(tmp_path, log=quiet)
     assert again.env_steps == trainer.env_steps

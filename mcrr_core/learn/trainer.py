@@ -193,6 +193,7 @@ class Trainer:
         self.prepare_task_representations()
         self.out.mkdir(parents=True, exist_ok=True)
         total = cfg.run.total_env_steps
+        pause_at = total if until_env_steps is None else min(total, until_env_steps)  # what the ETA counts to
         last_print = 0.0
         steps_at_print, episodes_at_print, time_at_print = self.env_steps, self.episodes, time.perf_counter()
         while self.env_steps < total:
@@ -217,7 +218,7 @@ class Trainer:
                 rate = (self.env_steps - steps_at_print) / span
                 episode_rate = (self.episodes - episodes_at_print) / span
                 steps_at_print, episodes_at_print, time_at_print, last_print = self.env_steps, self.episodes, now, now
-                self.print_progress(rate, episode_rate)
+                self.print_progress(rate, episode_rate, pause_at)
             if self.env_steps >= self.next_save and self.env_steps < total:
                 self.save_resume()
                 self.save_model()
@@ -245,13 +246,14 @@ class Trainer:
                   "task_steps": {s.name: s.env_steps for s in self.tasks}}
         append_jsonl(self.out / "metrics.jsonl", record)
 
-    def print_progress(self, rate: float, episode_rate: float) -> None:
+    def print_progress(self, rate: float, episode_rate: float, pause_at: int) -> None:
         total = self.cfg.run.total_env_steps
-        eta = (total - self.env_steps) / max(rate, 1e-9)
+        eta = max(0, pause_at - self.env_steps) / max(rate, 1e-9)
+        until = "" if pause_at == total else f" (--until {pause_at:,})"
         wins = " ".join(f"{s.name}:{np.mean(s.recent_wins) if s.recent_wins else 0:.2f}" for s in self.tasks)
         greedy = " ".join(f"{k}:{v['win_rate']:.2f}" for k, v in self.last_eval.items())
         td = self.last_losses.get("td_loss")
-        self.log(f"step {self.env_steps:,}/{total:,} | {rate:,.0f} env steps/s, {episode_rate:.1f} episodes/s | "
+        self.log(f"step {self.env_steps:,}/{total:,}{until} | {rate:,.0f} env steps/s, {episode_rate:.1f} episodes/s | "
                  f"{self.iterations} it | recent win {wins} | greedy {greedy} | "
                  f"td {td if td is None else round(td, 4)} | ETA {eta / 60:.1f} min")
 
