@@ -181,7 +181,8 @@ def ordering_verdict(by_method: dict[str, list[float]], budgets: set) -> str | N
         caveats.append(f"only {fewest} training run(s) for some method; the check needs 3 seeds each")
     if len(budgets) > 1 and None not in budgets and max(budgets) > 1.05 * min(budgets):
         caveats.append(f"unequal budgets ({min(budgets):,} to {max(budgets):,} env steps)")
-    chain = " >= ".join(f"{m} {x:.2f}" for m, x in zip(present, means))
+    chain = f"{present[0]} {means[0]:.3f}" + "".join(   # the relation as measured, link by link
+        f" {'>=' if a >= b else '<'} {m} {b:.3f}" for m, a, b in zip(present[1:], means, means[1:]))
     return (f"Paper's ordering on unseen tasks ({' >= '.join(present)}): **{verdict}** here "
             f"({chain}" + "".join("; " + c for c in caveats) + ").\n")
 

@@ -88,7 +88,7 @@ def test_comparison_averages_training_runs_and_checks_the_papers_ordering():
     md = comparison_markdown(results)
     assert "| a1 | mcrr | 1 | 1,000,000 | 1.00 | 0.60 |" in md
     assert "| mcrr | 2 | 0.65±0.05 |" in md                     # mean and spread over the two runs
-    assert "**does not hold** here (mcrr 0.65 >= mattar 0.75" in md
+    assert "**does not hold** here (mcrr 0.650 < mattar 0.750" in md
     assert "the check needs 3 seeds each" in md and "unequal budgets" in md
     # an unseen task without a fitted representation keeps the run out of the method mean
     results[-1]["win_rate"] = None
