@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,54 @@ PAPER_COLUMN = {"mcrr": "Our", "no_role": "w/o Role", "mattar": "MATTAR", "refil
 # UPDeT-b / UPDeT-m), after averaging training seeds of the same source task.
 METHOD_ORDER = ("mcrr", "no_role", "mattar", "qmix", "refil", "updet-b", "updet-m")
 UPDET_REDUCTION = {"updet-b": max, "updet-m": lambda values: float(np.mean(values))}
+
+
+# Config fields in which runs of one method may differ and still count as its seeds; runs of a
+# variant that differ in any other field are a method of their own (a hyperparameter trial).
+NOT_A_SETTING = {"run.name", "run.seed", "run.total_env_steps", "run.threads", "run.variant",
+                 "task_rep.cache_dir", "train.eval_interval_steps", "train.eval_episodes",
+                 "train.save_interval_steps", "train.save_buffers", "train.resume_exact"}
+
+
+def run_setting(cfg) -> dict[str, str]:
+    """'section.field' -> JSON value of the config fields that define a method (not NOT_A_SETTING;
+    for updet not its source task either: UPDeT-b/-m are made of single-source runs)."""
+    skip = NOT_A_SETTING | ({"run.source_tasks"} if cfg.run.variant == "updet" else set())
+    return {f"{section}.{name}": json.dumps(value) for section, fields in asdict(cfg).items()
+            for name, value in fields.items() if f"{section}.{name}" not in skip}
+
+
+def label_methods(results: list[dict]) -> None:
+    """Sets r["method"]: the variant, or, for runs of a variant whose setting differs from the
+    variant's most common one in the report (the first on a tie), the variant and the fields it
+    changes, e.g. 'mcrr (train.td_lambda=0.6)': such runs are compared, not averaged as seeds."""
+    settings: dict[tuple, dict[str, dict]] = {}
+    for r in results:
+        if "setting" in r:
+            settings.setdefault((r["series"], r["variant"]), {}).setdefault(r["checkpoint"], r["setting"])
+    labels = {}
+    for (_series, variant), by_run in settings.items():
+        groups: dict[tuple, list[str]] = {}
+        for run, setting in by_run.items():
+            groups.setdefault(tuple(sorted(setting.items())), []).append(run)
+        reference = dict(max(groups, key=lambda g: len(groups[g])))
+        for group, runs in groups.items():
+            changed = [f"{k}={v}" for k, v in group if reference.get(k) != v]
+            for run in runs:
+                labels[run] = f"{variant} ({', '.join(changed)})" if changed else variant
+    for r in results:
+        r["method"] = labels.get(r["checkpoint"], r["variant"])
+
+
+def _method(r: dict) -> str:
+    return r.get("method", r["variant"])
+
+
+def _in_method_order(methods) -> list[str]:
+    """METHOD_ORDER, each variant followed by its trials ('mcrr (...)') in the order given."""
+    methods = list(dict.fromkeys(methods))
+    return [m for base in METHOD_ORDER
+            for m in [base] * (base in methods) + [m for m in methods if m.startswith(base + " (")]]
 
 
 def paper_numbers() -> dict[tuple[str, str], dict[str, str]]:
@@ -50,7 +99,7 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
             kind = loaded.task_kind(task)
             row = {"checkpoint": str(loaded.path), "name": loaded.name, "variant": loaded.cfg.run.variant,
                    "series": loaded.series, "task": task, "kind": kind, "training_seed": loaded.cfg.run.seed,
-                   "sources": ",".join(loaded.source_tasks),
+                   "sources": ",".join(loaded.source_tasks), "setting": run_setting(loaded.cfg),
                    "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps")}
             if not loaded.has_task_rep(task):
                 results.append(dict(row, win_rate=None, win_rate_std=None, note="not fitted (mcrr transfer)"))
@@ -64,6 +113,7 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
                     Path(cache_path).parent.mkdir(parents=True, exist_ok=True)
                     write_json_atomic(cache_path, cache)
             results.append(dict(row, **cache[key]))
+    label_methods(results)
     return results
 
 
@@ -75,10 +125,10 @@ def _column_values(rs: list[dict], method: str, task: str) -> list[dict]:
     """The evaluations behind one cell: the runs of a variant (seeds), or for updet-b/-m one
     value per source task (its seeds averaged), reduced to a single best or mean value."""
     if method not in UPDET_REDUCTION:
-        return [r for r in rs if r["variant"] == method and r["task"] == task and r["win_rate"] is not None]
+        return [r for r in rs if _method(r) == method and r["task"] == task and r["win_rate"] is not None]
     by_source: dict[str, list[float]] = {}
     for r in rs:
-        if r["variant"] == "updet" and r["task"] == task and r["win_rate"] is not None:
+        if _method(r) == "updet" and r["task"] == task and r["win_rate"] is not None:
             by_source.setdefault(r.get("sources", r["checkpoint"]), []).append(r["win_rate"])
     if not by_source:
         return []
@@ -89,8 +139,9 @@ def _column_values(rs: list[dict], method: str, task: str) -> list[dict]:
 
 
 def _methods_present(rs: list[dict]) -> list[str]:
-    variants = {r["variant"] for r in rs}
-    return [m for m in METHOD_ORDER if m in variants or (m in UPDET_REDUCTION and "updet" in variants)]
+    methods = [_method(r) for r in rs if r["variant"] != "updet"]
+    methods += list(UPDET_REDUCTION) if any(_method(r) == "updet" for r in rs) else []
+    return _in_method_order(methods)
 
 
 def _task_splits(series: str, rs: list[dict]) -> dict[str, str]:
@@ -128,6 +179,8 @@ def build_tables(results: list[dict]) -> dict[str, list[dict]]:
                     else:
                         means = np.array([v["win_rate"] for v in vals])
                         row[m] = _fmt(means.mean(), means.std()) + f" ({len(vals)} runs)"
+                    if m not in METHOD_ORDER:     # a trial of a variant: the paper has no column for it
+                        continue
                     col = PAPER_COLUMN.get(m)
                     ref = paper.get((series, task), {})
                     value = ref.get(col, "-") if col else "-"
@@ -190,7 +243,7 @@ def ordering_verdict(by_method: dict[str, list[float]], budgets: set) -> str | N
 def _updet_unseen_means(series: str, rs: list[dict], runs: dict[str, int]) -> dict[str, list[float]]:
     """updet-b / updet-m: the mean over the series' unseen tasks of the per-task best / mean over
     single-source updet runs (only when every unseen task has them); records their run count."""
-    updet_runs = {r["checkpoint"] for r in rs if r["variant"] == "updet"}
+    updet_runs = {r["checkpoint"] for r in rs if _method(r) == "updet"}
     unseen = [t for t, kind in _task_splits(series, rs).items() if kind == "unseen"]
     out = {}
     for m in UPDET_REDUCTION if updet_runs and unseen else ():
@@ -208,7 +261,7 @@ def comparison_markdown(results: list[dict]) -> str:
     for series in sorted({r["series"] for r in results}):
         per_run = run_means([r for r in results if r["series"] == series])
         out.append(f"### {series} series: methods compared\n")
-        out.append("| run | variant | training seed | env steps | mean source win rate | mean unseen win rate |")
+        out.append("| run | method | training seed | env steps | mean source win rate | mean unseen win rate |")
         out.append("|---|---|---|---|---|---|")
         by_method, budgets = {}, set()
         for first, means in per_run:
@@ -217,13 +270,13 @@ def comparison_markdown(results: list[dict]) -> str:
                 mean, n, total = means[split]
                 cells.append("n/a" if mean is None else f"{mean:.2f}" + ("" if n == total else f" ({n} of {total} tasks)"))
             steps = f"{first['env_steps']:,}" if first.get("env_steps") else "?"
-            out.append(f"| {first['name']} | {first['variant']} | {first.get('training_seed', '?')} | {steps} | "
+            out.append(f"| {first['name']} | {_method(first)} | {first.get('training_seed', '?')} | {steps} | "
                        + " | ".join(cells) + " |")
             mean, n, total = means["unseen"]
             # only runs with every unseen task evaluated; updet runs count through updet-b/-m
             if mean is not None and n == total and first["variant"] != "updet":
-                by_method.setdefault(first["variant"], []).append(mean)
-                if first["variant"] in PAPER_ORDERING:
+                by_method.setdefault(_method(first), []).append(mean)
+                if _method(first) in PAPER_ORDERING:
                     budgets.add(first.get("env_steps"))
         runs = {m: len(v) for m, v in by_method.items()}
         by_method.update(_updet_unseen_means(series, [r for r in results if r["series"] == series], runs))
@@ -232,7 +285,7 @@ def comparison_markdown(results: list[dict]) -> str:
             continue
         out.append("| method | training runs | mean unseen win rate (± over runs) | paper (mean of its unseen rows) |")
         out.append("|---|---|---|---|")
-        for m in [m for m in METHOD_ORDER if m in by_method]:
+        for m in _in_method_order(by_method):
             v = np.array(by_method[m])
             paper = _paper_mean(series, "unseen", PAPER_COLUMN[m]) if m in PAPER_COLUMN else None
             out.append(f"| {m} | {runs[m]} | {v.mean():.2f}±{v.std():.2f} | "

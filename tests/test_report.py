@@ -140,3 +140,28 @@ def test_updet_columns_are_best_and_mean_over_single_source_runs():
     # updet runs alone: rows follow the paper's split of the series
     alone = {r["task"]: r["split"] for r in build_tables([r for r in results if r["variant"] == "updet"])["M"]}
     assert alone["8m_vs_9m"] == "source" and alone["3m"] == "unseen"
+
+
+def test_runs_trained_with_other_settings_are_compared_not_averaged_as_seeds():
+    """Two seeds of mcrr plus a td_lambda trial: the trial gets its own column, named by the
+    field it changes; seeds (and fields such as run.name) do not split a method."""
+    from mcrr_core.learn.config import TrainConfig
+    from mcrr_core.report import comparison_markdown, label_methods, run_setting
+
+    def run(name, seed, win, lam=0.0):
+        cfg = TrainConfig()
+        cfg.run.name, cfg.run.seed, cfg.train.td_lambda = name, seed, lam
+        return [{"checkpoint": name, "name": name, "variant": "mcrr", "series": "M", "training_seed": seed,
+                 "env_steps": 1000, "task": t, "kind": kind, "win_rate": win, "win_rate_std": 0.0,
+                 "setting": run_setting(cfg)} for t, kind in (("5m", "source"), ("3m", "unseen"))]
+
+    results = run("lam", 0, 0.9, lam=0.6) + run("s0", 0, 0.4) + run("s1", 1, 0.6)
+    label_methods(results)
+    assert {r["checkpoint"]: r["method"] for r in results} == {
+        "s0": "mcrr", "s1": "mcrr", "lam": "mcrr (train.td_lambda=0.6)"}
+    table = build_tables(results)["M"]
+    assert list(table[0]) == ["series", "split", "task", "mcrr", "mcrr (paper)", "mcrr (train.td_lambda=0.6)"]
+    assert table[0]["mcrr"] == "0.50±0.10 (2 runs)" and table[0]["mcrr (train.td_lambda=0.6)"] == "0.90±0.00"
+    md = comparison_markdown(results)
+    assert "| mcrr | 2 | 0.50±0.10 |" in md and "| mcrr (train.td_lambda=0.6) | 1 | 0.90±0.00 | - |" in md
+    assert "| lam | mcrr (train.td_lambda=0.6) | 0 |" in md
