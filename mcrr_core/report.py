@@ -139,6 +139,7 @@ def _column_values(rs: list[dict], method: str, task: str) -> list[dict]:
 
 
 def _methods_present(rs: list[dict]) -> list[str]:
+    # updet runs show only as updet-b / updet-m, made of the runs with the most common setting
     methods = [_method(r) for r in rs if r["variant"] != "updet"]
     methods += list(UPDET_REDUCTION) if any(_method(r) == "updet" for r in rs) else []
     return _in_method_order(methods)
