@@ -72,8 +72,10 @@ def _method(r: dict) -> str:
 def _in_method_order(methods) -> list[str]:
     """METHOD_ORDER, each variant followed by its trials ('mcrr (...)') in the order given."""
     methods = list(dict.fromkeys(methods))
-    return [m for base in METHOD_ORDER
-            for m in [base] * (base in methods) + [m for m in methods if m.startswith(base + " (")]]
+    ordered = []
+    for base in METHOD_ORDER:
+        ordered += [m for m in methods if m == base] + [m for m in methods if m.startswith(base + " (")]
+    return ordered
 
 
 def paper_numbers() -> dict[tuple[str, str], dict[str, str]]:
@@ -94,13 +96,12 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
     results = []
     for run in run_dirs:
         loaded = load_trained(run)
-        tasks = [m.name for m in maps_of_series(loaded.series)]
-        for task in tasks:
-            kind = loaded.task_kind(task)
-            row = {"checkpoint": str(loaded.path), "name": loaded.name, "variant": loaded.cfg.run.variant,
-                   "series": loaded.series, "task": task, "kind": kind, "training_seed": loaded.cfg.run.seed,
-                   "sources": ",".join(loaded.source_tasks), "setting": run_setting(loaded.cfg),
-                   "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps")}
+        run_fields = {"checkpoint": str(loaded.path), "name": loaded.name, "variant": loaded.cfg.run.variant,
+                      "series": loaded.series, "training_seed": loaded.cfg.run.seed,
+                      "sources": ",".join(loaded.source_tasks), "setting": run_setting(loaded.cfg),
+                      "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps")}
+        for task in [m.name for m in maps_of_series(loaded.series)]:
+            row = dict(run_fields, task=task, kind=loaded.task_kind(task))
             if not loaded.has_task_rep(task):
                 results.append(dict(row, win_rate=None, win_rate_std=None, note="not fitted (mcrr transfer)"))
                 continue
