@@ -53,6 +53,8 @@ def cmd_play(args) -> int:
         spec = dataclasses.replace(spec, opponent=args.opponent)
     if args.opponent_decides:
         spec = dataclasses.replace(spec, opponent_decides=args.opponent_decides)
+    if args.idle_agents_attack:
+        spec = dataclasses.replace(spec, idle_agents_attack=True)
     if args.episodes < 1:
         raise SystemExit(f"--episodes: expected a positive number of episodes, got {args.episodes}")
     env = CombatEnv(spec, batch_size=args.episodes, seed=args.seed, auto_reset=False)
@@ -257,6 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--opponent", choices=OPPONENTS, help="override the map's built-in AI policy")
     s.add_argument("--opponent-decides", choices=OPPONENT_CLOCKS,
                    help="override the map's clock of the built-in AI (every game loop or every env step)")
+    s.add_argument("--idle-agents-attack", action="store_true",
+                   help="idle agents fire at the closest enemy in range, as SC2's units auto-acquire")
     s.set_defaults(func=cmd_play)
 
     s = sub.add_parser("train", help="multi-task training from a TOML config (variant in the config)")

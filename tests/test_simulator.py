@@ -17,9 +17,10 @@ RULES = Rules()
 
 
 def scenario(allies, enemies, positions, limit=100, opponent="hold_position", opponent_decides="loop",
-             **fields):
+             idle_agents_attack=False, **fields):
     spec = MapSpec(name="test", series="test", allies=tuple(allies), enemies=tuple(enemies),
-                   limit=limit, opponent=opponent, opponent_decides=opponent_decides)
+                   limit=limit, opponent=opponent, opponent_decides=opponent_decides,
+                   idle_agents_attack=idle_agents_attack)
     env = CombatEnv(spec, batch_size=1, seed=0, auto_reset=False)
     env.reset()
     env.place(np.array(positions, dtype=float), **fields)
@@ -140,6 +141,31 @@ def test_agents_fire_only_when_ordered():
     env = scenario([("marine", 1)], [("marine", 1)], [[10, 16], [14, 16]])
     env.step(np.array([[STOP]]))
     assert env.hp[0, 1] == 45
+
+
+def test_idle_agents_attack_fires_at_the_closest_enemy_in_range_without_moving():
+    # enemies at 4 and 5 in range (reach 5 + 2 x 0.375), one at 7 beyond it; the AI holds fire
+    # far away (hold_position, out of its range)
+    env = scenario([("marine", 1)], [("marine", 3)], [[10, 16], [15, 16], [14, 16], [17, 16]],
+                   idle_agents_attack=True)
+    env.step(np.array([[STOP]]))
+    assert env.hp[0, 2] == 45 - 6 and env.hp[0, 1] == 45 and env.hp[0, 3] == 45   # closest: at 4
+    assert env.pos[0, 0].tolist() == [10, 16]                                     # it never walks
+    far = scenario([("marine", 1)], [("marine", 1)], [[10, 16], [17, 16]], idle_agents_attack=True)
+    far.step(np.array([[STOP]]))
+    assert far.hp[0, 1] == 45 and far.pos[0, 0].tolist() == [10, 16]
+
+
+def test_idle_agents_attack_takes_a_new_target_when_the_old_one_dies_within_the_step():
+    # both agents attack the enemy with 1 hp; agent 0 kills it in loop 0, agent 1's weapon is
+    # ready only 0.2 s (4.5 loops) later, when its target is dead. Without idle_agents_attack it
+    # waits for its next order; with it, it takes the other enemy, the closest one in range.
+    for idle, second_hp in ((False, 45), (True, 45 - 6)):
+        env = scenario([("marine", 2)], [("marine", 2)], [[10, 16], [10, 17], [14, 16], [15, 16]],
+                       idle_agents_attack=idle, hp=[45, 45, 1, 45], cooldown=[0, 0.2, 0, 0])
+        env.step(attack(env, [0, 0]))
+        assert not env.alive[0, 2]
+        assert env.hp[0, 3] == second_hp
 
 
 def test_attack_availability_alive_and_within_shoot_range():
@@ -329,6 +355,9 @@ def test_unknown_map_and_malformed_map_files(tmp_path):
         load_map_file(bad)
     bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\nopponent_decides = "tick"\n')
     with pytest.raises(MapError, match=r"maps.x.opponent_decides: expected one of loop, step, got 'tick'"):
+        load_map_file(bad)
+    bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\nidle_agents_attack = 1\n')
+    with pytest.raises(MapError, match=r"maps.x.idle_agents_attack: expected true or false, got 1"):
         load_map_file(bad)
     bad.write_text('[maps.x\n')
     with pytest.raises(MapError, match=r"bad.toml: not valid TOML"):

@@ -7,7 +7,8 @@ loops over (copy, loop, unit) cost microseconds. numba already comes with umap-l
 
 Unit index u: agents 0..N-1, enemies N..U-1. State arrays are [B, U] (positions [B, U, 2]).
 Orders: ORDER_NONE (dead or idle), ORDER_STOP, ORDER_MOVE (to move_point), ORDER_ATTACK and
-ORDER_HEAL (on unit target[b, u]).
+ORDER_HEAL (on unit target[b, u]). A stopped unit with a target (idle agents that acquire one,
+see _idle_agents_acquire) fires at it while it stays in weapon range and never moves.
 """
 from __future__ import annotations
 
@@ -139,13 +140,48 @@ def _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
 
 
 @njit(cache=True, nogil=True)
+def _idle_agents_acquire(b, n_agents, pos, alive, order, target, air, hits_air, weapon_range,
+                         radius, healer):
+    """SC2's auto-acquire for the agents' combat units (map field idle_agents_attack).
+
+    An agent is idle when it was told to stop or its attack target died during the step; an idle
+    agent without a living target in weapon range takes the closest enemy in weapon range
+    (ORDER_STOP with a target: fire, never move). Medivacs are left out.
+    """
+    U = alive.shape[1]
+    for i in range(n_agents):
+        if not alive[b, i] or healer[i]:
+            continue
+        t = target[b, i]
+        if order[b, i] == ORDER_ATTACK and (t < 0 or not alive[b, t]):
+            order[b, i] = ORDER_STOP
+            target[b, i] = -1
+            t = -1
+        if order[b, i] != ORDER_STOP:
+            continue
+        if t >= 0 and alive[b, t] and _dist(pos, b, i, t) <= weapon_range[i] + radius[i] + radius[t]:
+            continue
+        best = -1
+        best_d = 1e30
+        for v in range(n_agents, U):
+            if not alive[b, v] or (air[v] and not hits_air[i]):
+                continue
+            d = _dist(pos, b, i, v)
+            if d <= weapon_range[i] + radius[i] + radius[v] and d < best_d:
+                best_d = d
+                best = v
+        target[b, i] = best
+
+
+@njit(cache=True, nogil=True)
 def step_kernel(actions, active, n_agents, slot_unit,
                 pos, hp, shield, energy, cooldown, alive, since_damage, order, target, move_point,
                 steps, last_action,
                 hp_max, shield_max, armor, armored, bio, air, hits_air, damage, bonus_vs_armored,
                 hits, weapon_cooldown, weapon_range, speed, radius, healer, heal_rate,
                 heal_hp_per_energy, energy_max, energy_regen,
-                destination, hold_position, chase_by_moving, opponent_period, width, height, limit,
+                destination, hold_position, chase_by_moving, opponent_period, idle_agents_attack,
+                width, height, limit,
                 loops_per_step, dt, sight, move_amount,
                 shield_regen_delay, shield_regen_rate, min_damage,
                 death_value, win_value, reward_scale,
@@ -155,6 +191,7 @@ def step_kernel(actions, active, n_agents, slot_unit,
     actions [B, N] int64 must be legal (the Python wrapper checks on request).
     opponent_period: the built-in AI chooses orders every that many game loops (1: every loop,
     as SC2's; loops_per_step: once per env step, like the agents).
+    idle_agents_attack: idle agents fire at enemies in weapon range (_idle_agents_acquire).
     Writes reward [B] (SMAC reward_only_positive, scaled), terminated/truncated/won [B] bool,
     dead_allies/dead_enemies [B] int64. scratch_pos [B, U, 2] is working memory.
     """
@@ -199,6 +236,9 @@ def step_kernel(actions, active, n_agents, slot_unit,
                 _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
                                  hp_max, bio, air, hits_air, weapon_range, radius, healer,
                                  destination, sight, hold_position, chase_by_moving)
+            if idle_agents_attack:
+                _idle_agents_acquire(b, n_agents, pos, alive, order, target, air, hits_air,
+                                     weapon_range, radius, healer)
             # --- intents, all from the state at the start of the loop (simultaneous resolution)
             for u in range(U):
                 scratch_pos[b, u, 0] = pos[b, u, 0]
@@ -210,7 +250,7 @@ def step_kernel(actions, active, n_agents, slot_unit,
                 if o == ORDER_MOVE:
                     _step_toward(scratch_pos, pos, b, u, move_point[b, u, 0], move_point[b, u, 1],
                                  speed[u] * dt, width, height)
-                elif o == ORDER_ATTACK or o == ORDER_HEAL:
+                elif o == ORDER_ATTACK or o == ORDER_HEAL or o == ORDER_STOP:
                     t = target[b, u]
                     if t < 0 or not alive[b, t]:
                         continue
@@ -219,9 +259,10 @@ def step_kernel(actions, active, n_agents, slot_unit,
                     d = _dist(pos, b, u, t)
                     reach = weapon_range[u] + radius[u] + radius[t]
                     if d > reach:
-                        _step_toward(scratch_pos, pos, b, u, pos[b, t, 0], pos[b, t, 1],
-                                     min(speed[u] * dt, d - reach + 1e-6), width, height)
-                    elif o == ORDER_ATTACK and cooldown[b, u] <= 0.0:
+                        if o != ORDER_STOP:
+                            _step_toward(scratch_pos, pos, b, u, pos[b, t, 0], pos[b, t, 1],
+                                         min(speed[u] * dt, d - reach + 1e-6), width, height)
+                    elif o != ORDER_HEAL and cooldown[b, u] <= 0.0:
                         cooldown[b, u] += weapon_cooldown[u]
                         per_hit = damage[u] + (bonus_vs_armored[u] if armored[t] else 0.0)
                         for _h in range(hits[u]):

@@ -16,6 +16,9 @@ TOML file with the same shape in a folder named by the environment variable MCRR
                                        # | "smax_heuristic" (chases with move orders, as SMAX's enemy)
     opponent_decides = "loop"          # optional: "loop" (every game loop, as SC2's AI) | "step"
                                        # (once per env step, on the agents' clock, as SMAX's)
+    idle_agents_attack = false         # optional: true lets idle agents (stopped, or whose attack
+                                       # target died during the step) fire at the closest enemy
+                                       # in weapon range, as SC2's idle units auto-acquire
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ from .layout import UNIT_TYPES
 PACKAGE_MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
 SERIES_ORDER = ("SZ", "M", "MMM")
 MAP_FIELDS = {"allies", "enemies", "limit", "difficulty", "paper_role", "width", "height", "series", "opponent",
-              "opponent_decides"}
+              "opponent_decides", "idle_agents_attack"}
 OPPONENTS = ("attack_move", "hold_position", "smax_heuristic")  # scripted enemy policies, kernels.py
 OPPONENT_CLOCKS = ("loop", "step")            # how often the scripted enemy chooses its orders
 
@@ -52,6 +55,7 @@ class MapSpec:
     height: float = 32.0
     opponent: str = "attack_move"           # the scripted enemy policy is part of the task
     opponent_decides: str = "loop"          # "loop": every game loop (SC2) | "step": every env step
+    idle_agents_attack: bool = False        # idle agents fire at enemies in range (SC2's auto-acquire)
     source_file: str = ""
 
     @property
@@ -130,6 +134,9 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
         raise MapError(f"{where}.paper_role: expected \"source\" or \"unseen\", got {role!r}")
     opponent = _choice(table, "opponent", OPPONENTS, where)
     opponent_decides = _choice(table, "opponent_decides", OPPONENT_CLOCKS, where)
+    idle_agents_attack = table.get("idle_agents_attack", False)
+    if not isinstance(idle_agents_attack, bool):
+        raise MapError(f"{where}.idle_agents_attack: expected true or false, got {idle_agents_attack!r}")
     size = {}
     for field in ("width", "height"):
         value = table.get(field, 32.0)
@@ -141,7 +148,8 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
         allies=_parse_side(table["allies"], f"{where}.allies"),
         enemies=_parse_side(table["enemies"], f"{where}.enemies"),
         limit=limit, difficulty=str(table.get("difficulty", "")), paper_role=role, opponent=opponent,
-        opponent_decides=opponent_decides, source_file=source, **size,
+        opponent_decides=opponent_decides, idle_agents_attack=idle_agents_attack, source_file=source,
+        **size,
     )
     if spec.n_agents + spec.n_enemies > 64:
         raise MapError(f"{where}: at most 64 units per map, got {spec.n_agents + spec.n_enemies}")
