@@ -254,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("play", help="play episodes with scripted agents and print the outcome")
     s.add_argument("map", nargs="?", default="2s3z")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--policy", choices=["focus_fire", "closest", "random"], default="focus_fire")
+    s.add_argument("--policy", choices=["focus_fire", "closest", "hold", "random"], default="focus_fire")
     s.add_argument("--episodes", type=int, default=1, help="play this many at once; print win rate and means")
     s.add_argument("--opponent", choices=OPPONENTS, help="override the map's built-in AI policy")
     s.add_argument("--opponent-decides", choices=OPPONENT_CLOCKS,

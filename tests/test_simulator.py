@@ -332,6 +332,10 @@ def test_closest_script_attacks_the_closest_enemy_in_range_else_walks_toward_it(
     # only one enemy, in sight (8 north) but out of shoot range: walk north toward it
     env = scenario([("marine", 1)], [("marine", 1)], [[10, 16], [10, 24]])
     assert closest(env.last_obs, env.slot_entity).tolist() == [[MOVE_N]]
+    # the hold script stops there instead, and still attacks what is in range
+    assert closest(env.last_obs, env.slot_entity, hold_in_sight=True).tolist() == [[STOP]]
+    env = scenario([("marine", 1)], [("marine", 2)], [[10, 16], [13.9, 19.9], [14, 16]])
+    assert closest(env.last_obs, env.slot_entity, hold_in_sight=True).tolist() == [[N_BASIC_ACTIONS + 1]]
 
 
 def test_illegal_action_is_refused_clearly():

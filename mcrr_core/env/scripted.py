@@ -4,6 +4,8 @@
 range); with nothing in range, walk east toward the enemy's side.
 `closest`: the agents' mirror of the built-in AI (and of SMAX's heuristic): attack the closest
 enemy in shoot range, else walk toward the closest enemy in sight, else east.
+`hold`: `closest` that stops instead of walking once an enemy is in sight (it lets the enemy come;
+with the map field idle_agents_attack the stopped agents fire on its arrival).
 `random_legal`: uniformly random among the available actions.
 
 Every policy maps (observation, env, rng) to [B, N] legal actions; SCRIPTED_POLICIES names them.
@@ -46,8 +48,9 @@ def focus_fire(obs: Observation, slot_entity: np.ndarray) -> np.ndarray:
     return np.where(avail[..., 0] & ~avail[..., STOP], 0, actions)
 
 
-def closest(obs: Observation, slot_entity: np.ndarray) -> np.ndarray:
-    """[B, N] actions of the closest-target script (medivacs: heal the closest ally in range)."""
+def closest(obs: Observation, slot_entity: np.ndarray, hold_in_sight: bool = False) -> np.ndarray:
+    """[B, N] actions of the closest-target script (medivacs: heal the closest ally in range).
+    hold_in_sight: stop, instead of walking toward it, when an enemy is in sight but not in range."""
     avail = obs.avail_actions                                    # [B, N, 6+S]
     entities = obs.obs_entities                                  # [B, N, E, F]
     n_agents = slot_entity.shape[0]
@@ -63,7 +66,7 @@ def closest(obs: Observation, slot_entity: np.ndarray) -> np.ndarray:
     dy = np.take_along_axis(entities[..., ENT_DY], nearest, 2)[..., 0]
     toward = np.where(np.abs(dx) >= np.abs(dy), np.where(dx > 0, MOVE_E, MOVE_W),
                       np.where(dy > 0, MOVE_N, MOVE_S))
-    actions = np.where(np.isfinite(seen_dist.min(-1)), toward, MOVE_E)
+    actions = np.where(np.isfinite(seen_dist.min(-1)), STOP if hold_in_sight else toward, MOVE_E)
     actions = np.where(has_target, N_BASIC_ACTIONS + best_slot, actions)
     legal = np.take_along_axis(avail, actions[..., None], 2)[..., 0]
     actions = np.where(legal, actions, STOP)
@@ -73,6 +76,7 @@ def closest(obs: Observation, slot_entity: np.ndarray) -> np.ndarray:
 SCRIPTED_POLICIES = {
     "focus_fire": lambda obs, env, rng: focus_fire(obs, env.slot_entity),
     "closest": lambda obs, env, rng: closest(obs, env.slot_entity),
+    "hold": lambda obs, env, rng: closest(obs, env.slot_entity, hold_in_sight=True),
     "random": lambda obs, env, rng: random_legal(obs, rng),
 }
 
