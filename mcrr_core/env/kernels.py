@@ -29,6 +29,33 @@ def _dist(pos, b, u, v):
     return math.sqrt(dx * dx + dy * dy)
 
 
+@njit(cache=True, inline="always")
+def _in_reach(pos, b, u, v, weapon_range, radius):
+    """Whether unit u's weapon reaches unit v (range between the units' edges)."""
+    return _dist(pos, b, u, v) <= weapon_range[u] + radius[u] + radius[v]
+
+
+@njit(cache=True, nogil=True)
+def _closest_targets(b, u, lo, hi, pos, alive, air, hits_air, weapon_range, radius, sight):
+    """(closest unit in weapon reach, closest unit within sight) among living units lo..hi-1
+    that unit u's weapon can hit; -1 where none."""
+    best_in_range = -1
+    best_in_range_d = 1e30
+    best_in_sight = -1
+    best_in_sight_d = 1e30
+    for v in range(lo, hi):
+        if not alive[b, v] or (air[v] and not hits_air[u]):
+            continue
+        d = _dist(pos, b, u, v)
+        if d <= weapon_range[u] + radius[u] + radius[v] and d < best_in_range_d:
+            best_in_range_d = d
+            best_in_range = v
+        if d <= sight and d < best_in_sight_d:
+            best_in_sight_d = d
+            best_in_sight = v
+    return best_in_range, best_in_sight
+
+
 @njit(cache=True, nogil=True)
 def _step_toward(new_pos, pos, b, u, tx, ty, max_step, width, height):
     dx = tx - pos[b, u, 0]
@@ -101,23 +128,11 @@ def _opponent_orders(b, n_agents, pos, hp, alive, order, target, move_point,
                     move_point[b, u, 1] = cy / n
             continue
         t = target[b, u]
-        if t >= 0 and alive[b, t] and _dist(pos, b, u, t) <= weapon_range[u] + radius[u] + radius[t]:
+        if t >= 0 and alive[b, t] and _in_reach(pos, b, u, t, weapon_range, radius):
             order[b, u] = ORDER_ATTACK
             continue
-        best_in_range = -1
-        best_in_range_d = 1e30
-        best_in_sight = -1
-        best_in_sight_d = 1e30
-        for v in range(n_agents):
-            if not alive[b, v] or (air[v] and not hits_air[u]):
-                continue
-            d = _dist(pos, b, u, v)
-            if d <= weapon_range[u] + radius[u] + radius[v] and d < best_in_range_d:
-                best_in_range_d = d
-                best_in_range = v
-            if d <= sight and d < best_in_sight_d:
-                best_in_sight_d = d
-                best_in_sight = v
+        best_in_range, best_in_sight = _closest_targets(b, u, 0, n_agents, pos, alive, air, hits_air,
+                                                        weapon_range, radius, sight)
         if best_in_range >= 0:
             order[b, u] = ORDER_ATTACK
             target[b, u] = best_in_range
@@ -159,18 +174,10 @@ def _idle_agents_acquire(b, n_agents, pos, alive, order, target, air, hits_air, 
             t = -1
         if order[b, i] != ORDER_STOP:
             continue
-        if t >= 0 and alive[b, t] and _dist(pos, b, i, t) <= weapon_range[i] + radius[i] + radius[t]:
+        if t >= 0 and alive[b, t] and _in_reach(pos, b, i, t, weapon_range, radius):
             continue
-        best = -1
-        best_d = 1e30
-        for v in range(n_agents, U):
-            if not alive[b, v] or (air[v] and not hits_air[i]):
-                continue
-            d = _dist(pos, b, i, v)
-            if d <= weapon_range[i] + radius[i] + radius[v] and d < best_d:
-                best_d = d
-                best = v
-        target[b, i] = best
+        target[b, i] = _closest_targets(b, i, n_agents, U, pos, alive, air, hits_air, weapon_range,
+                                        radius, -1.0)[0]
 
 
 @njit(cache=True, nogil=True)
