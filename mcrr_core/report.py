@@ -223,6 +223,22 @@ def run_means(results: list[dict]) -> list[tuple[dict, dict]]:
     return out
 
 
+def welch_test(a: list[float], b: list[float]) -> tuple[float, float, float] | None:
+    """Welch's two-sample t-test of mean(a) - mean(b) over training runs (unequal variances):
+    (difference, t, two-sided p), or None with fewer than 2 runs a side or no spread at all."""
+    from scipy.stats import t as student_t
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) < 2 or len(b) < 2:
+        return None
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)   # squared standard errors
+    if va + vb == 0:
+        return None
+    diff = float(a.mean() - b.mean())
+    t = diff / np.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))   # Welch-Satterthwaite
+    return diff, float(t), float(2 * student_t.sf(abs(t), dof))
+
+
 def ordering_verdict(by_method: dict[str, list[float]], budgets: set) -> str | None:
     """Whether the paper's ordering holds on the methods' mean unseen win rates, with caveats."""
     present = [m for m in PAPER_ORDERING if m in by_method]
@@ -238,8 +254,17 @@ def ordering_verdict(by_method: dict[str, list[float]], budgets: set) -> str | N
         caveats.append(f"unequal budgets ({min(budgets):,} to {max(budgets):,} env steps)")
     chain = f"{present[0]} {means[0]:.3f}" + "".join(   # the relation as measured, link by link
         f" {'>=' if a >= b else '<'} {m} {b:.3f}" for m, a, b in zip(present[1:], means, means[1:]))
+    tests = []          # is each link of the chain more than seed noise?
+    for m_a, m_b in zip(present, present[1:]):
+        result = welch_test(by_method[m_a], by_method[m_b])
+        if result:
+            diff, t, p = result
+            tests.append(f"{m_a} - {m_b} = {diff:+.3f} (Welch t = {t:.2f}, p = {p:.2f}, "
+                         f"{len(by_method[m_a])} vs {len(by_method[m_b])} runs"
+                         + ("; not significant at 0.05" if p >= 0.05 else "") + ")")
     return (f"Paper's ordering on unseen tasks ({' >= '.join(present)}): **{verdict}** here "
-            f"({chain}" + "".join("; " + c for c in caveats) + ").\n")
+            f"({chain}" + "".join("; " + c for c in caveats) + ").\n"
+            + (f"Differences over training runs: {'; '.join(tests)}.\n" if tests else ""))
 
 
 def _updet_unseen_means(series: str, rs: list[dict], runs: dict[str, int]) -> dict[str, list[float]]:

@@ -96,6 +96,29 @@ def test_comparison_averages_training_runs_and_checks_the_papers_ordering():
     assert "(1 of 2 tasks)" in md and "\n| mattar | 1 |" not in md and "ordering" not in md
 
 
+def test_welch_test_against_a_hand_computation():
+    import pytest
+
+    from mcrr_core.report import welch_test
+    # means 0.7 and 0.6; sample variances 0.01 each; se^2 = 0.01/3 + 0.01/3; t = 0.1 / sqrt(0.02/3)
+    # = 1.2247; Welch-Satterthwaite dof = (0.02/3)^2 / (2 * (0.01/3)^2 / 2) = 4; two-sided p of
+    # t = 1.2247 on 4 dof = 0.2879 (table of Student's t)
+    diff, t, p = welch_test([0.6, 0.7, 0.8], [0.5, 0.6, 0.7])
+    assert diff == pytest.approx(0.1) and t == pytest.approx(1.22474, abs=1e-4)
+    assert p == pytest.approx(0.2879, abs=1e-3)
+    assert welch_test([0.6], [0.5, 0.7]) is None                 # one run: no spread to test against
+    assert welch_test([0.5, 0.5], [0.5, 0.5]) is None
+
+
+def test_ordering_check_tests_each_link_over_training_runs():
+    from mcrr_core.report import ordering_verdict
+    verdict = ordering_verdict({"mcrr": [0.6, 0.7, 0.8], "no_role": [0.5, 0.6, 0.7], "mattar": [0.1, 0.11, 0.12]},
+                               {1_000_000})
+    assert "**holds** here (mcrr 0.700 >= no_role 0.600 >= mattar 0.110)" in verdict
+    assert "mcrr - no_role = +0.100 (Welch t = 1.22, p = 0.29, 3 vs 3 runs; not significant at 0.05)" in verdict
+    assert "no_role - mattar = +0.490" in verdict and verdict.count("not significant") == 1
+
+
 def test_curves_of_several_runs_side_by_side(tmp_path):
     import json
 
