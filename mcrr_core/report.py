@@ -89,6 +89,28 @@ def _cache_key(loaded, task, episodes, seeds) -> str:
     return f"{sha}:{task}:{episodes}:{','.join(map(str, seeds))}"
 
 
+COLLAPSE_FRACTION = 0.5   # a run whose last training evaluation is below this share of its best
+
+
+def training_eval_summary(run_dir: str | Path) -> dict:
+    """From a checkpoint's metrics.jsonl: the best mean greedy source win rate over its training
+    evaluations, where it was reached, and the last one ({} if the run has no evaluations)."""
+    try:
+        tasks, records = read_curve(run_dir)
+    except ValueError:
+        return {}
+    means = [(float(np.mean([r["eval"][t]["win_rate"] for t in tasks if t in r["eval"]])), r["env_steps"])
+             for r in records]
+    best, best_step = max(means, key=lambda m: m[0])
+    return {"train_eval_best": best, "train_eval_best_step": best_step, "train_eval_last": means[-1][0]}
+
+
+def collapsed(first: dict) -> bool:
+    """Whether a run ended far below its best training evaluation (a late collapse)."""
+    best, last = first.get("train_eval_best"), first.get("train_eval_last")
+    return best is not None and best > 0 and last < COLLAPSE_FRACTION * best
+
+
 def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=print) -> list[dict]:
     cache = {}
     if cache_path and Path(cache_path).exists():
@@ -99,7 +121,8 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
         run_fields = {"checkpoint": str(loaded.path), "name": loaded.name, "variant": loaded.cfg.run.variant,
                       "series": loaded.series, "training_seed": loaded.cfg.run.seed,
                       "sources": ",".join(loaded.source_tasks), "setting": run_setting(loaded.cfg),
-                      "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps")}
+                      "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps"),
+                      **training_eval_summary(loaded.path)}
         for task in [m.name for m in maps_of_series(loaded.series)]:
             row = dict(run_fields, task=task, kind=loaded.task_kind(task))
             if not loaded.has_task_rep(task):
@@ -288,23 +311,35 @@ def comparison_markdown(results: list[dict]) -> str:
     for series in sorted({r["series"] for r in results}):
         per_run = run_means([r for r in results if r["series"] == series])
         out.append(f"### {series} series: methods compared\n")
-        out.append("| run | method | training seed | env steps | mean source win rate | mean unseen win rate |")
-        out.append("|---|---|---|---|---|---|")
+        out.append("| run | method | training seed | env steps | mean source win rate | mean unseen win rate "
+                   "| training evaluations (mean source): best at env steps, last |")
+        out.append("|---|---|---|---|---|---|---|")
         by_method, budgets = {}, set()
+        kept = {}            # the same, without runs that collapsed late in training
         for first, means in per_run:
             cells = []
             for split in ("source", "unseen"):
                 mean, n, total = means[split]
                 cells.append("n/a" if mean is None else f"{mean:.2f}" + ("" if n == total else f" ({n} of {total} tasks)"))
             steps = f"{first['env_steps']:,}" if first.get("env_steps") else "?"
+            training = ("-" if first.get("train_eval_best") is None else
+                        f"{first['train_eval_best']:.2f} at {first['train_eval_best_step']:,}, {first['train_eval_last']:.2f}"
+                        + (" (collapsed)" if collapsed(first) else ""))
             out.append(f"| {first['name']} | {_method(first)} | {first.get('training_seed', '?')} | {steps} | "
-                       + " | ".join(cells) + " |")
+                       + " | ".join(cells) + f" | {training} |")
             mean, n, total = means["unseen"]
             # only runs with every unseen task evaluated; updet runs count through updet-b/-m
             if mean is not None and n == total and first["variant"] != "updet":
                 by_method.setdefault(_method(first), []).append(mean)
+                if not collapsed(first):
+                    kept.setdefault(_method(first), []).append(mean)
                 if _method(first) in PAPER_ORDERING:
                     budgets.add(first.get("env_steps"))
+        late = [first["name"] for first, _ in per_run if collapsed(first)]
+        if late:
+            out.append("")
+            out.append(f"Collapsed late in training (last training evaluation below {COLLAPSE_FRACTION:.0%} of "
+                       f"the best; the table evaluates the last weights, as for every run): {', '.join(late)}.")
         runs = {m: len(v) for m, v in by_method.items()}
         by_method.update(_updet_unseen_means(series, [r for r in results if r["series"] == series], runs))
         out.append("")
@@ -321,6 +356,10 @@ def comparison_markdown(results: list[dict]) -> str:
         verdict = ordering_verdict(by_method, budgets)
         if verdict:
             out.append(verdict)
+        if late and any(m in kept for m in PAPER_ORDERING):
+            without = ordering_verdict(kept, budgets)
+            if without:
+                out.append(f"Without {', '.join(late)}: " + without[0].lower() + without[1:])
     return "\n".join(out)
 
 

@@ -96,6 +96,32 @@ def test_comparison_averages_training_runs_and_checks_the_papers_ordering():
     assert "(1 of 2 tasks)" in md and "\n| mattar | 1 |" not in md and "ordering" not in md
 
 
+def test_a_run_that_collapsed_late_is_flagged_and_the_ordering_also_checked_without_it(tmp_path):
+    import json
+
+    from mcrr_core.report import comparison_markdown, training_eval_summary
+    ev = lambda a, b: {"5m": {"win_rate": a, "return": 0}, "8m_vs_9m": {"win_rate": b, "return": 0}}
+    rows = [{"env_steps": s, "eval": ev(a, b)} for s, a, b in [(100, 0, 0), (50_000, 1.0, 0.5), (90_000, 0.5, 0.0)]]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    summary = training_eval_summary(tmp_path)          # mean source win rate per evaluation: 0, 0.75, 0.25
+    assert summary == {"train_eval_best": 0.75, "train_eval_best_step": 50_000, "train_eval_last": 0.25}
+    assert training_eval_summary(tmp_path / "nowhere") == {}
+
+    def run(name, variant, unseen, best, last):
+        return [{"checkpoint": name, "name": name, "variant": variant, "series": "M", "training_seed": 0,
+                 "env_steps": 1_000_000, "task": t, "kind": k, "win_rate": w, "train_eval_best": best,
+                 "train_eval_best_step": 500_000, "train_eval_last": last}
+                for t, k, w in (("5m", "source", 1.0), ("3m", "unseen", unseen))]
+
+    results = (run("a0", "mcrr", 0.6, 0.9, 0.8) + run("b0", "no_role", 0.7, 0.9, 0.5)
+               + run("b1", "no_role", 0.0, 0.9, 0.4))                  # 0.4 < half of 0.9: collapsed
+    md = comparison_markdown(results)
+    assert "| b1 | no_role | 0 | 1,000,000 | 1.00 | 0.00 | 0.90 at 500,000, 0.40 (collapsed) |" in md
+    assert "| b0 | no_role | 0 | 1,000,000 | 1.00 | 0.70 | 0.90 at 500,000, 0.50 |" in md
+    assert "**holds** here (mcrr 0.600 >= no_role 0.350" in md
+    assert "Without b1: paper's ordering on unseen tasks (mcrr >= no_role): **does not hold** here (mcrr 0.600 < no_role 0.700" in md
+
+
 def test_welch_test_against_a_hand_computation():
     import pytest
 
