@@ -277,8 +277,9 @@ def ordering_verdict(by_method: dict[str, list[float]], budgets: set) -> str | N
         caveats.append(f"unequal budgets ({min(budgets):,} to {max(budgets):,} env steps)")
     chain = f"{present[0]} {means[0]:.3f}" + "".join(   # the relation as measured, link by link
         f" {'>=' if a >= b else '<'} {m} {b:.3f}" for m, a, b in zip(present[1:], means, means[1:]))
-    tests = []          # is each link of the chain more than seed noise?
-    for m_a, m_b in zip(present, present[1:]):
+    tests = []          # is each difference more than seed noise?
+    pairs = list(zip(present, present[1:])) + ([(present[0], present[-1])] if len(present) > 2 else [])
+    for m_a, m_b in pairs:          # each link, and the two ends (mcrr - mattar)
         result = welch_test(by_method[m_a], by_method[m_b])
         if result:
             diff, t, p = result

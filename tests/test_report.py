@@ -142,7 +142,8 @@ def test_ordering_check_tests_each_link_over_training_runs():
                                {1_000_000})
     assert "**holds** here (mcrr 0.700 >= no_role 0.600 >= mattar 0.110)" in verdict
     assert "mcrr - no_role = +0.100 (Welch t = 1.22, p = 0.29, 3 vs 3 runs; not significant at 0.05)" in verdict
-    assert "no_role - mattar = +0.490" in verdict and verdict.count("not significant") == 1
+    assert "no_role - mattar = +0.490" in verdict and "mcrr - mattar = +0.590" in verdict
+    assert verdict.count("not significant") == 1
 
 
 def test_curves_of_several_runs_side_by_side(tmp_path):
