@@ -12,6 +12,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import t as student_t
 
 from .atomic_io import write_json_atomic
 from .env.maps import maps_of_series
@@ -249,7 +250,6 @@ def run_means(results: list[dict]) -> list[tuple[dict, dict]]:
 def welch_test(a: list[float], b: list[float]) -> tuple[float, float, float] | None:
     """Welch's two-sample t-test of mean(a) - mean(b) over training runs (unequal variances):
     (difference, t, two-sided p), or None with fewer than 2 runs a side or no spread at all."""
-    from scipy.stats import t as student_t
     a, b = np.asarray(a, float), np.asarray(b, float)
     if len(a) < 2 or len(b) < 2:
         return None
