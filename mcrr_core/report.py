@@ -93,13 +93,14 @@ def _cache_key(loaded, task, episodes, seeds) -> str:
 COLLAPSE_FRACTION = 0.5   # a run whose last training evaluation is below this share of its best
 
 
-def training_eval_summary(run_dir: str | Path) -> dict:
-    """From a checkpoint's metrics.jsonl: the best mean greedy source win rate over its training
-    evaluations, where it was reached, and the last one ({} if the run has no evaluations)."""
-    try:
-        tasks, records = read_curve(run_dir)
-    except ValueError:
+def training_eval_summary(metrics: list[dict] | None) -> dict:
+    """From a checkpoint's metric log (its parsed metrics.jsonl, ``Checkpoint.metrics``): the best
+    mean greedy source win rate over its training evaluations, where it was reached, and the
+    last one ({} if the run has no evaluations)."""
+    records = [r for r in metrics or () if r.get("eval")]
+    if not records:
         return {}
+    tasks = list(records[-1]["eval"])
     means = [(float(np.mean([r["eval"][t]["win_rate"] for t in tasks if t in r["eval"]])), r["env_steps"])
              for r in records]
     best, best_step = max(means, key=lambda m: m[0])
@@ -123,7 +124,7 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
                       "series": loaded.series, "training_seed": loaded.cfg.run.seed,
                       "sources": ",".join(loaded.source_tasks), "setting": run_setting(loaded.cfg),
                       "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps"),
-                      **training_eval_summary(loaded.path)}
+                      **training_eval_summary(loaded.checkpoint.metrics)}
         for task in [m.name for m in maps_of_series(loaded.series)]:
             row = dict(run_fields, task=task, kind=loaded.task_kind(task))
             if not loaded.has_task_rep(task):
@@ -316,8 +317,12 @@ def comparison_markdown(results: list[dict]) -> str:
                    "| training evaluations (mean source): best at env steps, last |")
         out.append("|---|---|---|---|---|---|---|")
         by_method, budgets = {}, set()
-        kept = {}            # the same, without runs that collapsed late in training
+        kept = {}            # by_method without the runs that collapsed late in training
+        late = []            # the names of those runs
         for first, means in per_run:
+            is_collapsed = collapsed(first)
+            if is_collapsed:
+                late.append(first["name"])
             cells = []
             for split in ("source", "unseen"):
                 mean, n, total = means[split]
@@ -325,18 +330,17 @@ def comparison_markdown(results: list[dict]) -> str:
             steps = f"{first['env_steps']:,}" if first.get("env_steps") else "?"
             training = ("-" if first.get("train_eval_best") is None else
                         f"{first['train_eval_best']:.2f} at {first['train_eval_best_step']:,}, {first['train_eval_last']:.2f}"
-                        + (" (collapsed)" if collapsed(first) else ""))
+                        + (" (collapsed)" if is_collapsed else ""))
             out.append(f"| {first['name']} | {_method(first)} | {first.get('training_seed', '?')} | {steps} | "
                        + " | ".join(cells) + f" | {training} |")
             mean, n, total = means["unseen"]
             # only runs with every unseen task evaluated; updet runs count through updet-b/-m
             if mean is not None and n == total and first["variant"] != "updet":
                 by_method.setdefault(_method(first), []).append(mean)
-                if not collapsed(first):
+                if not is_collapsed:
                     kept.setdefault(_method(first), []).append(mean)
                 if _method(first) in PAPER_ORDERING:
                     budgets.add(first.get("env_steps"))
-        late = [first["name"] for first, _ in per_run if collapsed(first)]
         if late:
             out.append("")
             out.append(f"Collapsed late in training (last training evaluation below {COLLAPSE_FRACTION:.0%} of "

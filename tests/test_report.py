@@ -96,16 +96,14 @@ def test_comparison_averages_training_runs_and_checks_the_papers_ordering():
     assert "(1 of 2 tasks)" in md and "\n| mattar | 1 |" not in md and "ordering" not in md
 
 
-def test_a_run_that_collapsed_late_is_flagged_and_the_ordering_also_checked_without_it(tmp_path):
-    import json
-
+def test_a_run_that_collapsed_late_is_flagged_and_the_ordering_also_checked_without_it():
     from mcrr_core.report import comparison_markdown, training_eval_summary
     ev = lambda a, b: {"5m": {"win_rate": a, "return": 0}, "8m_vs_9m": {"win_rate": b, "return": 0}}
     rows = [{"env_steps": s, "eval": ev(a, b)} for s, a, b in [(100, 0, 0), (50_000, 1.0, 0.5), (90_000, 0.5, 0.0)]]
-    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    summary = training_eval_summary(tmp_path)          # mean source win rate per evaluation: 0, 0.75, 0.25
+    rows.insert(1, {"env_steps": 20_000, "losses": {}})      # a record without evaluation
+    summary = training_eval_summary(rows)              # mean source win rate per evaluation: 0, 0.75, 0.25
     assert summary == {"train_eval_best": 0.75, "train_eval_best_step": 50_000, "train_eval_last": 0.25}
-    assert training_eval_summary(tmp_path / "nowhere") == {}
+    assert training_eval_summary(None) == {}            # a checkpoint saved without its metric log
 
     def run(name, variant, unseen, best, last):
         return [{"checkpoint": name, "name": name, "variant": variant, "series": "M", "training_seed": 0,
