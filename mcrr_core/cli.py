@@ -55,6 +55,8 @@ def cmd_play(args) -> int:
         spec = dataclasses.replace(spec, opponent_decides=args.opponent_decides)
     if args.idle_agents_attack:
         spec = dataclasses.replace(spec, idle_agents_attack=True)
+    if args.unit_separation:
+        spec = dataclasses.replace(spec, unit_separation=True)
     if args.episodes < 1:
         raise SystemExit(f"--episodes: expected a positive number of episodes, got {args.episodes}")
     env = CombatEnv(spec, batch_size=args.episodes, seed=args.seed, auto_reset=False)
@@ -261,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override the map's clock of the built-in AI (every game loop or every env step)")
     s.add_argument("--idle-agents-attack", action="store_true",
                    help="idle agents fire at the closest enemy in range, as SC2's units auto-acquire")
+    s.add_argument("--unit-separation", action="store_true",
+                   help="overlapping ground units push apart, as SC2's units collide")
     s.set_defaults(func=cmd_play)
 
     s = sub.add_parser("train", help="multi-task training from a TOML config (variant in the config)")

@@ -17,10 +17,10 @@ RULES = Rules()
 
 
 def scenario(allies, enemies, positions, limit=100, opponent="hold_position", opponent_decides="loop",
-             idle_agents_attack=False, **fields):
+             idle_agents_attack=False, unit_separation=False, **fields):
     spec = MapSpec(name="test", series="test", allies=tuple(allies), enemies=tuple(enemies),
                    limit=limit, opponent=opponent, opponent_decides=opponent_decides,
-                   idle_agents_attack=idle_agents_attack)
+                   idle_agents_attack=idle_agents_attack, unit_separation=unit_separation)
     env = CombatEnv(spec, batch_size=1, seed=0, auto_reset=False)
     env.reset()
     env.place(np.array(positions, dtype=float), **fields)
@@ -166,6 +166,30 @@ def test_idle_agents_attack_takes_a_new_target_when_the_old_one_dies_within_the_
         env.step(attack(env, [0, 0]))
         assert not env.alive[0, 2]
         assert env.hp[0, 3] == second_hp
+
+
+def test_unit_separation_pushes_overlapping_ground_units_apart_about_their_midpoint():
+    # two stopped marines 0.2 apart (radii 0.375 each): with the field they end the step at least
+    # 0.75 apart, moved equally along the line between them; without it they stay where they are
+    start = [[10.0, 16.0], [10.2, 16.0], [25.0, 16.0]]
+    for separation in (False, True):
+        env = scenario([("marine", 2)], [("marine", 1)], start, unit_separation=separation)
+        env.step(np.array([[STOP, STOP]]))
+        a, b = env.pos[0, 0], env.pos[0, 1]
+        if not separation:
+            assert a.tolist() == start[0] and b.tolist() == start[1]
+            continue
+        assert np.linalg.norm(b - a) >= 2 * 0.375 - 1e-9
+        assert (a + b) / 2 == pytest.approx([10.1, 16.0])
+        assert a[1] == b[1] == 16.0
+
+
+def test_unit_separation_leaves_air_units_alone():
+    # a medivac flies over the marine it sits on; neither moves
+    start = [[10.0, 16.0], [10.1, 16.0], [25.0, 16.0]]
+    env = scenario([("marine", 1), ("medivac", 1)], [("marine", 1)], start, unit_separation=True)
+    env.step(np.array([[STOP, STOP]]))
+    assert env.pos[0, :2].tolist() == start[:2]
 
 
 def test_attack_availability_alive_and_within_shoot_range():
@@ -363,6 +387,9 @@ def test_unknown_map_and_malformed_map_files(tmp_path):
     bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\nidle_agents_attack = 1\n')
     with pytest.raises(MapError, match=r"maps.x.idle_agents_attack: expected true or false, got 1"):
         load_map_file(bad)
+    bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\nunit_separation = "yes"\n')
+    with pytest.raises(MapError, match=r"maps.x.unit_separation: expected true or false, got 'yes'"):
+        load_map_file(bad)
     bad.write_text('[maps.x\n')
     with pytest.raises(MapError, match=r"bad.toml: not valid TOML"):
         load_map_file(bad)
@@ -398,9 +425,14 @@ def test_play_many_episodes_reports_rates_and_clock(capsys):
     assert any(w in out for w in ("won after", "lost after", "time-out after"))
 
 
-def test_example_map_with_the_smax_like_opponent_loads():
+def test_example_maps_load_with_their_switches():
     from pathlib import Path
-    path = Path(__file__).resolve().parent.parent / "examples" / "maps" / "smax_opponent.toml"
-    spec = get_map(f"{path}:5m_vs_6m_smax")
+    folder = Path(__file__).resolve().parent.parent / "examples" / "maps"
+    spec = get_map(f"{folder / 'smax_opponent.toml'}:5m_vs_6m_smax")
     assert (spec.n_agents, spec.n_enemies, spec.series) == (5, 6, "M")
     assert (spec.opponent, spec.opponent_decides, spec.paper_role) == ("smax_heuristic", "step", None)
+    spec = get_map(f"{folder / 'unit_separation.toml'}:5m_vs_6m_sep")
+    paper = get_map("5m_vs_6m")
+    assert (spec.allies, spec.enemies, spec.limit, spec.opponent) == (paper.allies, paper.enemies, paper.limit,
+                                                                      paper.opponent)
+    assert spec.unit_separation and not paper.unit_separation and spec.paper_role is None

@@ -109,6 +109,7 @@ class CombatEnv:
         self._chase_by_moving = m.opponent == "smax_heuristic"
         self._opponent_period = 1 if m.opponent_decides == "loop" else rules.loops_per_step
         self._idle_agents_attack = m.idle_agents_attack
+        self._unit_separation = m.unit_separation
         self._max_reward = (M * rules.reward_death_value + rules.reward_win
                             + float((self.units.hp_max[N:] + self.units.shield_max[N:]).sum()))
         self._reward_scale = rules.reward_scale_rate / self._max_reward
@@ -229,7 +230,7 @@ class CombatEnv:
             u.bonus_vs_armored, u.hits, u.cooldown, u.weapon_range, u.speed, u.radius, u.healer,
             u.heal_rate, u.heal_hp_per_energy, u.energy_max, u.energy_regen,
             self._destination, self._hold_position, self._chase_by_moving, self._opponent_period,
-            self._idle_agents_attack,
+            self._idle_agents_attack, self._unit_separation,
             self.map.width, self.map.height,
             self.limit, r.loops_per_step, r.loop_seconds, r.sight_range, r.move_amount,
             r.shield_regen_delay, r.shield_regen_rate, r.min_damage, r.reward_death_value,

@@ -69,6 +69,45 @@ def _step_toward(new_pos, pos, b, u, tx, ty, max_step, width, height):
 
 
 @njit(cache=True, nogil=True)
+def _separate(b, pos, alive, air, radius, push, width, height):
+    """Push overlapping living ground units apart (map field unit_separation, SC2's collision).
+
+    Every pair of ground units (either side; air units such as medivacs fly over everything)
+    closer than the sum of their radii moves apart along the line between them, each by half the
+    overlap, all pairs from the same positions (one relaxation pass per game loop, so a dense
+    clump settles over a few loops, as SC2's soft separation does). Coincident units part along
+    x, the lower index to the west. push [B, U, 2] is working memory.
+    """
+    U = pos.shape[1]
+    for u in range(U):
+        push[b, u, 0] = 0.0
+        push[b, u, 1] = 0.0
+    for u in range(U):
+        if not alive[b, u] or air[u]:
+            continue
+        for v in range(u + 1, U):
+            if not alive[b, v] or air[v]:
+                continue
+            dx = pos[b, v, 0] - pos[b, u, 0]
+            dy = pos[b, v, 1] - pos[b, u, 1]
+            d = math.sqrt(dx * dx + dy * dy)
+            overlap = radius[u] + radius[v] - d
+            if overlap <= 0.0:
+                continue
+            if d <= 1e-9:
+                dx, dy, d = 1.0, 0.0, 1.0
+            half = 0.5 * overlap / d
+            push[b, u, 0] -= dx * half
+            push[b, u, 1] -= dy * half
+            push[b, v, 0] += dx * half
+            push[b, v, 1] += dy * half
+    for u in range(U):
+        if alive[b, u] and not air[u]:
+            pos[b, u, 0] = min(max(pos[b, u, 0] + push[b, u, 0], 0.0), width)
+            pos[b, u, 1] = min(max(pos[b, u, 1] + push[b, u, 1], 0.0), height)
+
+
+@njit(cache=True, nogil=True)
 def _defeated(alive, healer, b, lo, hi):
     """A side is defeated when none of its non-healer units lives (SMAC's only_medivac_left)."""
     for u in range(lo, hi):
@@ -188,7 +227,7 @@ def step_kernel(actions, active, n_agents, slot_unit,
                 hits, weapon_cooldown, weapon_range, speed, radius, healer, heal_rate,
                 heal_hp_per_energy, energy_max, energy_regen,
                 destination, hold_position, chase_by_moving, opponent_period, idle_agents_attack,
-                width, height, limit,
+                unit_separation, width, height, limit,
                 loops_per_step, dt, sight, move_amount,
                 shield_regen_delay, shield_regen_rate, min_damage,
                 death_value, win_value, reward_scale,
@@ -199,6 +238,7 @@ def step_kernel(actions, active, n_agents, slot_unit,
     opponent_period: the built-in AI chooses orders every that many game loops (1: every loop,
     as SC2's; loops_per_step: once per env step, like the agents).
     idle_agents_attack: idle agents fire at enemies in weapon range (_idle_agents_acquire).
+    unit_separation: overlapping ground units push apart after each loop's movement (_separate).
     Writes reward [B] (SMAC reward_only_positive, scaled), terminated/truncated/won [B] bool,
     dead_allies/dead_enemies [B] int64. scratch_pos [B, U, 2] is working memory.
     """
@@ -304,6 +344,8 @@ def step_kernel(actions, active, n_agents, slot_unit,
                 since_damage[b, u] += dt
                 if healer[u]:
                     energy[b, u] = min(energy[b, u] + energy_regen[u] * dt, energy_max[u])
+            if unit_separation:
+                _separate(b, pos, alive, air, radius, scratch_pos, width, height)
         for u in range(U):
             if not alive[b, u] and target[b, u] >= 0:
                 target[b, u] = -1

@@ -19,6 +19,8 @@ TOML file with the same shape in a folder named by the environment variable MCRR
     idle_agents_attack = false         # optional: true lets idle agents (stopped, or whose attack
                                        # target died during the step) fire at the closest enemy
                                        # in weapon range, as SC2's idle units auto-acquire
+    unit_separation = false            # optional: true pushes overlapping ground units apart
+                                       # (SC2's collision; off by default, see docs/simulator.md)
 """
 from __future__ import annotations
 
@@ -33,7 +35,7 @@ from .layout import UNIT_TYPES
 PACKAGE_MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
 SERIES_ORDER = ("SZ", "M", "MMM")
 MAP_FIELDS = {"allies", "enemies", "limit", "difficulty", "paper_role", "width", "height", "series", "opponent",
-              "opponent_decides", "idle_agents_attack"}
+              "opponent_decides", "idle_agents_attack", "unit_separation"}
 OPPONENTS = ("attack_move", "hold_position", "smax_heuristic")  # scripted enemy policies, kernels.py
 OPPONENT_CLOCKS = ("loop", "step")            # how often the scripted enemy chooses its orders
 
@@ -56,6 +58,7 @@ class MapSpec:
     opponent: str = "attack_move"           # the scripted enemy policy is part of the task
     opponent_decides: str = "loop"          # "loop": every game loop (SC2) | "step": every env step
     idle_agents_attack: bool = False        # idle agents fire at enemies in range (SC2's auto-acquire)
+    unit_separation: bool = False           # overlapping ground units push apart (SC2's collision)
     source_file: str = ""
 
     @property
@@ -134,9 +137,12 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
         raise MapError(f"{where}.paper_role: expected \"source\" or \"unseen\", got {role!r}")
     opponent = _choice(table, "opponent", OPPONENTS, where)
     opponent_decides = _choice(table, "opponent_decides", OPPONENT_CLOCKS, where)
-    idle_agents_attack = table.get("idle_agents_attack", False)
-    if not isinstance(idle_agents_attack, bool):
-        raise MapError(f"{where}.idle_agents_attack: expected true or false, got {idle_agents_attack!r}")
+    switches = {}
+    for field in ("idle_agents_attack", "unit_separation"):
+        value = table.get(field, False)
+        if not isinstance(value, bool):
+            raise MapError(f"{where}.{field}: expected true or false, got {value!r}")
+        switches[field] = value
     size = {}
     for field in ("width", "height"):
         value = table.get(field, 32.0)
@@ -148,8 +154,7 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
         allies=_parse_side(table["allies"], f"{where}.allies"),
         enemies=_parse_side(table["enemies"], f"{where}.enemies"),
         limit=limit, difficulty=str(table.get("difficulty", "")), paper_role=role, opponent=opponent,
-        opponent_decides=opponent_decides, idle_agents_attack=idle_agents_attack, source_file=source,
-        **size,
+        opponent_decides=opponent_decides, source_file=source, **switches, **size,
     )
     if spec.n_agents + spec.n_enemies > 64:
         raise MapError(f"{where}: at most 64 units per map, got {spec.n_agents + spec.n_enemies}")
