@@ -35,7 +35,7 @@ def cmd_maps(args) -> int:
     maps.sort(key=lambda m: (rank.get(m.series, 99), m.series))
     rows = [{"series": m.series, "map": m.name, "allies": m.describe_side("allies"),
              "enemies": m.describe_side("enemies"), "difficulty": m.difficulty or "-",
-             "limit": m.limit, "paper": m.paper_role or "-"} for m in maps]
+             "limit": m.limit, "paper": m.paper_role or "-", "rules": m.describe_rules()} for m in maps]
     from .bench import print_rows
     print_rows(rows, args.json)
     return 0

@@ -436,3 +436,6 @@ def test_example_maps_load_with_their_switches():
     assert (spec.allies, spec.enemies, spec.limit, spec.opponent) == (paper.allies, paper.enemies, paper.limit,
                                                                       paper.opponent)
     assert spec.unit_separation and not paper.unit_separation and spec.paper_role is None
+    assert spec.describe_rules() == "unit separation" and paper.describe_rules() == "-"
+    smax = get_map(f"{folder / 'smax_opponent.toml'}:5m_vs_6m_smax")
+    assert smax.describe_rules() == "opponent smax_heuristic, opponent decides every step"

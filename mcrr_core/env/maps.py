@@ -90,6 +90,19 @@ class MapSpec:
     def n_actions(self) -> int:
         return 6 + self.n_target_slots
 
+    def describe_rules(self) -> str:
+        """The rule switches this map sets away from the SMAC-style defaults, or "-"."""
+        changed = []
+        if self.opponent != OPPONENTS[0]:
+            changed.append(f"opponent {self.opponent}")
+        if self.opponent_decides != OPPONENT_CLOCKS[0]:
+            changed.append(f"opponent decides every {self.opponent_decides}")
+        if self.idle_agents_attack:
+            changed.append("idle agents attack")
+        if self.unit_separation:
+            changed.append("unit separation")
+        return ", ".join(changed) or "-"
+
     def describe_side(self, side: str) -> str:
         groups = self.allies if side == "allies" else self.enemies
         return ", ".join(f"{n} {t}{'s' if n > 1 else ''}" for t, n in groups)
