@@ -119,8 +119,11 @@ def cmd_train(args) -> int:
             raise SystemExit("mcrr train --resume: a run continues with its own config; "
                              "--set and --seed only apply when a run starts")
         out = args.out or _default_out(args.config)
-        trainer = Trainer.resume(out, command=sys.argv, threads=args.threads)
+        trainer = Trainer.resume(out, command=sys.argv, threads=args.threads, total_env_steps=args.total)
     else:
+        if args.total is not None:
+            raise SystemExit("mcrr train --total: only with --resume; a new run takes "
+                             "--set run.total_env_steps=N")
         cfg = _train_config(args)
         if args.threads:
             cfg.run.threads = args.threads
@@ -275,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--until", type=int, metavar="ENV_STEPS",
                    help="pause once the run has this many env steps (saves resume/ and model/; "
                         "continue later with --resume), e.g. to give runs equal budgets")
+    s.add_argument("--total", type=int, metavar="ENV_STEPS",
+                   help="with --resume: raise the run's budget (run.total_env_steps) to this many env "
+                        "steps, to train a finished run further")
     s.add_argument("--seed", type=int, help="training seed (sets run.seed and appends -s<seed> to run.name)")
     s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                    help="change one config field (TOML value), e.g. --set train.lr=1e-3; repeatable")

@@ -355,3 +355,19 @@ def test_until_pauses_at_a_step_budget_and_the_run_continues(tmp_path):
     assert again.env_steps == trainer.env_steps
     again.train()
     assert again.env_steps >= 900 and again.stopped_by is None
+
+
+
+def test_resume_with_a_larger_total_trains_a_finished_run_further(tmp_path):
+    from mcrr_core.cli import main
+    Trainer(tiny_config("mattar", steps=300), tmp_path, log=quiet).train()
+    with pytest.raises(ValueError, match=r"--total 200: expected more env steps than the \d+ that .*resume already has"):
+        Trainer.resume(tmp_path, log=quiet, total_env_steps=200)
+    with pytest.raises(SystemExit, match="--total: only with --resume"):
+        main(["train", "--config", "configs/smoke.toml", "--total", "1000", "--out", str(tmp_path / "new")])
+    again = Trainer.resume(tmp_path, log=quiet, total_env_steps=700)
+    before = again.env_steps
+    again.train()
+    assert before < 700 <= again.env_steps
+    saved = ckpt.load_checkpoint(tmp_path / "model")
+    assert saved.config["train_config"]["run"]["total_env_steps"] == 700

@@ -338,7 +338,11 @@ class Trainer:
             write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in kept))
 
     @classmethod
-    def resume(cls, out_dir: str | Path, log=print, command=None, threads: int | None = None) -> "Trainer":
+    def resume(cls, out_dir: str | Path, log=print, command=None, threads: int | None = None,
+               total_env_steps: int | None = None) -> "Trainer":
+        """Continue the run saved in out_dir/resume. total_env_steps raises the run's budget
+        (run.total_env_steps) to train a finished or paused run further; nothing else of its
+        config changes."""
         path = Path(out_dir) / "resume"
         c = ckpt.load_checkpoint(path)
         if c.train_state is None:
@@ -368,6 +372,11 @@ class Trainer:
                     "cpu_time", "last_eval"):
             setattr(self, key, ts[key])
         self.episodes = ts.get("episodes", 0)    # not recorded by the first checkpoints
+        if total_env_steps is not None:
+            if total_env_steps <= self.env_steps:
+                raise ValueError(f"--total {total_env_steps:,}: expected more env steps than the "
+                                 f"{self.env_steps:,} that {path} already has")
+            self.cfg.run.total_env_steps = total_env_steps
         self.learner.updates = ts["updates"]
         # resume states written before the history was kept know only their last process
         self.history = ts.get("history") or [
