@@ -48,15 +48,9 @@ def cmd_play(args) -> int:
     from .env.combat_env import CombatEnv
     from .env.maps import get_map
     from .env.scripted import play_scripted
-    spec = get_map(args.map)
-    if args.opponent:
-        spec = dataclasses.replace(spec, opponent=args.opponent)
-    if args.opponent_decides:
-        spec = dataclasses.replace(spec, opponent_decides=args.opponent_decides)
-    if args.idle_agents_attack:
-        spec = dataclasses.replace(spec, idle_agents_attack=True)
-    if args.unit_separation:
-        spec = dataclasses.replace(spec, unit_separation=True)
+    # each rule flag's dest is the MapSpec field it overrides; unset flags keep the map's value
+    rule_fields = ("opponent", "opponent_decides", "idle_agents_attack", "unit_separation")
+    spec = dataclasses.replace(get_map(args.map), **{f: getattr(args, f) for f in rule_fields if getattr(args, f)})
     if args.episodes < 1:
         raise SystemExit(f"--episodes: expected a positive number of episodes, got {args.episodes}")
     env = CombatEnv(spec, batch_size=args.episodes, seed=args.seed, auto_reset=False)
