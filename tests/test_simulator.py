@@ -368,30 +368,34 @@ def test_illegal_action_is_refused_clearly():
         env.step(np.array([[6]]))
 
 
-def test_unknown_map_and_malformed_map_files(tmp_path):
+_TWO_MARINES = "[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\n"
+
+# (text of a map file, the one-line error it must give)
+MALFORMED_MAP_FILES = [
+    ('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = "soon"\n',
+     r"bad.toml: maps.x.limit: expected a positive integer"),
+    ('[maps.x]\nallies = { hydralisk = 2 }\nenemies = { marine = 2 }\nlimit = 60\n',
+     r"maps.x.allies.hydralisk: unknown unit type"),
+    ('[maps.x]\nallies = { marine = 2 }\nlimit = 60\n', r"maps.x.enemies: missing required field"),
+    (_TWO_MARINES + 'opponent_decides = "tick"\n',
+     r"maps.x.opponent_decides: expected one of loop, step, got 'tick'"),
+    (_TWO_MARINES + "idle_agents_attack = 1\n", r"maps.x.idle_agents_attack: expected true or false, got 1"),
+    (_TWO_MARINES + 'unit_separation = "yes"\n',
+     r"maps.x.unit_separation: expected true or false, got 'yes'"),
+    ("[maps.x\n", r"bad.toml: not valid TOML"),
+]
+
+
+def test_unknown_map_names_it():
     with pytest.raises(MapError, match="unknown map 'nosuch'"):
         get_map("nosuch")
+
+
+@pytest.mark.parametrize("text, error", MALFORMED_MAP_FILES)
+def test_malformed_map_file_names_file_and_field(tmp_path, text, error):
     bad = tmp_path / "bad.toml"
-    bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = "soon"\n')
-    with pytest.raises(MapError, match=r"bad.toml: maps.x.limit: expected a positive integer"):
-        load_map_file(bad)
-    bad.write_text('[maps.x]\nallies = { hydralisk = 2 }\nenemies = { marine = 2 }\nlimit = 60\n')
-    with pytest.raises(MapError, match=r"maps.x.allies.hydralisk: unknown unit type"):
-        load_map_file(bad)
-    bad.write_text('[maps.x]\nallies = { marine = 2 }\nlimit = 60\n')
-    with pytest.raises(MapError, match=r"maps.x.enemies: missing required field"):
-        load_map_file(bad)
-    bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\nopponent_decides = "tick"\n')
-    with pytest.raises(MapError, match=r"maps.x.opponent_decides: expected one of loop, step, got 'tick'"):
-        load_map_file(bad)
-    bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\nidle_agents_attack = 1\n')
-    with pytest.raises(MapError, match=r"maps.x.idle_agents_attack: expected true or false, got 1"):
-        load_map_file(bad)
-    bad.write_text('[maps.x]\nallies = { marine = 2 }\nenemies = { marine = 2 }\nlimit = 60\nunit_separation = "yes"\n')
-    with pytest.raises(MapError, match=r"maps.x.unit_separation: expected true or false, got 'yes'"):
-        load_map_file(bad)
-    bad.write_text('[maps.x\n')
-    with pytest.raises(MapError, match=r"bad.toml: not valid TOML"):
+    bad.write_text(text)
+    with pytest.raises(MapError, match=error):
         load_map_file(bad)
 
 

@@ -183,19 +183,20 @@ def test_transfer_stores_simplex_weights(tmp_path):
     assert torch.allclose(again.task_rep("5m"), torch.tensor(fitted["5m"]["z"]))
 
 
-def test_config_errors_name_the_field(tmp_path):
+# (text of a config file, the one-line error it must give)
+BAD_CONFIGS = [
+    ('[train]\nlr = "fast"\n', r"c.toml: train.lr: expected float"),
+    ('[run]\nvariant = "maddpg"\n', r"run.variant: expected one of mcrr, no_role, mattar, qmix, refil, updet"),
+    ("[train]\ntd_lambda = 1.5\n", r"train.td_lambda: expected a number in \[0, 1\], got 1.5"),
+    ("[tarin]\n", r"tarin: unknown field"),
+]
+
+
+@pytest.mark.parametrize("text, error", BAD_CONFIGS)
+def test_config_errors_name_the_field(tmp_path, text, error):
     f = tmp_path / "c.toml"
-    f.write_text('[train]\nlr = "fast"\n')
-    with pytest.raises(ValueError, match=r"c.toml: train.lr: expected float"):
-        load_config(f)
-    f.write_text('[run]\nvariant = "maddpg"\n')
-    with pytest.raises(ValueError, match=r"run.variant: expected one of mcrr, no_role, mattar, qmix, refil, updet"):
-        load_config(f)
-    f.write_text('[train]\ntd_lambda = 1.5\n')
-    with pytest.raises(ValueError, match=r"train.td_lambda: expected a number in \[0, 1\], got 1.5"):
-        load_config(f)
-    f.write_text('[tarin]\n')
-    with pytest.raises(ValueError, match=r"tarin: unknown field"):
+    f.write_text(text)
+    with pytest.raises(ValueError, match=error):
         load_config(f)
 
 
