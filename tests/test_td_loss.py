@@ -51,3 +51,19 @@ def test_td_lambda_targets_by_hand_and_lambda_zero_is_one_step():
     y1 = td_lambda_targets(reward, terminated, q_next, filled, gamma, 1.0)
     assert y1[0, 0].item() == pytest.approx(1 + 0.5 * 2 + 0.25 * 3)
     assert y1[1, 0].item() == pytest.approx(0.5 + 0.5 * (0.25 + 0.5 * 8))
+
+
+def test_time_out_terminal_stops_bootstrapping_at_every_episode_end():
+    from mcrr_core.learn.td_loss import td_lambda_targets, time_outs_as_terminal
+    gamma = 0.5
+    reward = torch.tensor([[1.0, 2.0, 3.0], [0.5, 0.25, 0.0]])
+    terminated = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])   # episode 1 timed out after 2 steps
+    filled = torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, 0.0]])
+    q_next = torch.tensor([[10.0, 20.0, 30.0], [4.0, 8.0, 99.0]])
+    ended = time_outs_as_terminal(terminated, filled)
+    assert torch.equal(ended, torch.tensor([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]))
+    y = td_targets(reward, ended, q_next, gamma)
+    assert torch.allclose(y[1, :2], torch.tensor([0.5 + 0.5 * 4, 0.25]))   # no bootstrap from 8
+    assert torch.equal(y[0], td_targets(reward, terminated, q_next, gamma)[0])  # a win is unchanged
+    y_lam = td_lambda_targets(reward, ended, q_next, filled, gamma, 0.5)
+    assert y_lam[1, 1].item() == 0.25 and y_lam[1, 0].item() == pytest.approx(0.5 + 0.5 * (0.5 * 4 + 0.5 * 0.25))

@@ -372,3 +372,53 @@ def test_resume_with_a_larger_total_trains_a_finished_run_further(tmp_path):
     assert before < 700 <= again.env_steps
     saved = ckpt.load_checkpoint(tmp_path / "model")
     assert saved.config["train_config"]["run"]["total_env_steps"] == 700
+
+
+def test_best_keeps_the_weights_of_the_best_evaluation_and_warns_after_a_collapse(tmp_path):
+    lines = []
+    trainer = Trainer(tiny_config("mattar", steps=300), tmp_path, log=lines.append)
+    rates = iter([0.25, 0.75, 0.25])               # greedy win rate of both tasks, per evaluation
+
+    def scripted_evaluation():
+        rate = next(rates)
+        return {t: {"win_rate": rate, "return": 0.0, "length": 1.0, "episodes": 4} for t in ("3m", "4m")}
+
+    trainer.evaluate = scripted_evaluation
+    saved = []
+    for step in (100, 200, 300):
+        with torch.no_grad():                       # different weights at each evaluation
+            for p in trainer.model.parameters():
+                p.add_(0.01 * step)
+        trainer.env_steps = step
+        trainer.record_evaluation()
+        saved.append({k: v.clone() for k, v in trainer.model.state_dict().items()})
+    best = load_trained(tmp_path / "best")
+    assert best.checkpoint.provenance["best"]["env_steps"] == 200
+    assert best.checkpoint.provenance["best"]["mean_win_rate"] == 0.75
+    assert best.name == f"{tmp_path.name}/best"
+    for k, v in best.model.state_dict().items():
+        assert torch.equal(v, saved[1][k])
+    trainer.print_progress(1.0, 1.0, 300)
+    assert "WARNING: greedy mean 0.25 is below half of the best 0.75 at step 200" in lines[-1]
+    trainer.save_resume()
+    assert Trainer.resume(tmp_path, log=quiet).best == {"mean_win_rate": 0.75, "env_steps": 200}
+
+
+def test_time_out_terminal_flag_reaches_the_learners_targets():
+    cfg = tiny_config("qmix", tasks=("3m",), time_out_terminal=True)
+    trainer = Trainer(cfg, "/nonexistent-unused", log=quiet)
+    slot = trainer.tasks[0]
+    slot.collector.collect(None, None, 1.0, 16, slot.buffer)
+    last = torch.from_numpy(slot.buffer.length[:16] - 1)
+    slot.buffer.terminated[np.arange(0, 16, 2), last[::2].numpy()] = False   # as if these had timed out
+    batch = slot.buffer.batch(np.arange(16))
+    timed_out = batch.terminated[torch.arange(16), last] == 0
+    assert timed_out.sum() >= 8
+    online = trainer.model.agent_sequence(batch.obs, slot.slot_entity, None).q
+    ended = trainer.learner.td_targets(batch, online, slot.slot_entity, None)
+    trainer.learner.cfg.time_out_terminal = False
+    bootstrapped = trainer.learner.td_targets(batch, online, slot.slot_entity, None)
+    rows = torch.arange(16)[timed_out]
+    r_last = batch.reward[rows, last[rows]]
+    assert torch.equal(ended[rows, last[rows]], r_last)       # nothing past the time-out
+    assert not torch.equal(bootstrapped[rows, last[rows]], r_last)

@@ -78,6 +78,8 @@ class TrainSection:
     gamma: float = 0.99
     td_lambda: float = 0.0              # TD(lambda) targets; 0 = one-step QMIX (the paper's);
                                         # pymarl2 uses 0.6 on hard SMAC maps
+    time_out_terminal: bool = False     # true: a time-out ends the value (no bootstrap past it); false:
+                                        # a truncation (SMAC/pymarl, SIMULATOR.md); see td_loss.py
     grad_clip: float = 10.0
     imagined_weight: float = 0.5        # refil: loss = (1 - w) TD + w imagined TD (REFIL's lambda)
     target_update_episodes: int = 200   # target networks copied every this many collected episodes
@@ -94,6 +96,8 @@ class TrainSection:
     eval_interval_steps: int = 10_000   # env steps (all tasks) between greedy evaluations
     eval_episodes: int = 32
     save_interval_steps: int = 50_000
+    keep_best: bool = True              # also write OUT/best/: the weights of the evaluation with the
+                                        # highest mean greedy source win rate (see trainer.py)
     save_buffers: bool = True           # replay buffers in resumable checkpoints (not in shipped ones)
     resume_exact: bool = True           # also the simulators' states and partly collected episodes;
                                         # false: a resumed run restarts its episodes (small resume/)

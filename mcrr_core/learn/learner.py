@@ -11,7 +11,7 @@ from .config import TrainSection
 from .episode_buffer import EpisodeBatch
 from .imagined import imagined_q_tot, sample_unit_groups
 from .model import MCRRModel
-from .td_loss import double_q_next, masked_td_error_sum, td_lambda_targets
+from .td_loss import double_q_next, masked_td_error_sum, td_lambda_targets, time_outs_as_terminal
 
 
 def _slice_time(obs: dict[str, torch.Tensor], start: int, stop: int | None) -> dict[str, torch.Tensor]:
@@ -107,7 +107,9 @@ class Learner:
         q_next = double_q_next(online_q[:, 1:].detach(), target.q[:, 1:], obs["avail_actions"][:, 1:])
         q_tot_next, _ = self.target.mix(q_next, _slice_time(obs, 1, None),
                                         None if target.role is None else target.role[:, 1:])
-        return td_lambda_targets(batch.reward, batch.terminated, q_tot_next, batch.filled,
+        terminated = (time_outs_as_terminal(batch.terminated, batch.filled) if self.cfg.time_out_terminal
+                      else batch.terminated)
+        return td_lambda_targets(batch.reward, terminated, q_tot_next, batch.filled,
                                  self.cfg.gamma, self.cfg.td_lambda)
 
     def contrastive_update(self, chunks: list[tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]]

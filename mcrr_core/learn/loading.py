@@ -25,6 +25,8 @@ class LoadedModel:
 
     @property
     def name(self) -> str:
+        if self.path.name == "best":                 # a run's best/ weights, beside its model/
+            return f"{self.path.parent.name}/best"
         return self.path.parent.name if self.path.name in ("model", "resume") else self.path.name
 
     @property

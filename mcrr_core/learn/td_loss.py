@@ -48,6 +48,16 @@ def td_lambda_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_targ
     return targets
 
 
+def time_outs_as_terminal(terminated: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
+    """``terminated`` with every episode's last real step marked terminal, time-outs included
+    (train.time_out_terminal): nothing is bootstrapped past an episode's end. SMAC and pymarl
+    bootstrap through a time-out (the default); ending it anchors the value of a policy that
+    runs out the clock at what it collected. All [B, T]."""
+    next_real = torch.cat([filled[:, 1:], torch.zeros_like(filled[:, :1])], dim=1) > 0
+    last_real = (filled > 0) & ~next_real
+    return torch.maximum(terminated, last_real.to(terminated.dtype))
+
+
 def masked_td_error_sum(q_tot: torch.Tensor, targets: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
     """Sum of squared TD errors over real (filled) steps; padding contributes nothing. [B, T] -> []."""
     err = (q_tot - targets.detach()) * filled

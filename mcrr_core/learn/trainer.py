@@ -7,6 +7,8 @@ Run directory OUT/:
     resume/        full state for `mcrr train --resume` (weights, optimisers, buffers, ...)
     model/         the trained model alone (config, weights, task representations, metrics,
                    provenance); this is what `evaluate`, `transfer` and `replay` read
+    best/          the same for the evaluation with the highest mean greedy source win rate so
+                   far (train.keep_best): a run whose values later diverge keeps what it learnt
     metrics.jsonl  one JSON object per evaluation
 """
 from __future__ import annotations
@@ -97,6 +99,14 @@ class StopOnSignal:
         return False
 
 
+COLLAPSE_MIN_BEST = 0.2     # a run must have won this much (mean greedy source win rate) to collapse
+
+
+def mean_win_rate(results: dict) -> float:
+    """Mean greedy win rate over the tasks of one evaluation ({task: {"win_rate": ...}})."""
+    return float(np.mean([r["win_rate"] for r in results.values()]))
+
+
 def epsilon(cfg: TrainConfig, task_steps: int) -> float:
     tc = cfg.train
     frac = min(1.0, task_steps / max(1, tc.eps_anneal_steps))
@@ -128,6 +138,8 @@ class Trainer:
         self.cpu_time = 0.0
         self.last_eval: dict = {}
         self.last_losses: dict = {}
+        # the evaluation with the highest mean greedy win rate over the source tasks (best/)
+        self.best: dict = {"mean_win_rate": 0.0, "env_steps": None}
         self.stopped_by: str | None = None      # what stopped train() early (a signal, --until), if any
         # Provenance of a run that spans several processes (resumes, sessions, code versions):
         # one record per process, this one last. The code version is read now, at start.
@@ -245,6 +257,10 @@ class Trainer:
                   "eval": results, "losses": self.last_losses,
                   "task_steps": {s.name: s.env_steps for s in self.tasks}}
         append_jsonl(self.out / "metrics.jsonl", record)
+        mean = mean_win_rate(results)
+        if self.cfg.train.keep_best and mean > self.best["mean_win_rate"]:
+            self.best = {"mean_win_rate": mean, "env_steps": self.env_steps}
+            self.save_model(self.out / "best", quiet=True)
 
     def print_progress(self, rate: float, episode_rate: float, pause_at: int) -> None:
         total = self.cfg.run.total_env_steps
@@ -255,7 +271,17 @@ class Trainer:
         td = self.last_losses.get("td_loss")
         self.log(f"step {self.env_steps:,}/{total:,}{until} | {rate:,.0f} env steps/s, {episode_rate:.1f} episodes/s | "
                  f"{self.iterations} it | recent win {wins} | greedy {greedy} | "
-                 f"td {td if td is None else round(td, 4)} | ETA {eta / 60:.1f} min")
+                 f"td {td if td is None else round(td, 4)} | ETA {eta / 60:.1f} min{self.collapse_warning()}")
+
+    def collapse_warning(self) -> str:
+        """' | WARNING ...' while the last greedy evaluation's mean source win rate is below half
+        of the best one (a run whose values diverged; see docs/training-runs.md), else ''."""
+        best = self.best["mean_win_rate"]
+        if best < COLLAPSE_MIN_BEST or not self.last_eval or mean_win_rate(self.last_eval) >= best / 2:
+            return ""
+        kept = f", weights kept in {self.out / 'best'}" if self.cfg.train.keep_best else ""
+        return (f" | WARNING: greedy mean {mean_win_rate(self.last_eval):.2f} is below half of the best "
+                f"{best:.2f} at step {self.best['env_steps']:,}{kept}")
 
     # ------------------------------------------------------------------ checkpoints
     def _task_reps_record(self) -> dict:
@@ -268,14 +294,14 @@ class Trainer:
         return {"format": "mcrr-run-config", "train_config": self.cfg.to_dict(), "series": self.series,
                 "source_tasks": list(self.cfg.run.source_tasks)}
 
-    def _provenance(self) -> dict:
+    def _provenance(self, **extra) -> dict:
         return ckpt.make_provenance(seeds={"run": self.cfg.run.seed},
                                     steps={"env_steps": self.env_steps, "iterations": self.iterations,
                                            "updates": self.learner.updates,
                                            **{f"env_steps/{s.name}": s.env_steps for s in self.tasks}},
                                     wall_time_s=self.wall_time, cpu_time_s=self.cpu_time,
                                     evaluation=self.last_eval, command=self.command,
-                                    history=self._history())
+                                    history=self._history(), **extra)
 
     def _history(self) -> list[dict]:
         return self.history + [dict(self.segment, to_env_steps=self.env_steps)]
@@ -286,13 +312,19 @@ class Trainer:
             w.update({f"explainer.{k}": v for k, v in self.forward_model.state_dict().items()})
         return w
 
-    def save_model(self) -> Path:
-        path = self.out / "model"
+    def save_model(self, path: Path | None = None, quiet: bool = False) -> Path:
+        """The model alone, to model/ (the last weights) or another path (best/)."""
+        path = self.out / "model" if path is None else path
         metrics = self.out / "metrics.jsonl"
+        extra = {}
+        if self.best["env_steps"] is not None:
+            extra["best"] = {"rule": "highest mean greedy win rate over the source tasks",
+                             **self.best, "directory": "best"}
         ckpt.save_checkpoint(path, config=self._config_record(), weights=self._model_weights(),
-                             task_reps=self._task_reps_record(), provenance=self._provenance(),
+                             task_reps=self._task_reps_record(), provenance=self._provenance(**extra),
                              metrics_jsonl=metrics if metrics.exists() else None)
-        self.log(f"saved model checkpoint {path}")
+        if not quiet:
+            self.log(f"saved model checkpoint {path}")
         return path
 
     def _generators(self) -> dict[str, np.random.Generator]:
@@ -321,7 +353,7 @@ class Trainer:
             "wall_time": self.wall_time, "cpu_time": self.cpu_time, "last_eval": self.last_eval,
             "task_env_steps": [s.env_steps for s in self.tasks],
             "recent_wins": [list(s.recent_wins) for s in self.tasks],
-            "buffers_saved": self.cfg.train.save_buffers,
+            "buffers_saved": self.cfg.train.save_buffers, "best": self.best,
             "history": self._history(),
             "rng": ckpt.capture_rng_state(self._generators())}
         ckpt.save_checkpoint(path, config=self._config_record(), weights=weights,
@@ -372,6 +404,7 @@ class Trainer:
                     "cpu_time", "last_eval"):
             setattr(self, key, ts[key])
         self.episodes = ts.get("episodes", 0)    # not recorded by the first checkpoints
+        self.best = ts.get("best") or self.best   # runs saved before best/ existed start afresh
         if total_env_steps is not None:
             if total_env_steps <= self.env_steps:
                 raise ValueError(f"--total {total_env_steps:,}: expected more env steps than the "
