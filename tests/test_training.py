@@ -49,6 +49,8 @@ def test_each_variant_trains_and_evaluates(tmp_path, variant, tasks):
     assert loaded.cfg.run.variant == variant
     result = evaluate_checkpoint(loaded, tasks[0], episodes=4)
     assert 0.0 <= result["win_rate"] <= 1.0
+    assert set(result["action_share"]) == {"stop", "move", "target"}
+    assert sum(result["action_share"].values()) == pytest.approx(1.0, abs=1e-3)
     records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert records and set(records[-1]["eval"]) == set(tasks)
 
@@ -422,3 +424,11 @@ def test_time_out_terminal_flag_reaches_the_learners_targets():
     r_last = batch.reward[rows, last[rows]]
     assert torch.equal(ended[rows, last[rows]], r_last)       # nothing past the time-out
     assert not torch.equal(bootstrapped[rows, last[rows]], r_last)
+
+
+def test_action_kinds_follow_the_action_layout():
+    from mcrr_core.env.layout import MOVE_E, MOVE_N, MOVE_W, N_BASIC_ACTIONS, NOOP, STOP
+    from mcrr_core.learn.collector import ACTION_KINDS, action_kind
+    actions = np.array([NOOP, STOP, MOVE_N, MOVE_E, MOVE_W, N_BASIC_ACTIONS, N_BASIC_ACTIONS + 7])
+    assert [ACTION_KINDS[k] for k in action_kind(actions)] == ["stop", "stop", "move", "move", "move",
+                                                                "target", "target"]

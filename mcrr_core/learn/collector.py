@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from ..env.combat_env import CombatEnv, Observation
+from ..env.layout import MOVE_N, N_BASIC_ACTIONS
 from ..env.scripted import random_legal, random_legal_actions
 from .episode_buffer import EpisodeBuffer
 from .model import MCRRModel
@@ -88,9 +89,19 @@ class EpisodeCollector:
                 "return": float(np.mean(returns)), "length": float(np.mean(lengths))}
 
 
+ACTION_KINDS = ("stop", "move", "target")     # STOP; MOVE_N..MOVE_W; attack or heal an entity
+
+
+def action_kind(actions: np.ndarray) -> np.ndarray:
+    """0 stop (or no-op), 1 move, 2 targeted (attack / heal), per action index."""
+    return np.where(actions < MOVE_N, 0, np.where(actions < N_BASIC_ACTIONS, 1, 2))
+
+
 @torch.no_grad()
 def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | None) -> dict:
-    """Each of the env's B copies plays one greedy episode from a fresh reset."""
+    """Each of the env's B copies plays one greedy episode from a fresh reset. Besides win
+    rate, return and length: the share of each action kind over the living agents' steps
+    (a policy that stops fighting shows as move-heavy, see docs/training-runs.md)."""
     obs = env.reset()
     slot_entity = torch.from_numpy(env.slot_entity)
     B = env.batch_size
@@ -98,11 +109,14 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
     won = np.zeros(B, bool)
     ret = np.zeros(B)
     length = np.zeros(B, np.int64)
+    kind_counts = np.zeros(len(ACTION_KINDS))
     hidden = None
     while not finished.all():
         out = model.agent_step(obs_tensors(obs), slot_entity, z_task, hidden)
         hidden = out.hidden
         actions = epsilon_greedy(out.q, obs.avail_actions, 0.0, None)
+        acting = obs.ally_alive & ~finished[:, None]                      # [B, N]
+        kind_counts += np.bincount(action_kind(actions[acting]), minlength=len(ACTION_KINDS))
         res = env.step(actions)
         newly = res.done & ~finished
         won[newly] = res.won[newly]
@@ -110,5 +124,6 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
         length[newly] = res.episode_length[newly]
         finished |= res.done
         obs = res.obs
+    shares = kind_counts / max(1.0, kind_counts.sum())
     return {"win_rate": float(won.mean()), "return": float(ret.mean()), "length": float(length.mean()),
-            "episodes": int(B)}
+            "episodes": int(B), "action_share": dict(zip(ACTION_KINDS, shares.round(4).tolist()))}

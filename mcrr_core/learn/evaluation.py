@@ -21,6 +21,8 @@ def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seed
             "kind": loaded.task_kind(task), "win_rate": float(wins.mean()), "win_rate_std": float(wins.std()),
             "return": float(np.mean([r["return"] for r in per_seed])),
             "length": float(np.mean([r["length"] for r in per_seed])),
+            "action_share": {k: float(np.mean([r["action_share"][k] for r in per_seed]))
+                             for k in per_seed[0]["action_share"]},
             "episodes": episodes, "seeds": list(seeds), "per_seed": per_seed}
 
 
