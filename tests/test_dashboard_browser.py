@@ -86,7 +86,14 @@ def shot(page, name):
     page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
 
 
-def expect_text(page, selector, text, timeout=40_000):   # generous: CI machines can be busy
+# Waits return as soon as the page shows the text, so generous limits cost nothing on an idle
+# machine; a 2-core machine that is also training needs them (session 10: the t-SNE refit took
+# over 30 s with two training runs on both cores).
+UI_TIMEOUT = 40_000            # a callback's redraw
+FIT_TIMEOUT = 120_000          # a projection fitted in the background (t-SNE, UMAP)
+
+
+def expect_text(page, selector, text, timeout=UI_TIMEOUT):
     sync_api.expect(page.locator(selector)).to_contain_text(text, timeout=timeout)
 
 
@@ -109,14 +116,14 @@ def test_dashboard_in_chromium(page, server):
     assert rows.count() == 3
     # the first recording is picked and drawn
     expect_text(page, "#step-label", "step 0 / 59")
-    sync_api.expect(title_of(page, "role-graph")).to_contain_text("PCA", timeout=15_000)
+    sync_api.expect(title_of(page, "role-graph")).to_contain_text("PCA", timeout=UI_TIMEOUT)
     expect_text(page, "#progress", "PCA ready")
     shot(page, "01-loaded")
 
     # pick the unseen-task recording instead (9 agents)
     row(page, "mcrr-mmm-MMM1-s1").click()
     row(page, "mcrr-mmm-MMM-s0").click()
-    sync_api.expect(title_of(page, "map-graph")).to_contain_text("9 vs 10 alive", timeout=15_000)
+    sync_api.expect(title_of(page, "map-graph")).to_contain_text("9 vs 10 alive", timeout=UI_TIMEOUT)
     assert page.locator("#rec-list .rec-btn.selected").count() == 1
 
     # move the slider: type a step, then nudge the thumb with the keyboard
@@ -140,20 +147,20 @@ def test_dashboard_in_chromium(page, server):
     assert abs(left - tick) < 1
     # nine agents are drawn in the role plot at this step (one text label per agent)
     labels = page.locator("#role-graph .scatterlayer .textpoint")
-    sync_api.expect(labels).to_have_count(9, timeout=10_000)
+    sync_api.expect(labels).to_have_count(9, timeout=UI_TIMEOUT)
     shot(page, "02-step-41")
 
     # switch projection to t-SNE: progress in the page, then the fitted view
     page.locator("#method label", has_text="t-SNE").click()
-    expect_text(page, "#progress", "t-SNE", timeout=10_000)
-    expect_text(page, "#progress", "t-SNE ready", timeout=45_000)
-    sync_api.expect(title_of(page, "role-graph")).to_contain_text("t-SNE of role · step 41", timeout=10_000)
+    expect_text(page, "#progress", "t-SNE", timeout=UI_TIMEOUT)
+    expect_text(page, "#progress", "t-SNE ready", timeout=FIT_TIMEOUT)
+    sync_api.expect(title_of(page, "role-graph")).to_contain_text("t-SNE of role · step 41", timeout=UI_TIMEOUT)
     shot(page, "03-tsne")
 
     # the attention inspector follows the chosen agent
     page.locator("#agent").click()
     page.get_by_role("option", name="agent 3 (marine)").click()
-    sync_api.expect(title_of(page, "attn-heat")).to_contain_text("agent 3 (marine)", timeout=10_000)
+    sync_api.expect(title_of(page, "attn-heat")).to_contain_text("agent 3 (marine)", timeout=UI_TIMEOUT)
     sync_api.expect(title_of(page, "attn-bars")).to_contain_text("At step 41 · agent 3 (marine)")
     sync_api.expect(title_of(page, "mixer-heat")).to_contain_text("agent 3 (marine)")
     ticks = {t.text_content() for t in page.locator("#attn-heat .ytick text").all()}
@@ -170,26 +177,26 @@ def test_dashboard_in_chromium(page, server):
 
     # Figure 3 is one click away; the cross-task view projects both recordings together
     page.locator("#tabs .tab", has_text="Figure 3").click()
-    sync_api.expect(page.locator("#fig3-graph .annotation-text").first).to_contain_text("(a) early", timeout=10_000)
+    sync_api.expect(page.locator("#fig3-graph .annotation-text").first).to_contain_text("(a) early", timeout=UI_TIMEOUT)
     shot(page, "05-figure3")
     row(page, "mcrr-mmm-MMM-s0").click()
     page.locator("#tabs .tab", has_text="Cross-task").click()
-    sync_api.expect(title_of(page, "compare-graph")).to_contain_text("2 recordings", timeout=45_000)
+    sync_api.expect(title_of(page, "compare-graph")).to_contain_text("2 recordings", timeout=FIT_TIMEOUT)
     shot(page, "06-compare")
 
     # a replay that starts now appears without a restart, and the view follows it as it grows
     live = write_recording(root, checkpoint="mcrr-live", task="MMM", seed=5, n_steps=30, status="running")
-    expect_text(page, "#rec-summary", "3 recordings", timeout=10_000)
+    expect_text(page, "#rec-summary", "3 recordings", timeout=UI_TIMEOUT)
     expect_text(page, "#live-badge", "1 live")
     page.locator("#tabs .tab", has_text="Episode").click()
     row(page, "mcrr-live-MMM-s5").click()
     row(page, "mcrr-mmm-MMM-s0").click()
     row(page, "mcrr-mmm-MMM1-s1").click()
-    expect_text(page, "#step-label", "step 29 / 29", timeout=10_000)
+    expect_text(page, "#step-label", "step 29 / 29", timeout=UI_TIMEOUT)
     save_trace(make_trace(checkpoint="mcrr-live", task="MMM", seed=5, n_steps=50, status="running"), live)
-    expect_text(page, "#step-label", "step 49 / 49", timeout=15_000)
+    expect_text(page, "#step-label", "step 49 / 49", timeout=UI_TIMEOUT)
     # t-SNE refits the grown recording in the background (the previous fit is drawn meanwhile)
-    sync_api.expect(title_of(page, "role-graph")).to_contain_text("step 49", timeout=30_000)
+    sync_api.expect(title_of(page, "role-graph")).to_contain_text("step 49", timeout=FIT_TIMEOUT)
     expect_text(page, "#step-info", "live")
     shot(page, "07-live")
     assert page.errors == [], page.errors
