@@ -16,7 +16,7 @@ from scipy.stats import t as student_t
 
 from .atomic_io import write_json_atomic
 from .env.maps import maps_of_series
-from .learn.evaluation import evaluate_checkpoint
+from .learn.evaluation import COLLAPSE_FRACTION, evaluate_checkpoint, fell_below_best, mean_win_rate
 from .learn.loading import load_trained
 
 PAPER_TABLES = Path(__file__).with_name("data") / "paper_tables.csv"
@@ -90,9 +90,6 @@ def _cache_key(loaded, task, episodes, seeds) -> str:
     return f"{sha}:{task}:{episodes}:{','.join(map(str, seeds))}"
 
 
-COLLAPSE_FRACTION = 0.5   # a run whose last training evaluation is below this share of its best
-
-
 def training_eval_summary(metrics: list[dict] | None) -> dict:
     """From a checkpoint's metric log (its parsed metrics.jsonl, ``Checkpoint.metrics``): the best
     mean greedy source win rate over its training evaluations, where it was reached, and the
@@ -101,7 +98,7 @@ def training_eval_summary(metrics: list[dict] | None) -> dict:
     if not records:
         return {}
     tasks = list(records[-1]["eval"])
-    means = [(float(np.mean([r["eval"][t]["win_rate"] for t in tasks if t in r["eval"]])), r["env_steps"])
+    means = [(mean_win_rate({t: r["eval"][t] for t in tasks if t in r["eval"]}), r["env_steps"])
              for r in records]
     best, best_step = max(means, key=lambda m: m[0])
     return {"train_eval_best": best, "train_eval_best_step": best_step, "train_eval_last": means[-1][0]}
@@ -110,7 +107,7 @@ def training_eval_summary(metrics: list[dict] | None) -> dict:
 def collapsed(first: dict) -> bool:
     """Whether a run ended far below its best training evaluation (a late collapse)."""
     best, last = first.get("train_eval_best"), first.get("train_eval_last")
-    return best is not None and best > 0 and last < COLLAPSE_FRACTION * best
+    return best is not None and best > 0 and fell_below_best(best, last)
 
 
 def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=print) -> list[dict]:

@@ -9,6 +9,19 @@ from .loading import LoadedModel, save_fitted_task_reps
 from .task_reps import fit_unseen_task
 
 
+COLLAPSE_FRACTION = 0.5   # a run whose last evaluation is below this share of its best has collapsed
+
+
+def mean_win_rate(results: dict) -> float:
+    """Mean greedy win rate over the tasks of one evaluation ({task: {"win_rate": ...}})."""
+    return float(np.mean([r["win_rate"] for r in results.values()]))
+
+
+def fell_below_best(best: float, last: float) -> bool:
+    """The collapse rule shared by training's warning and `mcrr report`."""
+    return last < COLLAPSE_FRACTION * best
+
+
 def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seeds=(0,)) -> dict:
     """Win rate over `episodes` greedy episodes for each seed; mean and spread over seeds."""
     z = loaded.task_rep(task)

@@ -24,6 +24,11 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next
     return reward + gamma * (1.0 - terminated) * q_tot_target_next
 
 
+def next_step_is_real(filled: torch.Tensor) -> torch.Tensor:
+    """[B, T] bool: step t + 1 is a real step of the same episode (false at its last step)."""
+    return torch.cat([filled[:, 1:], torch.zeros_like(filled[:, :1])], dim=1) > 0
+
+
 def td_lambda_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next: torch.Tensor,
                       filled: torch.Tensor, gamma: float, td_lambda: float) -> torch.Tensor:
     """TD(lambda) targets (pymarl2's trick for hard SMAC maps), backward over each episode:
@@ -37,7 +42,7 @@ def td_lambda_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_targ
     if td_lambda == 0.0:
         return td_targets(reward, terminated, q_tot_target_next, gamma)
     T = reward.shape[1]
-    next_real = torch.cat([filled[:, 1:], torch.zeros_like(filled[:, :1])], dim=1) > 0   # [B, T]
+    next_real = next_step_is_real(filled)
     targets = torch.empty_like(reward)
     y_next = torch.zeros_like(reward[:, 0])
     for t in range(T - 1, -1, -1):
@@ -53,8 +58,7 @@ def time_outs_as_terminal(terminated: torch.Tensor, filled: torch.Tensor) -> tor
     (train.time_out_terminal): nothing is bootstrapped past an episode's end. SMAC and pymarl
     bootstrap through a time-out (the default); ending it anchors the value of a policy that
     runs out the clock at what it collected. All [B, T]."""
-    next_real = torch.cat([filled[:, 1:], torch.zeros_like(filled[:, :1])], dim=1) > 0
-    last_real = (filled > 0) & ~next_real
+    last_real = (filled > 0) & ~next_step_is_real(filled)
     return torch.maximum(terminated, last_real.to(terminated.dtype))
 
 

@@ -31,6 +31,7 @@ from ..env.combat_env import CombatEnv
 from .collector import EpisodeCollector, evaluate_greedy
 from .config import TrainConfig, config_from_dict
 from .episode_buffer import EpisodeBuffer
+from .evaluation import fell_below_best, mean_win_rate
 from .iteration import run_task_iteration
 from .learner import Learner
 from .model import MCRRModel
@@ -100,11 +101,6 @@ class StopOnSignal:
 
 
 COLLAPSE_MIN_BEST = 0.2     # a run must have won this much (mean greedy source win rate) to collapse
-
-
-def mean_win_rate(results: dict) -> float:
-    """Mean greedy win rate over the tasks of one evaluation ({task: {"win_rate": ...}})."""
-    return float(np.mean([r["win_rate"] for r in results.values()]))
 
 
 def epsilon(cfg: TrainConfig, task_steps: int) -> float:
@@ -277,10 +273,11 @@ class Trainer:
         """' | WARNING ...' while the last greedy evaluation's mean source win rate is below half
         of the best one (a run whose values diverged; see docs/training-runs.md), else ''."""
         best = self.best["mean_win_rate"]
-        if best < COLLAPSE_MIN_BEST or not self.last_eval or mean_win_rate(self.last_eval) >= best / 2:
+        last = mean_win_rate(self.last_eval) if self.last_eval else None
+        if best < COLLAPSE_MIN_BEST or last is None or not fell_below_best(best, last):
             return ""
         kept = f", weights kept in {self.out / 'best'}" if self.cfg.train.keep_best else ""
-        return (f" | WARNING: greedy mean {mean_win_rate(self.last_eval):.2f} is below half of the best "
+        return (f" | WARNING: greedy mean {last:.2f} is below half of the best "
                 f"{best:.2f} at step {self.best['env_steps']:,}{kept}")
 
     # ------------------------------------------------------------------ checkpoints
