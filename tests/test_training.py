@@ -191,6 +191,9 @@ BAD_CONFIGS = [
     ('[run]\nvariant = "maddpg"\n', r"run.variant: expected one of mcrr, no_role, mattar, qmix, refil, updet"),
     ("[train]\ntd_lambda = 1.5\n", r"train.td_lambda: expected a number in \[0, 1\], got 1.5"),
     ("[tarin]\n", r"tarin: unknown field"),
+    ("[train]\ntask_repeats = [1, 2]\n", r"train.task_repeats: expected one integer >= 1 per source task \(1\)"),
+    ("[train]\ntask_repeats = [0]\n", r"train.task_repeats: expected one integer >= 1 per source task"),
+    ('[train]\ntask_repeats = ["2"]\n', r"train.task_repeats: expected a list of int"),
 ]
 
 
@@ -432,3 +435,14 @@ def test_action_kinds_follow_the_action_layout():
     actions = np.array([NOOP, STOP, MOVE_N, MOVE_E, MOVE_W, N_BASIC_ACTIONS, N_BASIC_ACTIONS + 7])
     assert [ACTION_KINDS[k] for k in action_kind(actions)] == ["stop", "stop", "move", "move", "move",
                                                                 "target", "target"]
+
+
+def test_task_repeats_give_each_task_its_share_of_a_round(tmp_path):
+    """A round runs task_repeats[k] iterations (collect episodes_per_iteration, one update) of task k."""
+    trainer = Trainer(tiny_config("mattar", task_repeats=[1, 3]), tmp_path, log=quiet)
+    trainer.train(stop_after_iterations=1)
+    per_iteration = trainer.cfg.train.episodes_per_iteration
+    assert [len(s.recent_wins) for s in trainer.tasks] == [1, 3]
+    assert trainer.episodes == 4 * per_iteration and trainer.learner.updates == 4
+    resumed = Trainer.resume(tmp_path, log=quiet)
+    assert resumed.task_repeats == [1, 3]

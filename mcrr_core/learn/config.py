@@ -70,6 +70,10 @@ class TrainSection:
     envs_per_task: int = 16             # simulator copies collecting for each task (continuously;
                                         # more copies batch the acting: 16 give 1.4x 8 on 3m)
     episodes_per_iteration: int = 8     # episodes collected per task between two updates (pymarl)
+    task_repeats: list[int] = field(default_factory=list)
+                                        # multi-task share: each training round runs this many
+                                        # iterations (collect + update) of each source task, in
+                                        # run.source_tasks order; empty = 1 each (equal episodes)
     batch_episodes: int = 32            # episodes per TD update
     length_chunks: int = 4              # a batch's episodes run in up to this many chunks of
                                         # similar length (less padding; same loss); 1 = one piece
@@ -151,6 +155,10 @@ class TrainConfig:
             raise ValueError(f"train.imagined_weight: expected a number in [0, 1], got {self.train.imagined_weight}")
         if self.model.transformer_depth < 1:
             raise ValueError(f"model.transformer_depth: expected at least 1, got {self.model.transformer_depth}")
+        repeats = self.train.task_repeats
+        if repeats and (len(repeats) != len(self.run.source_tasks) or min(repeats) < 1):
+            raise ValueError(f"train.task_repeats: expected one integer >= 1 per source task "
+                             f"({len(self.run.source_tasks)}), got {repeats}")
         if self.train.target_update_episodes < self.train.episodes_per_iteration:
             raise ValueError("train.target_update_episodes: must be >= train.episodes_per_iteration")
         return self
@@ -180,9 +188,13 @@ def _build(cls, raw: dict, where: str):
         if expected is float and isinstance(value, int) and not isinstance(value, bool):
             value, ok = float(value), True
         if expected is list:
-            ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
+            item = int if f.type == "list[int]" else str
+            ok = isinstance(value, list) and all(isinstance(v, item) and not isinstance(v, bool) for v in value)
+            expected_name = f"a list of {item.__name__}"
+        else:
+            expected_name = expected.__name__
         if not ok:
-            raise ValueError(f"{where}.{key}: expected {expected.__name__}, got {value!r}".lstrip("."))
+            raise ValueError(f"{where}.{key}: expected {expected_name}, got {value!r}".lstrip("."))
         kwargs[key] = value
     return cls(**kwargs)
 

@@ -120,6 +120,7 @@ class Trainer:
         self.model = MCRRModel(cfg.model, cfg.flags)
         self.learner = Learner(self.model, cfg.train, seed=cfg.run.seed)
         self.tasks = [TaskSlot(k, name, cfg) for k, name in enumerate(cfg.run.source_tasks)]
+        self.task_repeats = cfg.train.task_repeats or [1] * len(self.tasks)   # iterations per round
         self.series = cfg.run.series
         self.rng = np.random.default_rng(cfg.run.seed + 17)
         self.task_reps: torch.Tensor | None = None    # [K, task_dim] or None (qmix)
@@ -205,15 +206,16 @@ class Trainer:
         last_print = 0.0
         steps_at_print, episodes_at_print, time_at_print = self.env_steps, self.episodes, time.perf_counter()
         while self.env_steps < total:
-            for slot in self.tasks:
-                stats, losses = run_task_iteration(slot, self.model, self.learner, self.task_rep(slot.index),
-                                                   epsilon(cfg, slot.env_steps), tc, self.rng)
-                slot.env_steps += stats["env_steps"]
-                self.episodes += stats["episodes"]
-                self.env_steps += stats["env_steps"]
-                slot.recent_wins.append(stats["win_rate"])
-                if losses is not None:
-                    self.last_losses = losses
+            for slot, repeats in zip(self.tasks, self.task_repeats):
+                for _ in range(repeats):
+                    stats, losses = run_task_iteration(slot, self.model, self.learner, self.task_rep(slot.index),
+                                                       epsilon(cfg, slot.env_steps), tc, self.rng)
+                    slot.env_steps += stats["env_steps"]
+                    self.episodes += stats["episodes"]
+                    self.env_steps += stats["env_steps"]
+                    slot.recent_wins.append(stats["win_rate"])
+                    if losses is not None:
+                        self.last_losses = losses
             self.iterations += 1
             self.wall_time = base_wall + time.perf_counter() - start_wall
             self.cpu_time = base_cpu + cpu_seconds() - start_cpu
