@@ -237,7 +237,7 @@ def cmd_curves(args) -> int:
     if len(args.run) == 1:
         print(learning_curves_markdown(args.run[0], every=args.every), end="")
     else:
-        print(compare_curves_markdown(args.run, every=args.every), end="")
+        print(compare_curves_markdown(args.run, every=args.every, own_steps=args.own_steps), end="")
     return 0
 
 
@@ -314,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("run", nargs="+", help="run directories or checkpoints (reads their metrics.jsonl); "
                                           "several: one table per source task, runs side by side")
     s.add_argument("--every", type=int, default=100_000, help="one row per this many env steps")
+    s.add_argument("--own-steps", action="store_true",
+                   help="several runs: count each task's own env steps (runs with other train.task_repeats)")
     s.set_defaults(func=cmd_curves)
 
     s = sub.add_parser("report", help="win-rate table in the paper's layout, beside the paper's numbers")

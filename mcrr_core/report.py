@@ -443,11 +443,14 @@ def read_curve(run_dir: str | Path) -> tuple[list[str], list[dict]]:
     return tasks, records
 
 
-def pick_per_interval(records: list[dict], every: int) -> dict[int, dict]:
-    """interval index k -> the first evaluation at or after k * every (and before (k+1) * every)."""
+def pick_per_interval(records: list[dict], every: int, task: str | None = None) -> dict[int, dict]:
+    """interval index k -> the first evaluation at or after k * every (and before (k+1) * every),
+    counting all env steps, or, with ``task``, that task's own env steps (records' task_steps)."""
     picked = {}
     for r in records:
-        picked.setdefault(r["env_steps"] // every, r)
+        steps = r["env_steps"] if task is None else r.get("task_steps", {}).get(task)
+        if steps is not None:
+            picked.setdefault(steps // every, r)
     return picked
 
 
@@ -462,32 +465,41 @@ def _curve_cell(record: dict | None, task: str) -> str:
 def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
     """Greedy win rate (and mean return) per source task against env steps, from a run's or a
     checkpoint's metrics.jsonl: the first evaluation at or after each multiple of ``every``,
-    and the last one."""
+    and the last one; then the mean Q_tot of the last update (the sign of a diverging value)."""
     tasks, records = read_curve(run_dir)
     picked = list(pick_per_interval(records, every).values())
     if picked[-1] is not records[-1]:
         picked.append(records[-1])
-    out = ["| env steps | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    out = ["| env steps | " + " | ".join(tasks) + " | Q_tot |", "|---|" + "---|" * (len(tasks) + 1)]
     for r in picked:
-        out.append(f"| {r['env_steps']:,} | " + " | ".join(_curve_cell(r, t) for t in tasks) + " |")
+        q_tot = r.get("losses", {}).get("q_tot")
+        out.append(f"| {r['env_steps']:,} | " + " | ".join(_curve_cell(r, t) for t in tasks)
+                   + f" | {'-' if q_tot is None else f'{q_tot:.1f}'} |")
     return "\n".join(out) + "\n"
 
 
-def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000) -> str:
+def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, own_steps: bool = False) -> str:
     """Several runs side by side: one table per source task, a row per multiple of ``every``
-    (each run's first evaluation in that interval) and a last row with each run's last one."""
+    (each run's first evaluation in that interval) and a last row with each run's last one.
+    own_steps: rows count each task's own env steps, for runs that share their budget
+    differently between the tasks (train.task_repeats)."""
     curves = {Path(d).name: read_curve(d) for d in run_dirs}
     tasks = list(dict.fromkeys(t for ts, _ in curves.values() for t in ts))
-    picked = {name: pick_per_interval(records, every) for name, (_, records) in curves.items()}
-    marks = sorted({k for p in picked.values() for k in p})
+    steps_name = "env steps of the task" if own_steps else "env steps"
     out = []
     for task in tasks:
+        picked = {name: pick_per_interval(records, every, task if own_steps else None)
+                  for name, (_, records) in curves.items()}
+        marks = sorted({k for p in picked.values() for k in p})
         out.append(f"{task}: greedy win rate (mean return)\n")
-        out.append("| >= env steps | " + " | ".join(curves) + " |")
+        out.append(f"| >= {steps_name} | " + " | ".join(curves) + " |")
         out.append("|---|" + "---|" * len(curves))
         for k in marks:
             out.append(f"| {k * every:,} | " + " | ".join(_curve_cell(picked[n].get(k), task) for n in curves) + " |")
-        out.append("| last | " + " | ".join(_curve_cell(records[-1], task) + f" at {records[-1]['env_steps']:,}"
-                                            for _, records in curves.values()) + " |")
+        last = []
+        for _, records in curves.values():
+            steps = records[-1]["env_steps"] if not own_steps else records[-1].get("task_steps", {}).get(task)
+            last.append(_curve_cell(records[-1], task) + ("" if steps is None else f" at {steps:,}"))
+        out.append("| last | " + " | ".join(last) + " |")
         out.append("")
     return "\n".join(out)

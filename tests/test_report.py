@@ -61,13 +61,15 @@ def test_learning_curves_pick_one_evaluation_per_interval(tmp_path):
     rows = [{"env_steps": s, "eval": ev(w)} for s, w in [(100, 0.0), (60_000, 0.25), (110_000, 0.5),
                                                          (150_000, 0.75), (230_000, 1.0)]]
     rows.insert(2, {"env_steps": 80_000, "losses": {}})          # a record without evaluation
+    rows[3]["losses"] = {"q_tot": 7.25}
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (tmp_path / "config.json").write_text(json.dumps({"source_tasks": ["5m", "10m_vs_11m"]}))
     md = learning_curves_markdown(tmp_path, every=100_000)
     lines = md.splitlines()
-    assert lines[0] == "| env steps | 5m | 10m_vs_11m |"
+    assert lines[0] == "| env steps | 5m | 10m_vs_11m | Q_tot |"
     assert [l.split(" | ")[0] for l in lines[2:]] == ["| 100", "| 110,000", "| 230,000"]
-    assert "| 110,000 | 0.50 (5.0) | 0.25 (2.5) |" in md
+    assert "| 110,000 | 0.50 (5.0) | 0.25 (2.5) | 7.2 |" in md
+    assert "| 230,000 | 1.00 (10.0) | 0.50 (5.0) | - |" in md
     (tmp_path / "metrics.jsonl").unlink()
     with pytest.raises(ValueError, match="no metrics.jsonl"):
         learning_curves_markdown(tmp_path)
@@ -159,6 +161,25 @@ def test_curves_of_several_runs_side_by_side(tmp_path):
     assert "| 100,000 | 0.50 (10.0) | - |" in md                   # b has no evaluation in [100k, 200k)
     assert "| 200,000 | 1.00 (20.0) | 0.75 (15.0) |" in md
     assert "| last | 1.00 (20.0) at 250,000 | 0.75 (15.0) at 205,000 |" in md
+
+
+def test_curves_by_each_tasks_own_steps(tmp_path):
+    """--own-steps: rows count a task's own env steps (runs that share their budget differently)."""
+    import json
+
+    from mcrr_core.report import compare_curves_markdown
+    runs = {"even": [(100_000, 50_000, 0.0), (200_000, 100_000, 0.5)],      # (env steps, task steps, win)
+            "more": [(100_000, 80_000, 0.25), (200_000, 160_000, 0.75)]}
+    for name, points in runs.items():
+        (tmp_path / name).mkdir()
+        rows = [{"env_steps": s, "task_steps": {"5m_vs_6m": own},
+                 "eval": {"5m_vs_6m": {"win_rate": w, "return": 20 * w}}} for s, own, w in points]
+        (tmp_path / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    md = compare_curves_markdown([tmp_path / "even", tmp_path / "more"], every=100_000, own_steps=True)
+    assert "| >= env steps of the task | even | more |" in md
+    assert "| 0 | 0.00 (0.0) | 0.25 (5.0) |" in md
+    assert "| 100,000 | 0.50 (10.0) | 0.75 (15.0) |" in md
+    assert "| last | 0.50 (10.0) at 100,000 | 0.75 (15.0) at 160,000 |" in md
 
 
 def test_updet_columns_are_best_and_mean_over_single_source_runs():
