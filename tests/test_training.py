@@ -51,6 +51,7 @@ def test_each_variant_trains_and_evaluates(tmp_path, variant, tasks):
     assert 0.0 <= result["win_rate"] <= 1.0
     assert set(result["action_share"]) == {"stop", "move", "target"}
     assert sum(result["action_share"].values()) == pytest.approx(1.0, abs=1e-3)
+    assert np.isfinite(result["q_tot_start"]) and result["discounted_return"] <= result["return"] + 1e-6
     records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert records and set(records[-1]["eval"]) == set(tasks)
 
@@ -446,3 +447,23 @@ def test_task_repeats_give_each_task_its_share_of_a_round(tmp_path):
     assert trainer.episodes == 4 * per_iteration and trainer.learner.updates == 4
     resumed = Trainer.resume(tmp_path, log=quiet)
     assert resumed.task_repeats == [1, 3]
+
+
+def test_greedy_evaluation_discounts_the_return_it_sets_against_the_value():
+    """discounted_return = mean of sum_t gamma^t r_t: gamma = 1 gives the plain return, a
+    smaller gamma less (rewards are >= 0); q_tot_start is the mixer's value of the first step."""
+    from mcrr_core.env.combat_env import CombatEnv
+    from mcrr_core.learn.collector import evaluate_greedy, obs_tensors
+    loaded = load_trained("checkpoints/mcrr-3m")          # a trained policy: it wins, so rewards > 0
+    model, z = loaded.model, loaded.task_rep("3m")
+    plain = evaluate_greedy(model, CombatEnv("3m", batch_size=6, seed=4), z, gamma=1.0)
+    assert plain["return"] > 5 and plain["discounted_return"] == pytest.approx(plain["return"], abs=1e-3)
+    discounted = evaluate_greedy(model, CombatEnv("3m", batch_size=6, seed=4), z, gamma=0.9)
+    assert discounted["return"] == plain["return"] and discounted["discounted_return"] < 0.9 * plain["return"]
+    env = CombatEnv("3m", batch_size=6, seed=4)
+    obs = obs_tensors(env.reset())
+    with torch.no_grad():
+        out = model.agent_step(obs, torch.from_numpy(env.slot_entity), z, None)
+        q_chosen = out.q.masked_fill(~obs["avail_actions"], -torch.inf).max(-1).values
+        q_tot = model.mix(q_chosen, obs, out.role)[0]
+    assert plain["q_tot_start"] == pytest.approx(float(q_tot.mean()), abs=1e-3)

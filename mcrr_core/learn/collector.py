@@ -98,26 +98,38 @@ def action_kind(actions: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | None) -> dict:
+def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | None, gamma: float = 0.99) -> dict:
     """Each of the env's B copies plays one greedy episode from a fresh reset. Besides win
     rate, return and length: the share of each action kind over the living agents' steps
-    (a policy that stops fighting shows as move-heavy, see docs/training-runs.md)."""
+    (a policy that stops fighting shows as move-heavy, see docs/training-runs.md), and the
+    mixer's Q_tot of the first state and action beside the discounted return the episode got
+    from there (a value far above it is an overestimate; past a time-out the value may also
+    count what the episode would have gone on to win, so a gap of up to gamma^limit is honest)."""
     obs = env.reset()
     slot_entity = torch.from_numpy(env.slot_entity)
     B = env.batch_size
     finished = np.zeros(B, bool)
     won = np.zeros(B, bool)
     ret = np.zeros(B)
+    discounted = np.zeros(B)
+    discount = 1.0
     length = np.zeros(B, np.int64)
     kind_counts = np.zeros(len(ACTION_KINDS))
     hidden = None
+    q_tot_start = None
     while not finished.all():
-        out = model.agent_step(obs_tensors(obs), slot_entity, z_task, hidden)
+        tensors = obs_tensors(obs)
+        out = model.agent_step(tensors, slot_entity, z_task, hidden)
         hidden = out.hidden
         actions = epsilon_greedy(out.q, obs.avail_actions, 0.0, None)
+        if q_tot_start is None:
+            q_chosen = torch.gather(out.q, -1, torch.from_numpy(actions).unsqueeze(-1)).squeeze(-1)   # [B, N]
+            q_tot_start = model.mix(q_chosen, tensors, out.role)[0]                                 # [B]
         acting = obs.ally_alive & ~finished[:, None]                      # [B, N]
         kind_counts += np.bincount(action_kind(actions[acting]), minlength=len(ACTION_KINDS))
         res = env.step(actions)
+        discounted += np.where(finished, 0.0, discount * res.reward)
+        discount *= gamma
         newly = res.done & ~finished
         won[newly] = res.won[newly]
         ret[newly] = res.episode_return[newly]
@@ -126,4 +138,5 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
         obs = res.obs
     shares = kind_counts / max(1.0, kind_counts.sum())
     return {"win_rate": float(won.mean()), "return": float(ret.mean()), "length": float(length.mean()),
+            "q_tot_start": round(float(q_tot_start.mean()), 4), "discounted_return": round(float(discounted.mean()), 4),
             "episodes": int(B), "action_share": dict(zip(ACTION_KINDS, shares.round(4).tolist()))}

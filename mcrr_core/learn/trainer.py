@@ -183,7 +183,7 @@ class Trainer:
         for slot in self.tasks:
             env = CombatEnv(slot.name, batch_size=tc.eval_episodes,
                             seed=10_000 + self.cfg.run.seed * 100 + self.evaluations)
-            results[slot.name] = evaluate_greedy(self.model, env, self.task_rep(slot.index))
+            results[slot.name] = evaluate_greedy(self.model, env, self.task_rep(slot.index), gamma=tc.gamma)
         self.evaluations += 1
         return results
 
