@@ -443,12 +443,17 @@ def read_curve(run_dir: str | Path) -> tuple[list[str], list[dict]]:
     return tasks, records
 
 
+def record_steps(record: dict, task: str | None = None) -> int | None:
+    """A record's env steps over all tasks, or with ``task`` that task's own (None if unrecorded)."""
+    return record["env_steps"] if task is None else record.get("task_steps", {}).get(task)
+
+
 def pick_per_interval(records: list[dict], every: int, task: str | None = None) -> dict[int, dict]:
     """interval index k -> the first evaluation at or after k * every (and before (k+1) * every),
     counting all env steps, or, with ``task``, that task's own env steps (records' task_steps)."""
     picked = {}
     for r in records:
-        steps = r["env_steps"] if task is None else r.get("task_steps", {}).get(task)
+        steps = record_steps(r, task)
         if steps is not None:
             picked.setdefault(steps // every, r)
     return picked
@@ -488,8 +493,8 @@ def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, ow
     steps_name = "env steps of the task" if own_steps else "env steps"
     out = []
     for task in tasks:
-        picked = {name: pick_per_interval(records, every, task if own_steps else None)
-                  for name, (_, records) in curves.items()}
+        counted = task if own_steps else None
+        picked = {name: pick_per_interval(records, every, counted) for name, (_, records) in curves.items()}
         marks = sorted({k for p in picked.values() for k in p})
         out.append(f"{task}: greedy win rate (mean return)\n")
         out.append(f"| >= {steps_name} | " + " | ".join(curves) + " |")
@@ -498,7 +503,7 @@ def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, ow
             out.append(f"| {k * every:,} | " + " | ".join(_curve_cell(picked[n].get(k), task) for n in curves) + " |")
         last = []
         for _, records in curves.values():
-            steps = records[-1]["env_steps"] if not own_steps else records[-1].get("task_steps", {}).get(task)
+            steps = record_steps(records[-1], counted)
             last.append(_curve_cell(records[-1], task) + ("" if steps is None else f" at {steps:,}"))
         out.append("| last | " + " | ".join(last) + " |")
         out.append("")
