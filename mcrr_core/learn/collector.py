@@ -12,7 +12,7 @@ from ..env.combat_env import CombatEnv, Observation
 from ..env.layout import MOVE_N, N_BASIC_ACTIONS
 from ..env.scripted import random_legal, random_legal_actions
 from .episode_buffer import EpisodeBuffer
-from .model import MCRRModel
+from .model import MCRRModel, chosen_q
 
 
 def obs_tensors(obs: Observation) -> dict[str, torch.Tensor]:
@@ -123,8 +123,7 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
         hidden = out.hidden
         actions = epsilon_greedy(out.q, obs.avail_actions, 0.0, None)
         if q_tot_start is None:
-            q_chosen = torch.gather(out.q, -1, torch.from_numpy(actions).unsqueeze(-1)).squeeze(-1)   # [B, N]
-            q_tot_start = model.mix(q_chosen, tensors, out.role)[0]                                 # [B]
+            q_tot_start = model.mix(chosen_q(out.q, torch.from_numpy(actions)), tensors, out.role)[0]   # [B]
         acting = obs.ally_alive & ~finished[:, None]                      # [B, N]
         kind_counts += np.bincount(action_kind(actions[acting]), minlength=len(ACTION_KINDS))
         res = env.step(actions)

@@ -32,10 +32,8 @@ def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seed
     wins = np.array([r["win_rate"] for r in per_seed])
     return {"checkpoint": str(loaded.path), "variant": loaded.cfg.run.variant, "task": task,
             "kind": loaded.task_kind(task), "win_rate": float(wins.mean()), "win_rate_std": float(wins.std()),
-            "return": float(np.mean([r["return"] for r in per_seed])),
-            "length": float(np.mean([r["length"] for r in per_seed])),
-            "q_tot_start": float(np.mean([r["q_tot_start"] for r in per_seed])),
-            "discounted_return": float(np.mean([r["discounted_return"] for r in per_seed])),
+            **{k: float(np.mean([r[k] for r in per_seed])) for k in ("return", "length", "q_tot_start",
+                                                                      "discounted_return")},
             "action_share": {k: float(np.mean([r["action_share"][k] for r in per_seed]))
                              for k in per_seed[0]["action_share"]},
             "episodes": episodes, "seeds": list(seeds), "per_seed": per_seed}

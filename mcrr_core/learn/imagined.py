@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import torch
 
-from .model import MCRRModel
+from .model import MCRRModel, chosen_q
 
 AGENT_INPUTS = ("obs_move", "obs_own", "prev_action", "obs_entities", "obs_entity_mask")
 
@@ -62,7 +62,7 @@ def imagined_q_tot(model: MCRRModel, obs: dict[str, torch.Tensor], actions: torc
     twice["obs_entity_mask"] = masks
     twice["obs_entities"] = twice["obs_entities"] * masks.unsqueeze(-1)
     out = model.agent_sequence(twice, slot_entity, z_task)
-    chosen = torch.gather(out.q[:, :-1], -1, torch.cat([actions, actions]).unsqueeze(-1)).squeeze(-1)
+    chosen = chosen_q(out.q[:, :-1], torch.cat([actions, actions]))
     q_within, q_interact = chosen.chunk(2)                                                   # [B, T, N] each
     t = actions.shape[1]
     group = unit_group.unsqueeze(1).expand(-1, t, -1)                                        # [B, T, N+M]

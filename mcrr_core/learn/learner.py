@@ -10,7 +10,7 @@ from ..nets import contrastive_role_loss, kmeans_labels
 from .config import TrainSection
 from .episode_buffer import EpisodeBatch
 from .imagined import imagined_q_tot, sample_unit_groups
-from .model import MCRRModel
+from .model import MCRRModel, chosen_q
 from .td_loss import double_q_next, masked_td_error_sum, td_lambda_targets, time_outs_as_terminal
 
 
@@ -84,7 +84,7 @@ class Learner:
         model, cfg = self.model, self.cfg
         obs = batch.obs                                    # [B, T+1, ...]
         online = model.agent_sequence(obs, slot_entity, z_task)
-        q_chosen = torch.gather(online.q[:, :-1], -1, batch.actions.unsqueeze(-1)).squeeze(-1)  # [B,T,N]
+        q_chosen = chosen_q(online.q[:, :-1], batch.actions)                       # [B,T,N]
         q_tot, _ = model.mix(q_chosen, _slice_time(obs, 0, -1), None if online.role is None else online.role[:, :-1])
         y = self.td_targets(batch, online.q, slot_entity, z_task)
         td_sum = masked_td_error_sum(q_tot, y, batch.filled)

@@ -19,6 +19,11 @@ from ..nets.transformer_agent import TransformerAgentNet
 from .config import ModelSection, VariantFlags
 
 
+def chosen_q(q: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """q [..., N, A], actions [..., N] int64 -> the Q-values of the chosen actions [..., N]."""
+    return torch.gather(q, -1, actions.unsqueeze(-1)).squeeze(-1)
+
+
 class AgentPass(NamedTuple):
     q: torch.Tensor                 # [..., N, 6+S] Q-values in the env's action layout
     embedding: torch.Tensor         # e [..., N, H]

@@ -120,7 +120,6 @@ class Trainer:
         self.model = MCRRModel(cfg.model, cfg.flags)
         self.learner = Learner(self.model, cfg.train, seed=cfg.run.seed)
         self.tasks = [TaskSlot(k, name, cfg) for k, name in enumerate(cfg.run.source_tasks)]
-        self.task_repeats = cfg.train.task_repeats or [1] * len(self.tasks)   # iterations per round
         self.series = cfg.run.series
         self.rng = np.random.default_rng(cfg.run.seed + 17)
         self.task_reps: torch.Tensor | None = None    # [K, task_dim] or None (qmix)
@@ -177,6 +176,16 @@ class Trainer:
         self.log(f"task representations ready ({info['seconds']:.0f} s, explainer loss "
                  f"{info['explainer_loss']:.4f})")
 
+    @property
+    def task_repeats(self) -> list[int]:
+        """Iterations of each source task per round (train.task_repeats; 1 each when empty)."""
+        return self.cfg.train.task_repeats or [1] * len(self.tasks)
+
+    @property
+    def round_slots(self) -> list[TaskSlot]:
+        """The task of each iteration of one round, in order."""
+        return [slot for slot, n in zip(self.tasks, self.task_repeats) for _ in range(n)]
+
     def evaluate(self) -> dict:
         tc = self.cfg.train
         results = {}
@@ -206,16 +215,15 @@ class Trainer:
         last_print = 0.0
         steps_at_print, episodes_at_print, time_at_print = self.env_steps, self.episodes, time.perf_counter()
         while self.env_steps < total:
-            for slot, repeats in zip(self.tasks, self.task_repeats):
-                for _ in range(repeats):
-                    stats, losses = run_task_iteration(slot, self.model, self.learner, self.task_rep(slot.index),
-                                                       epsilon(cfg, slot.env_steps), tc, self.rng)
-                    slot.env_steps += stats["env_steps"]
-                    self.episodes += stats["episodes"]
-                    self.env_steps += stats["env_steps"]
-                    slot.recent_wins.append(stats["win_rate"])
-                    if losses is not None:
-                        self.last_losses = losses
+            for slot in self.round_slots:
+                stats, losses = run_task_iteration(slot, self.model, self.learner, self.task_rep(slot.index),
+                                                   epsilon(cfg, slot.env_steps), tc, self.rng)
+                slot.env_steps += stats["env_steps"]
+                self.episodes += stats["episodes"]
+                self.env_steps += stats["env_steps"]
+                slot.recent_wins.append(stats["win_rate"])
+                if losses is not None:
+                    self.last_losses = losses
             self.iterations += 1
             self.wall_time = base_wall + time.perf_counter() - start_wall
             self.cpu_time = base_cpu + cpu_seconds() - start_cpu

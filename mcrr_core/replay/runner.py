@@ -19,6 +19,7 @@ from ..env.layout import UNIT_TYPES
 from ..learn.collector import epsilon_greedy, obs_tensors
 from ..learn.evaluation import transfer_tasks
 from ..learn.loading import LoadedModel, load_trained
+from ..learn.model import chosen_q
 from .role_clusters import episode_clusters, raw_step_labels, step_clusters
 from .trace import TRACE_FORMAT, TRACE_SUFFIX, TRACE_VERSION, Trace, save_trace
 
@@ -149,7 +150,7 @@ def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes:
             hidden = a.hidden
             actions = epsilon_greedy(a.q, obs.avail_actions, epsilon, rng)
             act_t = torch.from_numpy(actions)
-            q_chosen = torch.gather(a.q, -1, act_t.unsqueeze(-1)).squeeze(-1)          # [1, N]
+            q_chosen = chosen_q(a.q, act_t)                                            # [1, N]
             alive_q = q_chosen * ot["ally_alive"]
             q_tot, mix_attn = model.mix(alive_q, ot, a.role)
             res = env.step(actions)
