@@ -250,6 +250,7 @@ def test_win_that_removes_all_enemy_health_and_shields_scores_exactly_20():
     assert res.won[0] and res.terminated[0] and not res.truncated[0]
     assert total == pytest.approx(20.0, abs=1e-6)
     assert env.max_reward == 10 + 200 + 100 + 50
+    assert env.max_scaled_return == 20.0          # the bound that flags diverging values
 
 
 def test_time_out_is_a_truncation():

@@ -467,3 +467,30 @@ def test_greedy_evaluation_discounts_the_return_it_sets_against_the_value():
         q_chosen = out.q.masked_fill(~obs["avail_actions"], -torch.inf).max(-1).values
         q_tot = model.mix(q_chosen, obs, out.role)[0]
     assert plain["q_tot_start"] == pytest.approx(float(q_tot.mean()), abs=1e-3)
+
+
+def test_values_above_the_largest_episode_return_are_flagged():
+    """No episode returns more than the bound (20), so a first-step Q_tot above 1.1 x 20 is a
+    diverging value; 21 is inside the margin that shield regeneration and healing need, and
+    records written before evaluations carried the bound are not judged."""
+    from mcrr_core.learn.evaluation import values_above_bound
+    results = {"5m": {"q_tot_start": 23.4, "return_bound": 20.0},
+               "8m_vs_9m": {"q_tot_start": 21.0, "return_bound": 20.0},
+               "10m_vs_11m": {"q_tot_start": 99.0}}
+    assert values_above_bound(results) == {"5m": 23.4}
+    trainer = Trainer(tiny_config("mcrr", steps=600), "/nonexistent-unused", log=quiet)
+    assert trainer.value_warning() == ""
+    trainer.last_eval = results
+    assert trainer.value_warning() == (" | WARNING: Q_tot of the first step (5m 23.4) is above 1.1 x the "
+                                       "largest episode return 20: values diverging")
+
+
+def test_evaluate_flags_the_shipped_diverged_run_and_not_a_healthy_one(capsys):
+    """no_role-M-s2 collapsed late in training with its values far above any return (the
+    README's diagnosis); mcrr-M did not. `mcrr evaluate` says which is which."""
+    from mcrr_core.cli import main
+    flag = "the values have diverged"
+    assert main(["evaluate", "checkpoints/no_role-M-s2", "--task", "5m", "--episodes", "4"]) == 0
+    assert flag in capsys.readouterr().out
+    assert main(["evaluate", "checkpoints/mcrr-M", "--task", "5m", "--episodes", "4"]) == 0
+    assert flag not in capsys.readouterr().out

@@ -296,3 +296,10 @@ class CombatEnv:
     @property
     def max_reward(self) -> float:
         return self._max_reward
+
+    @property
+    def max_scaled_return(self) -> float:
+        """The most an episode's scaled rewards can sum to (SMAC's reward_scale_rate, 20): every
+        enemy's health and shield, every death value and the win. Shield regeneration and
+        Medivac healing can add a little on maps that have them."""
+        return self.rules.reward_scale_rate

@@ -104,7 +104,8 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
     (a policy that stops fighting shows as move-heavy, see docs/training-runs.md), and the
     mixer's Q_tot of the first state and action beside the discounted return the episode got
     from there (a value far above it is an overestimate; past a time-out the value may also
-    count what the episode would have gone on to win, so a gap of up to gamma^limit is honest)."""
+    count what the episode would have gone on to win, so a gap of up to gamma^limit is honest),
+    and the largest return an episode can bring, which no honest value passes."""
     obs = env.reset()
     slot_entity = torch.from_numpy(env.slot_entity)
     B = env.batch_size
@@ -138,4 +139,5 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
     shares = kind_counts / max(1.0, kind_counts.sum())
     return {"win_rate": float(won.mean()), "return": float(ret.mean()), "length": float(length.mean()),
             "q_tot_start": round(float(q_tot_start.mean()), 4), "discounted_return": round(float(discounted.mean()), 4),
+            "return_bound": env.max_scaled_return,
             "episodes": int(B), "action_share": dict(zip(ACTION_KINDS, shares.round(4).tolist()))}

@@ -10,6 +10,9 @@ from .task_reps import fit_unseen_task
 
 
 COLLAPSE_FRACTION = 0.5   # a run whose last evaluation is below this share of its best has collapsed
+# a first-step Q_tot above this multiple of the largest episode return is a diverging value; the
+# margin covers shield regeneration and healing, which let a real return pass the bound a little
+VALUE_BOUND_MARGIN = 1.1
 
 
 def mean_win_rate(results: dict) -> float:
@@ -20,6 +23,15 @@ def mean_win_rate(results: dict) -> float:
 def fell_below_best(best: float, last: float) -> bool:
     """The collapse rule shared by training's warning and `mcrr report`."""
     return last < COLLAPSE_FRACTION * best
+
+
+def values_above_bound(results: dict) -> dict[str, float]:
+    """{task: first-step Q_tot} for the tasks of one evaluation ({task: evaluate_greedy result})
+    whose value is above VALUE_BOUND_MARGIN x the largest return an episode can bring: no
+    policy can earn that, so the values are diverging (docs/training-runs.md). Records written
+    before evaluations carried the bound are skipped."""
+    return {task: r["q_tot_start"] for task, r in results.items()
+            if "return_bound" in r and r["q_tot_start"] > VALUE_BOUND_MARGIN * r["return_bound"]}
 
 
 def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seeds=(0,)) -> dict:
@@ -33,7 +45,7 @@ def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seed
     return {"checkpoint": str(loaded.path), "variant": loaded.cfg.run.variant, "task": task,
             "kind": loaded.task_kind(task), "win_rate": float(wins.mean()), "win_rate_std": float(wins.std()),
             **{k: float(np.mean([r[k] for r in per_seed])) for k in ("return", "length", "q_tot_start",
-                                                                      "discounted_return")},
+                                                                      "discounted_return", "return_bound")},
             "action_share": {k: float(np.mean([r["action_share"][k] for r in per_seed]))
                              for k in per_seed[0]["action_share"]},
             "episodes": episodes, "seeds": list(seeds), "per_seed": per_seed}

@@ -31,7 +31,7 @@ from ..env.combat_env import CombatEnv
 from .collector import EpisodeCollector, evaluate_greedy
 from .config import TrainConfig, config_from_dict
 from .episode_buffer import EpisodeBuffer
-from .evaluation import fell_below_best, mean_win_rate
+from .evaluation import VALUE_BOUND_MARGIN, fell_below_best, mean_win_rate, values_above_bound
 from .iteration import run_task_iteration
 from .learner import Learner
 from .model import MCRRModel
@@ -277,7 +277,8 @@ class Trainer:
         td = self.last_losses.get("td_loss")
         self.log(f"step {self.env_steps:,}/{total:,}{until} | {rate:,.0f} env steps/s, {episode_rate:.1f} episodes/s | "
                  f"{self.iterations} it | recent win {wins} | greedy {greedy} | "
-                 f"td {td if td is None else round(td, 4)} | ETA {eta / 60:.1f} min{self.collapse_warning()}")
+                 f"td {td if td is None else round(td, 4)} | ETA {eta / 60:.1f} min{self.collapse_warning()}"
+                 f"{self.value_warning()}")
 
     def collapse_warning(self) -> str:
         """' | WARNING ...' while the last greedy evaluation's mean source win rate is below half
@@ -289,6 +290,17 @@ class Trainer:
         kept = f", weights kept in {self.out / 'best'}" if self.cfg.train.keep_best else ""
         return (f" | WARNING: greedy mean {last:.2f} is below half of the best "
                 f"{best:.2f} at step {self.best['env_steps']:,}{kept}")
+
+    def value_warning(self) -> str:
+        """' | WARNING ...' while the last greedy evaluation found a first-step Q_tot above what
+        any episode can return (the values are diverging, before the win rates show it), else ''."""
+        above = values_above_bound(self.last_eval) if self.last_eval else {}
+        if not above:
+            return ""
+        bound = next(iter(self.last_eval.values()))["return_bound"]
+        tasks = ", ".join(f"{task} {q:.1f}" for task, q in above.items())
+        return (f" | WARNING: Q_tot of the first step ({tasks}) is above {VALUE_BOUND_MARGIN:g} x the largest "
+                f"episode return {bound:g}: values diverging")
 
     # ------------------------------------------------------------------ checkpoints
     def _task_reps_record(self) -> dict:
