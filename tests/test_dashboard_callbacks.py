@@ -136,6 +136,9 @@ def test_step_change_updates_role_scatter_map_and_labels(root, service):
     out = _step(service, root_dir, store, focus, 60, trail=5)
     role, map_fig, bars, mbars, label, info = out
     assert label == "step 60 / 149"
+    # Q_tot beside the discounted return the episode got from this step on
+    to_go = float(sum(0.99 ** k * r for k, r in enumerate(view.reward[60:].astype(np.float64))))
+    assert f"Q_tot {view.q_tot[60]:.2f} (discounted return to go {to_go:.2f})" in info[0]
     current = [d for d in role["data"] if d.get("mode") == "markers+text"]
     assert sum(len(d["x"]) for d in current) == view.N
     xs = np.concatenate([d["x"] for d in current])

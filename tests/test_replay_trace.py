@@ -138,3 +138,17 @@ def test_baseline_variants_replay_without_roles(variant, tmp_path):
         assert np.all(att.transpose(1, 0, 2)[:, ~mask] == 0)
         assert np.all(att.sum(-1) <= 1 + 1e-5)
         obs = env.step(trace.action[t][None]).obs
+
+
+def test_return_to_go_discounts_the_rewards_that_follow(replay):
+    """G_t = r_t + gamma G_(t+1): rewards [1, 0, 2] at gamma 0.5 give [1.5, 1, 2]; a replay
+    carries its checkpoint's gamma, a trace without one has no return to go."""
+    from mcrr_core.replay.trace import Trace, discounted_return_to_go
+    assert np.allclose(discounted_return_to_go(np.array([1.0, 0.0, 2.0]), 0.5), [1.5, 1.0, 2.0])
+    trace = replay[0]
+    g = trace.return_to_go()
+    assert trace.header["gamma"] == 0.99 and g.shape == (trace.n_steps,)
+    assert g[0] == pytest.approx(sum(0.99 ** t * r for t, r in enumerate(trace.reward.astype(np.float64))),
+                                 rel=1e-5)
+    header = {k: v for k, v in trace.header.items() if k != "gamma"}
+    assert Trace(header=header, arrays=trace.arrays).return_to_go() is None

@@ -100,7 +100,7 @@ def blueprint_origins(path: Path) -> set[str]:
 
 def expected_paths(n_agents: int) -> list[str]:
     paths = [rs.ALLIES, rs.ENEMIES, rs.ATTACKS, rs.ROLE_EMBEDDING, rs.MIXER_ATTENTION, rs.MIXER_TOKENS,
-             rs.REWARD, rs.Q_TOT, rs.RETURN, rs.CLUSTER_QUALITY, rs.INFO]
+             rs.REWARD, rs.Q_TOT, rs.RETURN, rs.RETURN_TO_GO, rs.CLUSTER_QUALITY, rs.INFO]
     for i in range(n_agents):
         paths += [rs.agent_attention_path(i), rs.agent_heads_path(i), rs.agent_entity_names_path(i),
                   rs.agent_q_path(i)]
@@ -173,7 +173,8 @@ def test_step_timeline_one_row_per_step(replay):
         for path in (rs.ALLIES, rs.ENEMIES, rs.ATTACKS):
             assert sorted(ents[path].steps) == list(range(T + 1)), path
         # per-step rows
-        per_step = [rs.ROLE_EMBEDDING, rs.MIXER_ATTENTION, rs.REWARD, rs.Q_TOT, rs.RETURN, rs.CLUSTER_QUALITY]
+        per_step = [rs.ROLE_EMBEDDING, rs.MIXER_ATTENTION, rs.REWARD, rs.Q_TOT, rs.RETURN, rs.RETURN_TO_GO,
+                    rs.CLUSTER_QUALITY]
         per_step += [f(i) for i in range(trace.n_agents) for f in (rs.agent_attention_path, rs.agent_heads_path,
                                                                     rs.agent_q_path)]
         for path in per_step:
@@ -249,6 +250,8 @@ def test_attention_q_and_scalars_carry_the_trace_values(replay):
     assert np.allclose([reward[k][0] for k in range(T)], trace.reward)
     q_tot = ents[rs.Q_TOT].at("Scalars:scalars")
     assert np.allclose([q_tot[k][0] for k in range(T)], trace.q_tot, atol=1e-5)
+    to_go = ents[rs.RETURN_TO_GO].at("Scalars:scalars")
+    assert np.allclose([to_go[k][0] for k in range(T)], trace.return_to_go(), atol=1e-5)
     q0 = ents[rs.agent_q_path(0)].at("Scalars:scalars")
     alive0 = trace.unit_alive[:T, 0].astype(bool)
     got = np.array([q0[k][0] for k in range(T)], np.float64)

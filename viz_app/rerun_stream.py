@@ -20,6 +20,8 @@ Entity tree (the constants below; docs/replay.md has the full table):
     attention/mixer_tokens    TextDocument (static): token index -> name
     q/agent_<i>               Scalars q_chosen, T rows (NaN while the agent is dead)
     episode/reward, episode/q_tot, episode/return, episode/cluster_quality   Scalars, T rows
+    episode/return_to_go      Scalars, T rows: discounted return from the step on (what Q_tot
+                              estimates; in the Episode chart beside it); traces with a header gamma only
     episode/info              TextDocument (static): task, checkpoint, won, return, legend
 
 The map is drawn with y pointing up: a unit at simulator (x, y) is drawn at (x, height - y).
@@ -54,6 +56,7 @@ MIXER_TOKENS = "attention/mixer_tokens"
 REWARD = "episode/reward"
 Q_TOT = "episode/q_tot"
 RETURN = "episode/return"
+RETURN_TO_GO = "episode/return_to_go"
 CLUSTER_QUALITY = "episode/cluster_quality"
 INFO = "episode/info"
 
@@ -427,11 +430,15 @@ def log_q(trace: Trace, rec: rr.RecordingStream) -> None:
 
 
 def log_episode_scalars(trace: Trace, rec: rr.RecordingStream) -> None:
-    """episode/reward, q_tot, return (cumulative reward), cluster_quality: T rows each."""
+    """episode/reward, q_tot, return (cumulative reward), cluster_quality and, when the trace
+    knows its gamma, return_to_go (the discounted return Q_tot should match): T rows each."""
     T = trace.n_steps
     series = {REWARD: ("reward", trace.reward), Q_TOT: ("Q_tot", trace.q_tot),
               RETURN: ("return", np.cumsum(trace.reward)),
               CLUSTER_QUALITY: ("cluster silhouette", trace.cluster_quality)}
+    to_go = trace.return_to_go()
+    if to_go is not None:
+        series[RETURN_TO_GO] = ("discounted return to go", to_go)
     for path, (name, values) in series.items():
         rec.log(path, rr.SeriesLines(names=[name]), static=True)
         rec.send_columns(path, indexes=_steps(T),

@@ -164,7 +164,7 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
         "mixer_token_names": ["env"] + labels,
         "n_clusters": int(n_clusters), "cluster_on": "embedding",
         "won": bool(won) if status == "complete" else False,
-        "return": float(reward.sum()), "length": T, "epsilon": 0.0,
+        "return": float(reward.sum()), "length": T, "epsilon": 0.0, "gamma": 0.99,
         "map": {"width": 32.0, "height": 32.0, "limit": 150},
     }
     arrays = {

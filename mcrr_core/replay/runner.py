@@ -130,7 +130,7 @@ def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes:
         "format": TRACE_FORMAT, "version": TRACE_VERSION, "checkpoint": loaded.name,
         "checkpoint_path": str(loaded.path), "variant": loaded.cfg.run.variant, "series": loaded.series,
         "task": task, "task_kind": loaded.task_kind(task), "seed": seed, "epsilon": epsilon,
-        "n_agents": N, "n_enemies": env.n_enemies, "unit_names": labels,
+        "gamma": loaded.cfg.train.gamma, "n_agents": N, "n_enemies": env.n_enemies, "unit_names": labels,
         "unit_type_names": list(UNIT_TYPES), "entity_names": entity_names,
         "mixer_token_names": ["env"] + labels, "n_clusters": k, "cluster_on": "embedding",
         "task_weights": task_entry.get("weights"), "map": {"width": env.map.width, "height": env.map.height,

@@ -14,6 +14,8 @@ the last; U = N agents then M enemies; A = 6 + S actions; E = N-1+M entities per
     embedding [T, N, H] f32 (e_i^t)   role [T, N, R] f32 (z_i^t; R=0 without a role encoder)
     entity_attention [T, N, heads, E] f32   mixer_attention [T, N, 1+N+M] f32
     reward [T] f32   q_tot [T] f32
+Optional header field "gamma" (the checkpoint's discount): with it, return_to_go() gives the
+discounted return from each step on, the quantity Q_tot estimates.
     cluster_step [T, N] i32   k-means per step on e (alive agents; -1 dead), labels matched
                               step to step (Hungarian on centroids) so a colour is one role
     cluster_episode [T, N] i32   one k-means over all steps of the episode
@@ -96,6 +98,23 @@ class Trace:
     @property
     def complete(self) -> bool:
         return self.header["status"] == "complete"
+
+    def return_to_go(self) -> np.ndarray | None:
+        """[T] G_t = sum_k>=t gamma^(k-t) r_k, or None when the header has no gamma (traces
+        written before it was recorded)."""
+        gamma = self.header.get("gamma")
+        return None if gamma is None else discounted_return_to_go(self.arrays["reward"], float(gamma))
+
+
+def discounted_return_to_go(reward: np.ndarray, gamma: float) -> np.ndarray:
+    """reward [T] -> [T] float32, G_t = r_t + gamma G_(t+1), G_T = 0: the episode's own
+    discounted return from each step (truncated at its end, also at a time-out)."""
+    out = np.zeros(len(reward), np.float64)
+    running = 0.0
+    for t in range(len(reward) - 1, -1, -1):
+        running = float(reward[t]) + gamma * running
+        out[t] = running
+    return out.astype(np.float32)
 
 
 def _dims(header: dict, arrays: dict[str, np.ndarray]) -> dict[str, int]:

@@ -371,7 +371,8 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
     label = f"step {s} / {view.T - 1}"
     n_alive = int(view.alive[s, :view.N].sum()), int(view.alive[s, view.N:].sum())
     q = view.quality[s]
-    info = [f"{n_alive[0]} vs {n_alive[1]} alive · reward {view.reward[s]:.3f} · Q_tot {view.q_tot[s]:.2f} · "
+    to_go = "" if view.return_to_go is None else f" (discounted return to go {view.return_to_go[s]:.2f})"
+    info = [f"{n_alive[0]} vs {n_alive[1]} alive · reward {view.reward[s]:.3f} · Q_tot {view.q_tot[s]:.2f}{to_go} · "
             f"silhouette {'—' if not np.isfinite(q) else f'{q:.2f}'}"]
     if view.running:
         info.append(html.Span(" · live", className="live-inline"))

@@ -153,6 +153,7 @@ class RecordingView:
     quality: np.ndarray        # [T]
     reward: np.ndarray         # [T]
     q_tot: np.ndarray          # [T]
+    return_to_go: np.ndarray | None   # [T] discounted return from each step (None: trace without gamma)
     hover: np.ndarray          # [T, N] str: agent, unit type, step, cluster, alive
     map_extent: tuple          # (x0, x1, y0, y1) over the whole episode, padded
     n_clusters: int
@@ -235,7 +236,7 @@ def _build_view(path: Path, stamp) -> RecordingView:
         ent_att_mean=a["entity_attention"].mean(axis=2), ent_att=a["entity_attention"], ent_unit=ent_unit,
         mixer_att=a["mixer_attention"], entity_names=[list(map(str, n)) for n in h["entity_names"]],
         mixer_names=_mixer_names(h, 1 + N + M, labels), quality=a["cluster_quality"],
-        reward=a["reward"], q_tot=a["q_tot"], hover=hover,
+        reward=a["reward"], q_tot=a["q_tot"], return_to_go=tr.return_to_go(), hover=hover,
         map_extent=map_extent, n_clusters=n_clusters)
 
 
