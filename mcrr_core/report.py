@@ -16,7 +16,8 @@ from scipy.stats import t as student_t
 
 from .atomic_io import write_json_atomic
 from .env.maps import maps_of_series
-from .learn.evaluation import COLLAPSE_FRACTION, evaluate_checkpoint, fell_below_best, mean_win_rate
+from .learn.evaluation import (COLLAPSE_FRACTION, evaluate_checkpoint, fell_below_best, mean_win_rate,
+                              values_above_bound)
 from .learn.loading import load_trained
 
 PAPER_TABLES = Path(__file__).with_name("data") / "paper_tables.csv"
@@ -93,7 +94,8 @@ def _cache_key(loaded, task, episodes, seeds) -> str:
 def training_eval_summary(metrics: list[dict] | None) -> dict:
     """From a checkpoint's metric log (its parsed metrics.jsonl, ``Checkpoint.metrics``): the best
     mean greedy source win rate over its training evaluations, where it was reached, and the
-    last one ({} if the run has no evaluations)."""
+    last one ({} if the run has no evaluations); and, if an evaluation found a first-step Q_tot
+    above the largest episode return (values_above_bound), the first step where one did."""
     records = [r for r in metrics or () if r.get("eval")]
     if not records:
         return {}
@@ -101,7 +103,11 @@ def training_eval_summary(metrics: list[dict] | None) -> dict:
     means = [(mean_win_rate({t: r["eval"][t] for t in tasks if t in r["eval"]}), r["env_steps"])
              for r in records]
     best, best_step = max(means, key=lambda m: m[0])
-    return {"train_eval_best": best, "train_eval_best_step": best_step, "train_eval_last": means[-1][0]}
+    summary = {"train_eval_best": best, "train_eval_best_step": best_step, "train_eval_last": means[-1][0]}
+    diverged = [r["env_steps"] for r in records if values_above_bound(r["eval"])]
+    if diverged:
+        summary["train_values_diverged_step"] = diverged[0]
+    return summary
 
 
 def collapsed(first: dict) -> bool:
@@ -327,7 +333,9 @@ def comparison_markdown(results: list[dict]) -> str:
             steps = f"{first['env_steps']:,}" if first.get("env_steps") else "?"
             training = ("-" if first.get("train_eval_best") is None else
                         f"{first['train_eval_best']:.2f} at {first['train_eval_best_step']:,}, {first['train_eval_last']:.2f}"
-                        + (" (collapsed)" if is_collapsed else ""))
+                        + (" (collapsed)" if is_collapsed else "")
+                        + (f" (values above the return bound from {first['train_values_diverged_step']:,})"
+                           if first.get("train_values_diverged_step") is not None else ""))
             out.append(f"| {first['name']} | {_method(first)} | {first.get('training_seed', '?')} | {steps} | "
                        + " | ".join(cells) + f" | {training} |")
             mean, n, total = means["unseen"]

@@ -106,6 +106,10 @@ def test_a_run_that_collapsed_late_is_flagged_and_the_ordering_also_checked_with
     summary = training_eval_summary(rows)              # mean source win rate per evaluation: 0, 0.75, 0.25
     assert summary == {"train_eval_best": 0.75, "train_eval_best_step": 50_000, "train_eval_last": 0.25}
     assert training_eval_summary(None) == {}            # a checkpoint saved without its metric log
+    # the first evaluation whose first-step Q_tot passed 1.1 x the largest return (20) is named
+    over = {"q_tot_start": 25.0, "return_bound": 20.0}
+    rows[-1]["eval"]["5m"].update(over)
+    assert training_eval_summary(rows)["train_values_diverged_step"] == 90_000
 
     def run(name, variant, unseen, best, last):
         return [{"checkpoint": name, "name": name, "variant": variant, "series": "M", "training_seed": 0,
@@ -115,8 +119,11 @@ def test_a_run_that_collapsed_late_is_flagged_and_the_ordering_also_checked_with
 
     results = (run("a0", "mcrr", 0.6, 0.9, 0.8) + run("b0", "no_role", 0.7, 0.9, 0.5)
                + run("b1", "no_role", 0.0, 0.9, 0.4))                  # 0.4 < half of 0.9: collapsed
+    for r in results[-2:]:
+        r["train_values_diverged_step"] = 700_000
     md = comparison_markdown(results)
-    assert "| b1 | no_role | 0 | 1,000,000 | 1.00 | 0.00 | 0.90 at 500,000, 0.40 (collapsed) |" in md
+    assert ("| b1 | no_role | 0 | 1,000,000 | 1.00 | 0.00 | 0.90 at 500,000, 0.40 (collapsed) "
+            "(values above the return bound from 700,000) |") in md
     assert "| b0 | no_role | 0 | 1,000,000 | 1.00 | 0.70 | 0.90 at 500,000, 0.50 |" in md
     assert "**holds** here (mcrr 0.600 >= no_role 0.350" in md
     assert "Without b1: paper's ordering on unseen tasks (mcrr >= no_role): **does not hold** here (mcrr 0.600 < no_role 0.700" in md
