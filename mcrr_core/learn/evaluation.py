@@ -34,6 +34,11 @@ def values_above_bound(results: dict) -> dict[str, float]:
             if "return_bound" in r and r["q_tot_start"] > VALUE_BOUND_MARGIN * r["return_bound"]}
 
 
+def above_bound_text(bound: float) -> str:
+    """How a diverged value is named in the progress line and by `mcrr evaluate`."""
+    return f"above {VALUE_BOUND_MARGIN:g} x the largest episode return {bound:g}"
+
+
 def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seeds=(0,)) -> dict:
     """Win rate over `episodes` greedy episodes for each seed; mean and spread over seeds."""
     z = loaded.task_rep(task)

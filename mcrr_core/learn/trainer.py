@@ -31,7 +31,7 @@ from ..env.combat_env import CombatEnv
 from .collector import EpisodeCollector, evaluate_greedy
 from .config import TrainConfig, config_from_dict
 from .episode_buffer import EpisodeBuffer
-from .evaluation import VALUE_BOUND_MARGIN, fell_below_best, mean_win_rate, values_above_bound
+from .evaluation import above_bound_text, fell_below_best, mean_win_rate, values_above_bound
 from .iteration import run_task_iteration
 from .learner import Learner
 from .model import MCRRModel
@@ -299,8 +299,7 @@ class Trainer:
             return ""
         bound = next(iter(self.last_eval.values()))["return_bound"]
         tasks = ", ".join(f"{task} {q:.1f}" for task, q in above.items())
-        return (f" | WARNING: Q_tot of the first step ({tasks}) is above {VALUE_BOUND_MARGIN:g} x the largest "
-                f"episode return {bound:g}: values diverging")
+        return f" | WARNING: Q_tot of the first step ({tasks}) is {above_bound_text(bound)}: values diverging"
 
     # ------------------------------------------------------------------ checkpoints
     def _task_reps_record(self) -> dict:
