@@ -238,9 +238,10 @@ def cmd_report(args) -> int:
 def cmd_curves(args) -> int:
     from .report import compare_curves_markdown, learning_curves_markdown
     if len(args.run) == 1:
-        print(learning_curves_markdown(args.run[0], every=args.every), end="")
+        print(learning_curves_markdown(args.run[0], every=args.every, values=args.values), end="")
     else:
-        print(compare_curves_markdown(args.run, every=args.every, own_steps=args.own_steps), end="")
+        print(compare_curves_markdown(args.run, every=args.every, own_steps=args.own_steps, values=args.values),
+              end="")
     return 0
 
 
@@ -319,6 +320,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--every", type=int, default=100_000, help="one row per this many env steps")
     s.add_argument("--own-steps", action="store_true",
                    help="several runs: count each task's own env steps (runs with other train.task_repeats)")
+    s.add_argument("--values", action="store_true",
+                   help="cells show each evaluation's first-step Q_tot / discounted return ('!': above the "
+                        "return bound, values diverging) instead of win rate (mean return)")
     s.set_defaults(func=cmd_curves)
 
     s = sub.add_parser("report", help="win-rate table in the paper's layout, beside the paper's numbers")

@@ -467,18 +467,30 @@ def pick_per_interval(records: list[dict], every: int, task: str | None = None) 
     return picked
 
 
-def _curve_cell(record: dict | None, task: str) -> str:
-    """'win rate (mean return)' of one evaluation record on a task, '-' where it has none."""
+def _curve_cell(record: dict | None, task: str, values: bool = False) -> str:
+    """'win rate (mean return)' of one evaluation record on a task, or with ``values`` 'first-step
+    Q_tot / discounted return' (a '!' where the value is above the return bound); '-' where the
+    record has none."""
     if record is None or task not in record["eval"]:
         return "-"
     result = record["eval"][task]
-    return f"{result['win_rate']:.2f} ({result['return']:.1f})"
+    if not values:
+        return f"{result['win_rate']:.2f} ({result['return']:.1f})"
+    if "q_tot_start" not in result:          # evaluations written before session 11 stored no values
+        return "-"
+    mark = "!" if values_above_bound({task: result}) else ""
+    return f"{result['q_tot_start']:.1f}{mark} / {result['discounted_return']:.1f}"
 
 
-def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
+def _curve_title(values: bool) -> str:
+    return "first-step Q_tot / discounted return" if values else "greedy win rate (mean return)"
+
+
+def learning_curves_markdown(run_dir: str | Path, every: int = 100_000, values: bool = False) -> str:
     """Greedy win rate (and mean return) per source task against env steps, from a run's or a
     checkpoint's metrics.jsonl: the first evaluation at or after each multiple of ``every``,
-    and the last one; then the mean Q_tot of the last update (the sign of a diverging value)."""
+    and the last one; then the mean Q_tot of the last update (the sign of a diverging value).
+    values: each cell is the evaluation's first-step Q_tot against its discounted return."""
     tasks, records = read_curve(run_dir)
     picked = list(pick_per_interval(records, every).values())
     if picked[-1] is not records[-1]:
@@ -486,16 +498,17 @@ def learning_curves_markdown(run_dir: str | Path, every: int = 100_000) -> str:
     out = ["| env steps | " + " | ".join(tasks) + " | Q_tot |", "|---|" + "---|" * (len(tasks) + 1)]
     for r in picked:
         q_tot = r.get("losses", {}).get("q_tot")
-        out.append(f"| {r['env_steps']:,} | " + " | ".join(_curve_cell(r, t) for t in tasks)
+        out.append(f"| {r['env_steps']:,} | " + " | ".join(_curve_cell(r, t, values) for t in tasks)
                    + f" | {'-' if q_tot is None else f'{q_tot:.1f}'} |")
     return "\n".join(out) + "\n"
 
 
-def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, own_steps: bool = False) -> str:
+def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, own_steps: bool = False,
+                            values: bool = False) -> str:
     """Several runs side by side: one table per source task, a row per multiple of ``every``
     (each run's first evaluation in that interval) and a last row with each run's last one.
     own_steps: rows count each task's own env steps, for runs that share their budget
-    differently between the tasks (train.task_repeats)."""
+    differently between the tasks (train.task_repeats). values: as in learning_curves_markdown."""
     curves = {Path(d).name: read_curve(d) for d in run_dirs}
     tasks = list(dict.fromkeys(t for ts, _ in curves.values() for t in ts))
     steps_name = "env steps of the task" if own_steps else "env steps"
@@ -504,15 +517,16 @@ def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, ow
         counted = task if own_steps else None
         picked = {name: pick_per_interval(records, every, counted) for name, (_, records) in curves.items()}
         marks = sorted({k for p in picked.values() for k in p})
-        out.append(f"{task}: greedy win rate (mean return)\n")
+        out.append(f"{task}: {_curve_title(values)}\n")
         out.append(f"| >= {steps_name} | " + " | ".join(curves) + " |")
         out.append("|---|" + "---|" * len(curves))
         for k in marks:
-            out.append(f"| {k * every:,} | " + " | ".join(_curve_cell(picked[n].get(k), task) for n in curves) + " |")
+            out.append(f"| {k * every:,} | " + " | ".join(_curve_cell(picked[n].get(k), task, values) for n in curves)
+                       + " |")
         last = []
         for _, records in curves.values():
             steps = record_steps(records[-1], counted)
-            last.append(_curve_cell(records[-1], task) + ("" if steps is None else f" at {steps:,}"))
+            last.append(_curve_cell(records[-1], task, values) + ("" if steps is None else f" at {steps:,}"))
         out.append("| last | " + " | ".join(last) + " |")
         out.append("")
     return "\n".join(out)

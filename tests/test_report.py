@@ -241,3 +241,24 @@ def test_runs_trained_with_other_settings_are_compared_not_averaged_as_seeds():
     md = comparison_markdown(results)
     assert "| mcrr | 2 | 0.50±0.10 |" in md and "| mcrr (train.td_lambda=0.6) | 1 | 0.90±0.00 | - |" in md
     assert "| lam | mcrr (train.td_lambda=0.6) | 0 |" in md
+
+
+def test_curves_can_show_values_against_returns(tmp_path):
+    """--values: each cell is the evaluation's first-step Q_tot / discounted return, with '!'
+    where the value is above 1.1 x the return bound, '-' for records that stored no values."""
+    import json
+
+    from mcrr_core.report import compare_curves_markdown, learning_curves_markdown
+    ev = lambda q, g: {"5m": {"win_rate": 0.5, "return": 10.0, "q_tot_start": q, "discounted_return": g,
+                              "return_bound": 20.0}}
+    rows = [{"env_steps": 100, "eval": {"5m": {"win_rate": 0.0, "return": 0.0}}},     # an old record
+            {"env_steps": 100_000, "eval": ev(9.5, 9.3)}, {"env_steps": 200_000, "eval": ev(23.0, 1.5)}]
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    md = learning_curves_markdown(tmp_path / "a", every=100_000, values=True)
+    assert "| 100 | - | - |" in md
+    assert "| 100,000 | 9.5 / 9.3 | - |" in md and "| 200,000 | 23.0! / 1.5 | - |" in md
+    md = compare_curves_markdown([tmp_path / "a", tmp_path / "b"], every=100_000, values=True)
+    assert md.startswith("5m: first-step Q_tot / discounted return\n")
+    assert "| last | 23.0! / 1.5 at 200,000 | 23.0! / 1.5 at 200,000 |" in md
