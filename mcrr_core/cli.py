@@ -153,7 +153,7 @@ def _default_out(config_path):
 def cmd_evaluate(args) -> int:
     use_threads()
     import json
-    from .learn.evaluation import above_bound_text, evaluate_checkpoint, values_above_bound
+    from .learn.evaluation import above_bound_text, evaluate_checkpoint, value_above_bound
     from .learn.loading import load_trained
     loaded = load_trained(args.checkpoint)
     for task in args.task:
@@ -166,7 +166,7 @@ def cmd_evaluate(args) -> int:
                   f"return {result['return']:.2f}; length {result['length']:.1f}; Q_tot of the first step "
                   f"{result['q_tot_start']:.2f} against a discounted return of {result['discounted_return']:.2f}"
                   + (f" ({above_bound_text(result['return_bound'])}: the values have diverged)"
-                     if values_above_bound({task: result}) else "")
+                     if value_above_bound(result) else "")
                   + "; actions " + ", ".join(f"{k} {v:.2f}" for k, v in result["action_share"].items()))
     return 0
 

@@ -17,7 +17,7 @@ from scipy.stats import t as student_t
 from .atomic_io import write_json_atomic
 from .env.maps import maps_of_series
 from .learn.evaluation import (COLLAPSE_FRACTION, evaluate_checkpoint, fell_below_best, mean_win_rate,
-                              values_above_bound)
+                              value_above_bound, values_above_bound)
 from .learn.loading import load_trained
 
 PAPER_TABLES = Path(__file__).with_name("data") / "paper_tables.csv"
@@ -478,7 +478,7 @@ def _curve_cell(record: dict | None, task: str, values: bool = False) -> str:
         return f"{result['win_rate']:.2f} ({result['return']:.1f})"
     if "q_tot_start" not in result:          # evaluations written before session 11 stored no values
         return "-"
-    mark = "!" if values_above_bound({task: result}) else ""
+    mark = "!" if value_above_bound(result) else ""
     return f"{result['q_tot_start']:.1f}{mark} / {result['discounted_return']:.1f}"
 
 

@@ -25,13 +25,18 @@ def fell_below_best(best: float, last: float) -> bool:
     return last < COLLAPSE_FRACTION * best
 
 
+def value_above_bound(result: dict) -> bool:
+    """Whether one task's evaluation (an evaluate_greedy result) has a first-step Q_tot above
+    VALUE_BOUND_MARGIN x the largest return an episode can bring: no policy can earn that, so
+    the values are diverging (docs/training-runs.md). Records written before evaluations
+    carried the bound are not judged."""
+    return "return_bound" in result and result["q_tot_start"] > VALUE_BOUND_MARGIN * result["return_bound"]
+
+
 def values_above_bound(results: dict) -> dict[str, float]:
-    """{task: first-step Q_tot} for the tasks of one evaluation ({task: evaluate_greedy result})
-    whose value is above VALUE_BOUND_MARGIN x the largest return an episode can bring: no
-    policy can earn that, so the values are diverging (docs/training-runs.md). Records written
-    before evaluations carried the bound are skipped."""
-    return {task: r["q_tot_start"] for task, r in results.items()
-            if "return_bound" in r and r["q_tot_start"] > VALUE_BOUND_MARGIN * r["return_bound"]}
+    """{task: first-step Q_tot} for the tasks of one evaluation ({task: result}) whose value is
+    above the bound (value_above_bound)."""
+    return {task: r["q_tot_start"] for task, r in results.items() if value_above_bound(r)}
 
 
 def above_bound_text(bound: float) -> str:

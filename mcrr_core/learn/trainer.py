@@ -294,10 +294,10 @@ class Trainer:
     def value_warning(self) -> str:
         """' | WARNING ...' while the last greedy evaluation found a first-step Q_tot above what
         any episode can return (the values are diverging, before the win rates show it), else ''."""
-        above = values_above_bound(self.last_eval) if self.last_eval else {}
+        above = values_above_bound(self.last_eval)
         if not above:
             return ""
-        bound = next(iter(self.last_eval.values()))["return_bound"]
+        bound = self.last_eval[next(iter(above))]["return_bound"]      # one rule (reward_scale_rate) for all maps
         tasks = ", ".join(f"{task} {q:.1f}" for task, q in above.items())
         return f" | WARNING: Q_tot of the first step ({tasks}) is {above_bound_text(bound)}: values diverging"
 
