@@ -163,7 +163,8 @@ def cmd_evaluate(args) -> int:
         else:
             print(f"{task} ({result['kind']}): win rate {result['win_rate']:.3f} +- {result['win_rate_std']:.3f} "
                   f"over {result['episodes']} episodes x {len(result['seeds'])} seeds; "
-                  f"return {result['return']:.2f}; length {result['length']:.1f}; Q_tot of the first step "
+                  f"return {result['return']:.2f}; length {result['length']:.1f} "
+                  f"({result['time_out_rate']:.2f} timed out); Q_tot of the first step "
                   f"{result['q_tot_start']:.2f} against a discounted return of {result['discounted_return']:.2f}"
                   + (f" ({above_bound_text(result['return_bound'])}: the values have diverged)"
                      if value_above_bound(result) else "")

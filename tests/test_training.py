@@ -469,6 +469,21 @@ def test_greedy_evaluation_discounts_the_return_it_sets_against_the_value():
     assert plain["q_tot_start"] == pytest.approx(float(q_tot.mean()), abs=1e-3)
 
 
+def test_greedy_evaluation_counts_time_outs(tmp_path):
+    """An episode ends by time-out when the map's step limit comes before either side is out:
+    3 marines a side cannot kill a 45-hp marine in 2 steps, so every episode times out; on 3m
+    (limit 60) the trained policy wins every episode before the limit."""
+    from mcrr_core.env.combat_env import CombatEnv
+    from mcrr_core.learn.collector import evaluate_greedy
+    loaded = load_trained("checkpoints/mcrr-3m")
+    model, z = loaded.model, loaded.task_rep("3m")
+    (tmp_path / "short.toml").write_text('[maps.3m_short]\nallies = { marine = 3 }\nenemies = { marine = 3 }\nlimit = 2\n')
+    short = evaluate_greedy(model, CombatEnv(f"{tmp_path / 'short.toml'}:3m_short", batch_size=5, seed=1), z)
+    assert (short["time_out_rate"], short["win_rate"], short["length"]) == (1.0, 0.0, 2.0)
+    full = evaluate_greedy(model, CombatEnv("3m", batch_size=5, seed=1), z)
+    assert full["time_out_rate"] == 0.0 and full["length"] < 60
+
+
 def test_values_above_the_largest_episode_return_are_flagged():
     """No episode returns more than the bound (20), so a first-step Q_tot above 1.1 x 20 is a
     diverging value; 21 is inside the margin that shield regeneration and healing need, and

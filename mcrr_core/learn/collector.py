@@ -100,17 +100,20 @@ def action_kind(actions: np.ndarray) -> np.ndarray:
 @torch.no_grad()
 def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | None, gamma: float = 0.99) -> dict:
     """Each of the env's B copies plays one greedy episode from a fresh reset. Besides win
-    rate, return and length: the share of each action kind over the living agents' steps
-    (a policy that stops fighting shows as move-heavy, see docs/training-runs.md), and the
-    mixer's Q_tot of the first state and action beside the discounted return the episode got
-    from there (a value far above it is an overestimate; past a time-out the value may also
-    count what the episode would have gone on to win, so a gap of up to gamma^limit is honest),
-    and the largest return an episode can bring, which no honest value passes."""
+    rate, return and length: the share of episodes that ended by time-out (the map's step
+    limit; where it is 0, `train.time_out_terminal` changes nothing on that map), the share
+    of each action kind over the living agents' steps (a policy that stops fighting shows as
+    move-heavy, see docs/training-runs.md), and the mixer's Q_tot of the first state and
+    action beside the discounted return the episode got from there (a value far above it is
+    an overestimate; past a time-out the value may also count what the episode would have
+    gone on to win, so a gap of up to gamma^limit is honest), and the largest return an
+    episode can bring, which no honest value passes."""
     obs = env.reset()
     slot_entity = torch.from_numpy(env.slot_entity)
     B = env.batch_size
     finished = np.zeros(B, bool)
     won = np.zeros(B, bool)
+    timed_out = np.zeros(B, bool)
     ret = np.zeros(B)
     discounted = np.zeros(B)
     discount = 1.0
@@ -132,12 +135,14 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
         discount *= gamma
         newly = res.done & ~finished
         won[newly] = res.won[newly]
+        timed_out[newly] = res.truncated[newly]
         ret[newly] = res.episode_return[newly]
         length[newly] = res.episode_length[newly]
         finished |= res.done
         obs = res.obs
     shares = kind_counts / max(1.0, kind_counts.sum())
     return {"win_rate": float(won.mean()), "return": float(ret.mean()), "length": float(length.mean()),
+            "time_out_rate": float(timed_out.mean()),
             "q_tot_start": round(float(q_tot_start.mean()), 4), "discounted_return": round(float(discounted.mean()), 4),
             "return_bound": env.max_scaled_return,
             "episodes": int(B), "action_share": dict(zip(ACTION_KINDS, shares.round(4).tolist()))}
