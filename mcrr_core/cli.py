@@ -28,6 +28,16 @@ def _seed_list(text: str) -> list[int]:
     return _int_list(text, minimum=0)
 
 
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text!r}")
+    return value
+
+
 def cmd_maps(args) -> int:
     from .env.maps import SERIES_ORDER, all_maps, maps_of_series
     maps = maps_of_series(args.series) if args.series else list(all_maps().values())
@@ -157,12 +167,13 @@ def cmd_evaluate(args) -> int:
     from .learn.loading import load_trained
     loaded = load_trained(args.checkpoint)
     for task in args.task:
-        result = evaluate_checkpoint(loaded, task, episodes=args.episodes, seeds=args.seeds)
+        result = evaluate_checkpoint(loaded, task, episodes=args.episodes, seeds=args.seeds, epsilon=args.epsilon)
         if args.json:
             print(json.dumps(result), flush=True)
         else:
             print(f"{task} ({result['kind']}): win rate {result['win_rate']:.3f} +- {result['win_rate_std']:.3f} "
-                  f"over {result['episodes']} episodes x {len(result['seeds'])} seeds; "
+                  f"over {result['episodes']} episodes x {len(result['seeds'])} seeds"
+                  + (f", epsilon-greedy with epsilon {args.epsilon:g}" if args.epsilon > 0 else "") + "; "
                   f"return {result['return']:.2f}; length {result['length']:.1f} "
                   f"({result['time_out_rate']:.2f} timed out); Q_tot of the first step "
                   f"{result['q_tot_start']:.2f} against a discounted return of {result['discounted_return']:.2f}"
@@ -291,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", action="append", required=True)
     s.add_argument("--episodes", type=int, default=32)
     s.add_argument("--seeds", type=_seed_list, default=[0], help="evaluation seeds, comma-separated")
+    s.add_argument("--epsilon", type=_probability, default=0.0,
+                   help="act epsilon-greedily, as training collects (default 0: greedy)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_evaluate)
 

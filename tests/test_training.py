@@ -484,6 +484,31 @@ def test_greedy_evaluation_counts_time_outs(tmp_path):
     assert full["time_out_rate"] == 0.0 and full["length"] < 60
 
 
+def test_evaluation_with_epsilon_one_ignores_the_q_values(capsys):
+    """epsilon = 1 draws every action at random from the seed: two different networks then play
+    the same episodes; epsilon = 0 is the greedy default, and the trained policy wins more."""
+    from mcrr_core.env.combat_env import CombatEnv
+    from mcrr_core.learn.collector import evaluate_greedy
+    loaded = load_trained("checkpoints/mcrr-3m")
+    model, z = loaded.model, loaded.task_rep("3m")
+    other = copy.deepcopy(model)
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(torch.randn_like(p))
+    play = lambda m, eps: evaluate_greedy(m, CombatEnv("3m", batch_size=8, seed=2), z, epsilon=eps, seed=5)
+    random_a, random_b = play(model, 1.0), play(other, 1.0)
+    for key in ("win_rate", "return", "length", "action_share"):
+        assert random_a[key] == random_b[key]
+    assert random_a["q_tot_start"] != random_b["q_tot_start"]          # the values still differ
+    greedy = play(model, 0.0)
+    assert greedy == evaluate_greedy(model, CombatEnv("3m", batch_size=8, seed=2), z)
+    assert greedy["win_rate"] > random_a["win_rate"]
+    from mcrr_core.cli import main
+    with pytest.raises(SystemExit):
+        main(["evaluate", "checkpoints/mcrr-3m", "--task", "3m", "--epsilon", "1.5"])
+    assert "--epsilon: expected a number from 0 to 1, got '1.5'" in capsys.readouterr().err
+
+
 def test_values_above_the_largest_episode_return_are_flagged():
     """No episode returns more than the bound (20), so a first-step Q_tot above 1.1 x 20 is a
     diverging value; 21 is inside the margin that shield regeneration and healing need, and

@@ -98,8 +98,10 @@ def action_kind(actions: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | None, gamma: float = 0.99) -> dict:
-    """Each of the env's B copies plays one greedy episode from a fresh reset. Besides win
+def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | None, gamma: float = 0.99,
+                    epsilon: float = 0.0, seed: int = 0) -> dict:
+    """Each of the env's B copies plays one greedy episode from a fresh reset (epsilon > 0:
+    epsilon-greedy as training collects, random legal actions drawn from `seed`). Besides win
     rate, return and length: the share of episodes that ended by time-out (the map's step
     limit; where it is 0, `train.time_out_terminal` changes nothing on that map), the share
     of each action kind over the living agents' steps (a policy that stops fighting shows as
@@ -121,11 +123,12 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
     kind_counts = np.zeros(len(ACTION_KINDS))
     hidden = None
     q_tot_start = None
+    rng = np.random.default_rng(seed)
     while not finished.all():
         tensors = obs_tensors(obs)
         out = model.agent_step(tensors, slot_entity, z_task, hidden)
         hidden = out.hidden
-        actions = epsilon_greedy(out.q, obs.avail_actions, 0.0, None)
+        actions = epsilon_greedy(out.q, obs.avail_actions, epsilon, rng)
         if q_tot_start is None:
             q_tot_start = model.mix(chosen_q(out.q, torch.from_numpy(actions)), tensors, out.role)[0]   # [B]
         acting = obs.ally_alive & ~finished[:, None]                      # [B, N]

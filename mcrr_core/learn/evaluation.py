@@ -44,13 +44,15 @@ def above_bound_text(bound: float) -> str:
     return f"above {VALUE_BOUND_MARGIN:g} x the largest episode return {bound:g}"
 
 
-def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seeds=(0,)) -> dict:
-    """Win rate over `episodes` greedy episodes for each seed; mean and spread over seeds."""
+def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seeds=(0,), epsilon: float = 0.0) -> dict:
+    """Win rate over `episodes` greedy episodes for each seed (epsilon > 0: epsilon-greedy, as
+    training collects); mean and spread over seeds."""
     z = loaded.task_rep(task)
     per_seed = []
     for seed in seeds:
         env = CombatEnv(task, batch_size=episodes, seed=50_000 + seed)
-        per_seed.append(evaluate_greedy(loaded.model, env, z, gamma=loaded.cfg.train.gamma))
+        per_seed.append(evaluate_greedy(loaded.model, env, z, gamma=loaded.cfg.train.gamma,
+                                        epsilon=epsilon, seed=seed))
     wins = np.array([r["win_rate"] for r in per_seed])
     return {"checkpoint": str(loaded.path), "variant": loaded.cfg.run.variant, "task": task,
             "kind": loaded.task_kind(task), "win_rate": float(wins.mean()), "win_rate_std": float(wins.std()),
@@ -58,7 +60,7 @@ def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seed
                                                                       "discounted_return", "return_bound")},
             "action_share": {k: float(np.mean([r["action_share"][k] for r in per_seed]))
                              for k in per_seed[0]["action_share"]},
-            "episodes": episodes, "seeds": list(seeds), "per_seed": per_seed}
+            "episodes": episodes, "epsilon": epsilon, "seeds": list(seeds), "per_seed": per_seed}
 
 
 def transfer_tasks(loaded: LoadedModel, tasks: list[str], seed: int = 0, log=print) -> dict[str, dict]:
