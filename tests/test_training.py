@@ -72,8 +72,9 @@ def test_mcrr_runs_the_contrastive_update():
     assert any(not torch.equal(a, b) for a, b in zip(key_before, trainer.model.role.key_encoder.parameters()))
 
 
-def test_resume_equals_an_uninterrupted_run(tmp_path):
-    cfg = tiny_config("mcrr", steps=1200)
+@pytest.mark.parametrize("per_task", [False, True])
+def test_resume_equals_an_uninterrupted_run(tmp_path, per_task):
+    cfg = tiny_config("mcrr", steps=1200, optimizer_per_task=per_task)
     straight = Trainer(cfg, tmp_path / "a", log=quiet)
     straight.train()
     paused = Trainer(copy.deepcopy(cfg), tmp_path / "b", log=quiet)
@@ -90,6 +91,28 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
         (0, history[0]["to_env_steps"]), (history[0]["to_env_steps"], resumed.env_steps)]
     assert 0 < history[0]["to_env_steps"] < resumed.env_steps
     assert all("git_commit" in h and h["command"] for h in history)
+
+
+def test_per_task_optimizers_keep_each_tasks_moments_apart():
+    """train.optimizer_per_task: an update on one task moves the shared weights but only that
+    task's Adam moments; the shared optimiser's moments mix the tasks."""
+    for per_task, n_optimizers in ((False, 1), (True, 2)):
+        trainer = Trainer(tiny_config("mattar", steps=600, optimizer_per_task=per_task), "/nonexistent-unused",
+                          log=quiet)
+        trainer.prepare_task_representations()
+        learner = trainer.learner
+        assert len(learner.optimizers) == n_optimizers
+        slot = trainer.tasks[1]
+        slot.collector.collect(trainer.model, trainer.task_rep(1), 1.0, 4, slot.buffer)
+        before = [p.detach().clone() for p in learner.td_params]
+        learner.update(slot.buffer.batch(np.arange(4)), slot.slot_entity, trainer.task_rep(1), task=1)
+        assert any(not torch.equal(a, p) for a, p in zip(before, learner.td_params))
+        stepped = learner.optimizer_of(1)
+        assert all(float(stepped.state[p]["step"]) == 1 for p in learner.td_params if p.grad is not None)
+        if per_task:
+            assert learner.optimizer_of(0) is not stepped and not learner.optimizer_of(0).state
+        else:
+            assert learner.optimizer_of(0) is stepped
 
 
 def test_model_checkpoint_round_trip_is_exact(tmp_path):
@@ -112,23 +135,8 @@ def test_td_loss_falls_against_a_fixed_target(tmp_path):
     slot.collector.collect(None, None, 1.0, 32, slot.buffer)
     held = slot.buffer.batch(np.arange(32))
 
-    def td_on_held():
-        model, learner = trainer.model, trainer.learner
-        with torch.no_grad():
-            saved = copy.deepcopy(model.state_dict())
-            opt_state = copy.deepcopy(learner.optimizer.state_dict())
-            updates = learner.updates
-        learner.cfg.lr, lr = 0.0, learner.cfg.lr
-        for g in learner.optimizer.param_groups:
-            g["lr"] = 0.0
-        loss = learner.update(held, slot.slot_entity, trainer.task_rep(0))["td_loss"]
-        model.load_state_dict(saved)
-        learner.optimizer.load_state_dict(opt_state)
-        learner.updates = updates
-        for g in learner.optimizer.param_groups:
-            g["lr"] = lr
-        learner.cfg.lr = lr
-        return loss
+    def td_on_held():      # the TD loss of the held batch under the current weights (no step)
+        return trainer.learner.td_gradient(held, slot.slot_entity, trainer.task_rep(0))[0]["td_loss"]
 
     before = td_on_held()
     trainer.train()

@@ -85,6 +85,10 @@ class TrainSection:
     time_out_terminal: bool = False     # true: a time-out ends the value (no bootstrap past it); false:
                                         # a truncation (SMAC/pymarl, SIMULATOR.md); see td_loss.py
     grad_clip: float = 10.0
+    optimizer_per_task: bool = False    # true: one Adam state per source task, so each task's TD steps
+                                        # are normalised by its own gradients' moments. Shared (false),
+                                        # a task whose gradients are small beside the others' takes
+                                        # small steps (tools/task_gradient_scale.py measures it)
     imagined_weight: float = 0.5        # refil: loss = (1 - w) TD + w imagined TD (REFIL's lambda)
     target_update_episodes: int = 200   # target networks copied every this many collected episodes
                                         # of a task (pymarl's target_update_interval, in episodes):

@@ -21,5 +21,5 @@ def run_task_iteration(slot, model: MCRRModel, learner: Learner, z_task: torch.T
     losses = None
     if slot.buffer.size >= tc.batch_episodes:
         batch = slot.buffer.batches(slot.buffer.sample_indices(tc.batch_episodes, rng), tc.length_chunks)
-        losses = learner.update(batch, slot.slot_entity, z_task)
+        losses = learner.update(batch, slot.slot_entity, z_task, task=slot.index)
     return stats, losses

@@ -19,7 +19,7 @@ def _slice_time(obs: dict[str, torch.Tensor], start: int, stop: int | None) -> d
 
 
 class Learner:
-    def __init__(self, model: MCRRModel, cfg: TrainSection, seed: int = 0):
+    def __init__(self, model: MCRRModel, cfg: TrainSection, seed: int = 0, n_tasks: int = 1):
         self.model = model
         self.cfg = cfg
         self.target = copy.deepcopy(model)
@@ -30,7 +30,10 @@ class Learner:
         main = [p for p in model.parameters() if p.requires_grad and id(p) not in role_params]
         # the role encoder's own parameters are also trained by the TD loss through Q and mixer
         td_params = main + ([p for p in model.role.encoder.parameters()] if model.role is not None else [])
-        self.optimizer = torch.optim.Adam(td_params, lr=cfg.lr)
+        # one Adam over the TD parameters, or one per source task (train.optimizer_per_task): the
+        # parameters are shared either way, only the moments that scale each step are the task's
+        self.optimizers = [torch.optim.Adam(td_params, lr=cfg.lr)
+                           for _ in range(n_tasks if cfg.optimizer_per_task else 1)]
         self.td_params = td_params
         self.role_optimizer = None
         if model.role is not None:
@@ -41,8 +44,12 @@ class Learner:
         # TD updates between target copies: one update per episodes_per_iteration episodes
         self.target_interval = max(1, cfg.target_update_episodes // cfg.episodes_per_iteration)
 
+    def optimizer_of(self, task: int) -> torch.optim.Adam:
+        """The Adam that steps TD updates on source task ``task`` (index in run.source_tasks)."""
+        return self.optimizers[task if len(self.optimizers) > 1 else 0]
+
     def update(self, batches: EpisodeBatch | list[EpisodeBatch], slot_entity: torch.Tensor,
-               z_task: torch.Tensor | None) -> dict:
+               z_task: torch.Tensor | None, task: int = 0) -> dict:
         """One TD update on one task's sample (+ contrastive every role_interval updates).
 
         ``batches`` is one batch or the chunks of one sample (``EpisodeBuffer.batches``): the
@@ -50,10 +57,26 @@ class Learner:
         work, not the loss or its gradient (episodes are independent, and padding after an
         episode's end never reaches its earlier steps through the causal GRU)."""
         cfg = self.cfg
+        stats, embeddings = self.td_gradient(batches, slot_entity, z_task)
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.td_params, cfg.grad_clip)
+        self.optimizer_of(task).step()
+        self.updates += 1
+        stats["grad_norm"] = float(grad_norm)
+        if self.role_optimizer is not None and self.updates % cfg.role_interval == 0:
+            stats["role_loss"] = self.contrastive_update(embeddings)
+        if self.updates % self.target_interval == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        return stats
+
+    def td_gradient(self, batches: EpisodeBatch | list[EpisodeBatch], slot_entity: torch.Tensor,
+                    z_task: torch.Tensor | None) -> tuple[dict, list]:
+        """The TD loss's gradient on one sample, left in the parameters' .grad (unclipped; no
+        step). Returns ({"td_loss", "q_tot"}: means over the sample's real steps, and the
+        (embedding, obs, filled) of each chunk for the contrastive update)."""
         chunks = [batches] if isinstance(batches, EpisodeBatch) else list(batches)
-        n_filled = sum(float(b.filled.sum()) for b in chunks)
-        denominator = max(n_filled, 1.0)
-        self.optimizer.zero_grad(set_to_none=True)
+        denominator = max(sum(float(b.filled.sum()) for b in chunks), 1.0)
+        for p in self.td_params:
+            p.grad = None
         td_total = q_tot_total = 0.0
         embeddings = []
         # refil's random groups: drawn from (seed, update) so a resumed run draws the same ones
@@ -65,16 +88,7 @@ class Learner:
             td_total += float(td_sum.detach())
             q_tot_total += q_tot_sum
             embeddings.append((embedding, batch.obs, batch.filled))
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.td_params, cfg.grad_clip)
-        self.optimizer.step()
-        self.updates += 1
-        stats = {"td_loss": td_total / denominator, "grad_norm": float(grad_norm),
-                 "q_tot": q_tot_total / denominator}
-        if self.role_optimizer is not None and self.updates % cfg.role_interval == 0:
-            stats["role_loss"] = self.contrastive_update(embeddings)
-        if self.updates % self.target_interval == 0:
-            self.target.load_state_dict(self.model.state_dict())
-        return stats
+        return {"td_loss": td_total / denominator, "q_tot": q_tot_total / denominator}, embeddings
 
     def _td_chunk(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None,
                   groups: torch.Generator | None) -> tuple[torch.Tensor, float, torch.Tensor]:

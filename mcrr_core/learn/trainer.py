@@ -118,7 +118,7 @@ class Trainer:
         torch.set_num_threads(cfg.run.threads)
         torch.manual_seed(cfg.run.seed)
         self.model = MCRRModel(cfg.model, cfg.flags)
-        self.learner = Learner(self.model, cfg.train, seed=cfg.run.seed)
+        self.learner = Learner(self.model, cfg.train, seed=cfg.run.seed, n_tasks=len(cfg.run.source_tasks))
         self.tasks = [TaskSlot(k, name, cfg) for k, name in enumerate(cfg.run.source_tasks)]
         self.series = cfg.run.series
         self.rng = np.random.default_rng(cfg.run.seed + 17)
@@ -353,11 +353,17 @@ class Trainer:
             out[f"collector{s.index}"] = s.collector.rng
         return out
 
+    def _td_optimizer_names(self) -> list[str]:
+        """Names of the TD optimisers' states in resume/: "td", or "td.<task>" per source task."""
+        if len(self.learner.optimizers) == 1:
+            return ["td"]
+        return [f"td.{name}" for name in self.cfg.run.source_tasks]
+
     def save_resume(self) -> Path:
         path = self.out / "resume"
         weights = self._model_weights()
         weights.update({f"target.{k}": v for k, v in self.learner.target.state_dict().items()})
-        optim = {"td": self.learner.optimizer.state_dict()}
+        optim = {name: opt.state_dict() for name, opt in zip(self._td_optimizer_names(), self.learner.optimizers)}
         if self.learner.role_optimizer is not None:
             optim["role"] = self.learner.role_optimizer.state_dict()
         extra = ({f"task{s.index}_state": s.state_tensors() for s in self.tasks}
@@ -407,7 +413,11 @@ class Trainer:
             self.task_reps = torch.tensor([c.task_reps[t]["z"] for t in cfg.run.source_tasks])
             self.forward_model = make_explainer(cfg)
             ckpt.load_weights_into(self.forward_model, ckpt.weights_under(c.weights, "explainer"))
-        self.learner.optimizer.load_state_dict(c.optimizer_state["td"])
+        for name, opt in zip(self._td_optimizer_names(), self.learner.optimizers):
+            if name not in c.optimizer_state:
+                raise ckpt.CheckpointError(f"{path}: optimizer state {name!r} missing (expected "
+                                           f"{', '.join(self._td_optimizer_names())})")
+            opt.load_state_dict(c.optimizer_state[name])
         if self.learner.role_optimizer is not None:
             self.learner.role_optimizer.load_state_dict(c.optimizer_state["role"])
         ts = c.train_state
