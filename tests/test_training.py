@@ -54,6 +54,11 @@ def test_each_variant_trains_and_evaluates(tmp_path, variant, tasks):
     assert np.isfinite(result["q_tot_start"]) and result["discounted_return"] <= result["return"] + 1e-6
     records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert records and set(records[-1]["eval"]) == set(tasks)
+    # each task's mean update statistics since the previous evaluation; together, every update
+    counted = sum(stats["updates"] for r in records for stats in r["task_losses"].values())
+    assert counted == trainer.learner.updates
+    assert set(records[-1]["task_losses"]) == set(tasks)
+    assert all(np.isfinite(s["td_loss"]) and s["grad_norm"] >= 0 for s in records[-1]["task_losses"].values())
 
 
 def test_mcrr_runs_the_contrastive_update():

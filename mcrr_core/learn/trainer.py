@@ -134,6 +134,9 @@ class Trainer:
         self.cpu_time = 0.0
         self.last_eval: dict = {}
         self.last_losses: dict = {}
+        # per source task and update statistic: (sum, count) since the last evaluation
+        # (metrics.jsonl "task_losses" holds their means; not saved in resume/, restart empty)
+        self.loss_sums: dict[str, dict[str, list[float]]] = {}
         # the evaluation with the highest mean greedy win rate over the source tasks (best/)
         self.best: dict = {"mean_win_rate": 0.0, "env_steps": None}
         self.stopped_by: str | None = None      # what stopped train() early (a signal, --until), if any
@@ -224,6 +227,7 @@ class Trainer:
                 slot.recent_wins.append(stats["win_rate"])
                 if losses is not None:
                     self.last_losses = losses
+                    self.add_task_losses(slot.name, losses)
             self.iterations += 1
             self.wall_time = base_wall + time.perf_counter() - start_wall
             self.cpu_time = base_cpu + cpu_seconds() - start_cpu
@@ -254,13 +258,29 @@ class Trainer:
         self.save_resume()
         return self.save_model()
 
+    def add_task_losses(self, task: str, losses: dict) -> None:
+        sums = self.loss_sums.setdefault(task, {})
+        for key, value in losses.items():
+            total = sums.setdefault(key, [0.0, 0])
+            total[0] += value
+            total[1] += 1
+
+    def take_task_losses(self) -> dict[str, dict[str, float]]:
+        """Mean update statistics of each task since the last call ({task: {"td_loss",
+        "grad_norm" (before clipping), "q_tot", "role_loss" (over the updates that ran it),
+        "updates"}}), then start afresh."""
+        out = {task: {key: total / n for key, (total, n) in sums.items()} | {"updates": sums["td_loss"][1]}
+               for task, sums in self.loss_sums.items()}
+        self.loss_sums = {}
+        return out
+
     def record_evaluation(self) -> None:
         results = self.evaluate()
         self.last_eval = results
         record = {"env_steps": self.env_steps, "iterations": self.iterations,
                   "updates": self.learner.updates, "wall_s": round(self.wall_time, 2),
                   "env_steps_per_s": round(self.env_steps / max(1e-9, self.wall_time), 1),
-                  "eval": results, "losses": self.last_losses,
+                  "eval": results, "losses": self.last_losses, "task_losses": self.take_task_losses(),
                   "task_steps": {s.name: s.env_steps for s in self.tasks}}
         append_jsonl(self.out / "metrics.jsonl", record)
         mean = mean_win_rate(results)
