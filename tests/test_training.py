@@ -77,9 +77,9 @@ def test_mcrr_runs_the_contrastive_update():
     assert any(not torch.equal(a, b) for a, b in zip(key_before, trainer.model.role.key_encoder.parameters()))
 
 
-@pytest.mark.parametrize("per_task", [False, True])
-def test_resume_equals_an_uninterrupted_run(tmp_path, per_task):
-    cfg = tiny_config("mcrr", steps=1200, optimizer_per_task=per_task)
+@pytest.mark.parametrize("task_gradients", ["shared", "own_adam", "balanced"])
+def test_resume_equals_an_uninterrupted_run(tmp_path, task_gradients):
+    cfg = tiny_config("mcrr", steps=1200, task_gradients=task_gradients)
     straight = Trainer(cfg, tmp_path / "a", log=quiet)
     straight.train()
     paused = Trainer(copy.deepcopy(cfg), tmp_path / "b", log=quiet)
@@ -98,11 +98,11 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, per_task):
     assert all("git_commit" in h and h["command"] for h in history)
 
 
-def test_per_task_optimizers_keep_each_tasks_moments_apart():
-    """train.optimizer_per_task: an update on one task moves the shared weights but only that
-    task's Adam moments; the shared optimiser's moments mix the tasks."""
-    for per_task, n_optimizers in ((False, 1), (True, 2)):
-        trainer = Trainer(tiny_config("mattar", steps=600, optimizer_per_task=per_task), "/nonexistent-unused",
+def test_own_adam_keeps_each_tasks_moments_apart():
+    """train.task_gradients = "own_adam": an update on one task moves the shared weights but
+    only that task's Adam moments; "shared" has one Adam for all tasks."""
+    for task_gradients, n_optimizers in (("shared", 1), ("own_adam", 2)):
+        trainer = Trainer(tiny_config("mattar", steps=600, task_gradients=task_gradients), "/nonexistent-unused",
                           log=quiet)
         trainer.prepare_task_representations()
         learner = trainer.learner
@@ -114,10 +114,54 @@ def test_per_task_optimizers_keep_each_tasks_moments_apart():
         assert any(not torch.equal(a, p) for a, p in zip(before, learner.td_params))
         stepped = learner.optimizer_of(1)
         assert all(float(stepped.state[p]["step"]) == 1 for p in learner.td_params if p.grad is not None)
-        if per_task:
+        if task_gradients == "own_adam":
             assert learner.optimizer_of(0) is not stepped and not learner.optimizer_of(0).state
         else:
             assert learner.optimizer_of(0) is stepped
+
+
+def test_balanced_gradients_follow_the_running_norms_by_hand():
+    """train.task_gradients = "balanced": task k's gradient is scaled by sqrt(mean_j n_j / n_k),
+    n_j the bias-corrected running mean of task j's squared gradient norm."""
+    from mcrr_core.learn.learner import Learner
+    from mcrr_core.learn.config import TrainSection
+    from mcrr_core.learn.model import MCRRModel
+    from mcrr_core.learn.config import ModelSection, VariantFlags
+    model = MCRRModel(ModelSection(hidden=8, heads=2, role_dim=4, task_dim=2, mixer_embed=4), VariantFlags.of("mattar"))
+    learner = Learner(model, TrainSection(task_gradients="balanced"), n_tasks=2)
+
+    def set_gradient(norm):          # a gradient of the given norm, all in the first parameter
+        for p in learner.td_params:
+            p.grad = torch.zeros_like(p)
+        first = learner.td_params[0].grad.view(-1)
+        first[0] = norm
+        return first
+
+    g = set_gradient(3.0)
+    assert learner.balance_task_gradient(0) == pytest.approx(1.0) and float(g[0]) == pytest.approx(3.0)
+    g = set_gradient(1.0)            # n_0 = 9, n_1 = 1 (one update each: the correction undoes 1 - beta)
+    assert learner.balance_task_gradient(1) == pytest.approx(5.0 ** 0.5)
+    assert float(g[0]) == pytest.approx(5.0 ** 0.5)
+    g = set_gradient(2.0)            # n_0 = (0.99 * 0.01 * 9 + 0.01 * 4) / (1 - 0.99^2), n_1 = 1
+    n0 = (0.99 * 0.01 * 9 + 0.01 * 4) / (1 - 0.99 ** 2)
+    assert learner.balance_task_gradient(0) == pytest.approx(((n0 + 1) / 2 / n0) ** 0.5)
+    assert learner.balance_state()["task_grad_updates"] == [2, 1]
+
+
+def test_the_retired_optimizer_per_task_field_still_loads():
+    raw = tiny_config("mattar").to_dict()
+    del raw["train"]["task_gradients"]
+    raw["train"]["optimizer_per_task"] = True
+    assert config_from_dict(raw).train.task_gradients == "own_adam"
+    raw["train"]["optimizer_per_task"] = False
+    assert config_from_dict(raw).train.task_gradients == "shared"
+    raw["train"]["optimizer_per_task"] = "yes"
+    with pytest.raises(ValueError, match="optimizer_per_task|task_gradients"):
+        config_from_dict(raw)
+    del raw["train"]["optimizer_per_task"]
+    raw["train"]["task_gradients"] = "normalised"
+    with pytest.raises(ValueError, match="train.task_gradients: expected one of shared, own_adam, balanced"):
+        config_from_dict(raw)
 
 
 def test_model_checkpoint_round_trip_is_exact(tmp_path):

@@ -16,7 +16,8 @@ batches (clipped at train.grad_clip as in training, no step), and prints
 - ``|g|``: the mean clipped gradient norm;
 - ``v_task / v_adam``: the median over parameters of the task's mean squared gradient over
   the saved ``exp_avg_sq`` (bias-corrected) of the Adam that steps the task (the shared one, or
-  the task's own with train.optimizer_per_task);
+  the task's own with train.task_gradients = "own_adam"; with "balanced" the gradients are
+  first scaled as the run scales them, by its saved running norms);
 - ``step scale``: the median over parameters of sqrt(v_task / v_adam): the size of the task's
   Adam steps relative to the steps under a normaliser of its own (1 = as if trained alone).
 
@@ -82,6 +83,10 @@ def main() -> None:
             for _ in range(args.batches):
                 batch = slot.buffer.batches(slot.buffer.sample_indices(tc.batch_episodes, rng), tc.length_chunks)
                 stats, _ = learner.td_gradient(batch, slot.slot_entity, z)
+                if tc.task_gradients == "balanced":
+                    for p in params:
+                        if p.grad is not None:
+                            p.grad.mul_(learner.balance_scale(slot.index))
                 g = flat_clipped_gradient(params, tc.grad_clip)
                 squares += g * g
                 norms.append(float(g.norm()))

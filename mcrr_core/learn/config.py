@@ -15,6 +15,7 @@ from pathlib import Path
 from ..toml_io import read_toml
 
 VARIANTS = ("mcrr", "no_role", "mattar", "qmix", "refil", "updet")
+TASK_GRADIENTS = ("shared", "own_adam", "balanced")
 
 
 @dataclass(frozen=True)
@@ -85,10 +86,12 @@ class TrainSection:
     time_out_terminal: bool = False     # true: a time-out ends the value (no bootstrap past it); false:
                                         # a truncation (SMAC/pymarl, SIMULATOR.md); see td_loss.py
     grad_clip: float = 10.0
-    optimizer_per_task: bool = False    # true: one Adam state per source task, so each task's TD steps
-                                        # are normalised by its own gradients' moments. Shared (false),
-                                        # a task whose gradients are small beside the others' takes
-                                        # small steps (tools/task_gradient_scale.py measures it)
+    task_gradients: str = "shared"      # multi-task steps (see learner.py): "shared" one Adam, raw
+                                        # gradients; "own_adam" one Adam state per source task;
+                                        # "balanced" one Adam, each task's gradient rescaled to the
+                                        # tasks' common running norm. Shared, a task whose gradients
+                                        # are small beside the others' takes small steps
+                                        # (tools/task_gradient_scale.py measures it)
     imagined_weight: float = 0.5        # refil: loss = (1 - w) TD + w imagined TD (REFIL's lambda)
     target_update_episodes: int = 200   # target networks copied every this many collected episodes
                                         # of a task (pymarl's target_update_interval, in episodes):
@@ -159,6 +162,9 @@ class TrainConfig:
             raise ValueError(f"train.imagined_weight: expected a number in [0, 1], got {self.train.imagined_weight}")
         if self.model.transformer_depth < 1:
             raise ValueError(f"model.transformer_depth: expected at least 1, got {self.model.transformer_depth}")
+        if self.train.task_gradients not in TASK_GRADIENTS:
+            raise ValueError(f"train.task_gradients: expected one of {', '.join(TASK_GRADIENTS)}, "
+                             f"got {self.train.task_gradients!r}")
         repeats = self.train.task_repeats
         if repeats and (len(repeats) != len(self.run.source_tasks) or min(repeats) < 1):
             raise ValueError(f"train.task_repeats: expected one integer >= 1 per source task "
@@ -204,7 +210,22 @@ def _build(cls, raw: dict, where: str):
 
 
 def config_from_dict(raw: dict, where: str = "") -> TrainConfig:
-    return _build(TrainConfig, raw, where).validate()
+    return _build(TrainConfig, _renamed_fields(raw), where).validate()
+
+
+def _renamed_fields(raw: dict) -> dict:
+    """Fields that earlier versions wrote under another name, in today's form (so their
+    checkpoints load): train.optimizer_per_task = true/false (session 16) is
+    train.task_gradients = "own_adam"/"shared"."""
+    train = raw.get("train") if isinstance(raw, dict) else None
+    if not isinstance(train, dict) or "optimizer_per_task" not in train:
+        return raw
+    train = dict(train)
+    old = train.pop("optimizer_per_task")
+    if not isinstance(old, bool):
+        raise ValueError(f"train.optimizer_per_task: expected true or false (now train.task_gradients), got {old!r}")
+    train["task_gradients"] = "own_adam" if old else "shared"
+    return {**raw, "train": train}
 
 
 def merge_tables(base: dict, over: dict) -> dict:

@@ -30,11 +30,15 @@ class Learner:
         main = [p for p in model.parameters() if p.requires_grad and id(p) not in role_params]
         # the role encoder's own parameters are also trained by the TD loss through Q and mixer
         td_params = main + ([p for p in model.role.encoder.parameters()] if model.role is not None else [])
-        # one Adam over the TD parameters, or one per source task (train.optimizer_per_task): the
-        # parameters are shared either way, only the moments that scale each step are the task's
+        # one Adam over the TD parameters, or one per source task (train.task_gradients =
+        # "own_adam"): the parameters are shared either way, only the moments are the task's
         self.optimizers = [torch.optim.Adam(td_params, lr=cfg.lr)
-                           for _ in range(n_tasks if cfg.optimizer_per_task else 1)]
+                           for _ in range(n_tasks if cfg.task_gradients == "own_adam" else 1)]
         self.td_params = td_params
+        # "balanced": running mean of each task's squared TD gradient norm (before clipping),
+        # as an exponential average with its update count (for the bias correction)
+        self.task_grad_sq = [0.0] * n_tasks
+        self.task_grad_updates = [0] * n_tasks
         self.role_optimizer = None
         if model.role is not None:
             self.role_params = [p for p in model.role.parameters() if p.requires_grad]
@@ -58,6 +62,8 @@ class Learner:
         episode's end never reaches its earlier steps through the causal GRU)."""
         cfg = self.cfg
         stats, embeddings = self.td_gradient(batches, slot_entity, z_task)
+        if cfg.task_gradients == "balanced":
+            stats["grad_scale"] = self.balance_task_gradient(task)
         grad_norm = torch.nn.utils.clip_grad_norm_(self.td_params, cfg.grad_clip)
         self.optimizer_of(task).step()
         self.updates += 1
@@ -67,6 +73,36 @@ class Learner:
         if self.updates % self.target_interval == 0:
             self.target.load_state_dict(self.model.state_dict())
         return stats
+
+    def balance_task_gradient(self, task: int, beta: float = 0.99) -> float:
+        """train.task_gradients = "balanced": scale the TD gradient in .grad of an update on
+        ``task`` by sqrt(mean over tasks of n_k) / sqrt(n_task), where n_k is task k's running
+        mean squared gradient norm (this update's included; tasks not yet updated left out).
+        So every task's steps have the same typical size under the one shared Adam, whose
+        momentum still averages the tasks' directions. Returns the scale (1 for one task)."""
+        norm_sq = float(sum((p.grad.detach() ** 2).sum() for p in self.td_params if p.grad is not None))
+        self.task_grad_sq[task] = beta * self.task_grad_sq[task] + (1 - beta) * norm_sq
+        self.task_grad_updates[task] += 1
+        scale = self.balance_scale(task, beta)
+        for p in self.td_params:
+            if p.grad is not None:
+                p.grad.mul_(scale)
+        return scale
+
+    def balance_scale(self, task: int, beta: float = 0.99) -> float:
+        """The "balanced" scale of ``task``'s gradients from the running norms as they stand."""
+        running = [sq / (1 - beta ** n) for sq, n in zip(self.task_grad_sq, self.task_grad_updates) if n > 0]
+        if self.task_grad_updates[task] == 0:
+            return 1.0
+        own = self.task_grad_sq[task] / (1 - beta ** self.task_grad_updates[task])
+        return (sum(running) / len(running) / max(own, 1e-30)) ** 0.5
+
+    def balance_state(self) -> dict:
+        return {"task_grad_sq": list(self.task_grad_sq), "task_grad_updates": list(self.task_grad_updates)}
+
+    def load_balance_state(self, state: dict) -> None:
+        self.task_grad_sq = [float(v) for v in state["task_grad_sq"]]
+        self.task_grad_updates = [int(v) for v in state["task_grad_updates"]]
 
     def td_gradient(self, batches: EpisodeBatch | list[EpisodeBatch], slot_entity: torch.Tensor,
                     z_task: torch.Tensor | None) -> tuple[dict, list]:

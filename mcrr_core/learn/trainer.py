@@ -398,6 +398,7 @@ class Trainer:
             "task_env_steps": [s.env_steps for s in self.tasks],
             "recent_wins": [list(s.recent_wins) for s in self.tasks],
             "buffers_saved": self.cfg.train.save_buffers, "best": self.best,
+            "gradient_balance": self.learner.balance_state(),
             "history": self._history(),
             "rng": ckpt.capture_rng_state(self._generators())}
         ckpt.save_checkpoint(path, config=self._config_record(), weights=weights,
@@ -459,6 +460,8 @@ class Trainer:
                                  f"{self.env_steps:,} that {path} already has")
             self.cfg.run.total_env_steps = total_env_steps
         self.learner.updates = ts["updates"]
+        if "gradient_balance" in ts:       # resume states before session 16 ran no "balanced" runs
+            self.learner.load_balance_state(ts["gradient_balance"])
         # resume states written before the history was kept know only their last process
         self.history = ts.get("history") or [
             {"command": c.provenance.get("command"), "git_commit": c.provenance.get("git_commit"),
