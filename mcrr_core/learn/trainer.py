@@ -267,7 +267,8 @@ class Trainer:
 
     def take_task_losses(self) -> dict[str, dict[str, float]]:
         """Mean update statistics of each task since the last call ({task: {"td_loss",
-        "grad_norm" (before clipping), "q_tot", "role_loss" (over the updates that ran it),
+        "grad_norm" (before clipping; after the scale when
+        train.task_gradients = "balanced", which is "grad_scale": divide to get the raw norm), "q_tot", "role_loss" (over the updates that ran it),
         "updates"}}), then start afresh."""
         out = {task: {key: total / n for key, (total, n) in sums.items()} | {"updates": sums["td_loss"][1]}
                for task, sums in self.loss_sums.items()}
