@@ -266,10 +266,10 @@ class Trainer:
             total[1] += 1
 
     def take_task_losses(self) -> dict[str, dict[str, float]]:
-        """Mean update statistics of each task since the last call ({task: {"td_loss",
-        "grad_norm" (before clipping; after the scale when
-        train.task_gradients = "balanced", which is "grad_scale": divide to get the raw norm), "q_tot", "role_loss" (over the updates that ran it),
-        "updates"}}), then start afresh."""
+        """Mean update statistics of each task since the last call, then start afresh:
+        {task: {"td_loss", "grad_norm", "q_tot", "role_loss" (over the updates that ran it),
+        "updates"}}. grad_norm is before clipping; in a train.task_gradients = "balanced" run it
+        is after the scale "grad_scale" (divide by it for the raw norm)."""
         out = {task: {key: total / n for key, (total, n) in sums.items()} | {"updates": sums["td_loss"][1]}
                for task, sums in self.loss_sums.items()}
         self.loss_sums = {}
