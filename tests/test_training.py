@@ -123,10 +123,9 @@ def test_own_adam_keeps_each_tasks_moments_apart():
 def test_balanced_gradients_follow_the_running_norms_by_hand():
     """train.task_gradients = "balanced": task k's gradient is scaled by sqrt(mean_j n_j / n_k),
     n_j the bias-corrected running mean of task j's squared gradient norm."""
+    from mcrr_core.learn.config import ModelSection, TrainSection, VariantFlags
     from mcrr_core.learn.learner import Learner
-    from mcrr_core.learn.config import TrainSection
     from mcrr_core.learn.model import MCRRModel
-    from mcrr_core.learn.config import ModelSection, VariantFlags
     model = MCRRModel(ModelSection(hidden=8, heads=2, role_dim=4, task_dim=2, mixer_embed=4), VariantFlags.of("mattar"))
     learner = Learner(model, TrainSection(task_gradients="balanced"), n_tasks=2)
 

@@ -18,11 +18,11 @@ batches (clipped at train.grad_clip as in training, no step), and prints
   the saved ``exp_avg_sq`` (bias-corrected) of the Adam that steps the task (the shared one, or
   the task's own with train.task_gradients = "own_adam"; with "balanced" the gradients are
   first scaled as the run scales them, by its saved running norms);
-- ``step scale``: the median over parameters of sqrt(v_task / v_adam): the size of the task's
-  Adam steps relative to the steps under a normaliser of its own (1 = as if trained alone).
+- ``step scale``: the median over parameters of sqrt(v_task / v_adam): how large the task's
+  Adam steps are beside those of a normaliser fitted to its own gradients.
 
-A single-task run's state should give a step scale near 1 for its task (a check of the
-estimate). The run directory is not written to: its resume/ is copied to a temporary folder.
+The median runs below 1 even for a task trained alone (0.62 for a single-task 5m_vs_6m run;
+reports/diagnostics-5m_vs_6m.md section 8), so compare the tasks of one run. The run directory is not written to: its resume/ is copied to a temporary folder.
 """
 from __future__ import annotations
 
@@ -37,9 +37,8 @@ import torch
 from mcrr_core.learn.trainer import Trainer
 
 
-def flat_clipped_gradient(params: list[torch.Tensor], clip: float) -> torch.Tensor:
-    g = torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1) for p in params])
-    return g * min(1.0, clip / max(float(g.norm()), 1e-12))
+def flat_gradient(params: list[torch.Tensor]) -> torch.Tensor:
+    return torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1) for p in params])
 
 
 def adam_second_moment(optimizer: torch.optim.Adam, params: list[torch.Tensor]) -> torch.Tensor:
@@ -84,10 +83,9 @@ def main() -> None:
                 batch = slot.buffer.batches(slot.buffer.sample_indices(tc.batch_episodes, rng), tc.length_chunks)
                 stats, _ = learner.td_gradient(batch, slot.slot_entity, z)
                 if tc.task_gradients == "balanced":
-                    for p in params:
-                        if p.grad is not None:
-                            p.grad.mul_(learner.balance_scale(slot.index))
-                g = flat_clipped_gradient(params, tc.grad_clip)
+                    learner.scale_td_gradients(learner.balance_scale(slot.index))
+                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)      # as the update clips
+                g = flat_gradient(params)
                 squares += g * g
                 norms.append(float(g.norm()))
                 losses.append(stats["td_loss"])

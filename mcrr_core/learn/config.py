@@ -176,6 +176,9 @@ class TrainConfig:
 
 # Fields that earlier versions wrote into checkpoints; read and ignored so those still load.
 RETIRED_FIELDS = {"run.unseen_tasks"}
+# Fields that earlier versions wrote under another name, read as today's: old name -> (new field
+# in the same section, {old value: new value}). train.optimizer_per_task was session 16's first name.
+RENAMED_FIELDS = {"train.optimizer_per_task": ("task_gradients", {True: "own_adam", False: "shared"})}
 
 
 def _build(cls, raw: dict, where: str):
@@ -184,8 +187,16 @@ def _build(cls, raw: dict, where: str):
     known = {f.name: f for f in fields(cls)}
     kwargs = {}
     for key, value in raw.items():
-        if f"{where}.{key}".lstrip(".") in RETIRED_FIELDS:
+        name = f"{where}.{key}".lstrip(".")
+        if name in RETIRED_FIELDS:
             continue
+        if name in RENAMED_FIELDS:
+            key, values = RENAMED_FIELDS[name]
+            match = [new for old, new in values.items() if type(old) is type(value) and old == value]
+            if not match:
+                raise ValueError(f"{name}: expected one of {', '.join(map(repr, values))} (now {where}.{key}), "
+                                 f"got {value!r}")
+            value = match[0]
         if key not in known:
             raise ValueError(f"{where}.{key}: unknown field; expected one of {', '.join(known)}")
         f = known[key]
@@ -210,22 +221,7 @@ def _build(cls, raw: dict, where: str):
 
 
 def config_from_dict(raw: dict, where: str = "") -> TrainConfig:
-    return _build(TrainConfig, _renamed_fields(raw), where).validate()
-
-
-def _renamed_fields(raw: dict) -> dict:
-    """Fields that earlier versions wrote under another name, in today's form (so their
-    checkpoints load): train.optimizer_per_task = true/false (session 16) is
-    train.task_gradients = "own_adam"/"shared"."""
-    train = raw.get("train") if isinstance(raw, dict) else None
-    if not isinstance(train, dict) or "optimizer_per_task" not in train:
-        return raw
-    train = dict(train)
-    old = train.pop("optimizer_per_task")
-    if not isinstance(old, bool):
-        raise ValueError(f"train.optimizer_per_task: expected true or false (now train.task_gradients), got {old!r}")
-    train["task_gradients"] = "own_adam" if old else "shared"
-    return {**raw, "train": train}
+    return _build(TrainConfig, raw, where).validate()
 
 
 def merge_tables(base: dict, over: dict) -> dict:

@@ -84,10 +84,13 @@ class Learner:
         self.task_grad_sq[task] = beta * self.task_grad_sq[task] + (1 - beta) * norm_sq
         self.task_grad_updates[task] += 1
         scale = self.balance_scale(task, beta)
+        self.scale_td_gradients(scale)
+        return scale
+
+    def scale_td_gradients(self, scale: float) -> None:
         for p in self.td_params:
             if p.grad is not None:
                 p.grad.mul_(scale)
-        return scale
 
     def balance_scale(self, task: int, beta: float = 0.99) -> float:
         """The "balanced" scale of ``task``'s gradients from the running norms as they stand."""
