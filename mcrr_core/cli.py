@@ -250,10 +250,10 @@ def cmd_report(args) -> int:
 def cmd_curves(args) -> int:
     from .report import compare_curves_markdown, learning_curves_markdown
     if len(args.run) == 1:
-        print(learning_curves_markdown(args.run[0], every=args.every, values=args.values), end="")
+        print(learning_curves_markdown(args.run[0], every=args.every, values=args.values, mean=args.mean), end="")
     else:
-        print(compare_curves_markdown(args.run, every=args.every, own_steps=args.own_steps, values=args.values),
-              end="")
+        print(compare_curves_markdown(args.run, every=args.every, own_steps=args.own_steps, values=args.values,
+                                      mean=args.mean), end="")
     return 0
 
 
@@ -337,6 +337,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--values", action="store_true",
                    help="cells show each evaluation's first-step Q_tot / discounted return ('!': above the "
                         "return bound, values diverging) instead of win rate (mean return)")
+    s.add_argument("--mean", action="store_true",
+                   help="each cell is the mean of all evaluations in its interval of --every steps, with "
+                        "their count in [], instead of the interval's first evaluation")
     s.set_defaults(func=cmd_curves)
 
     s = sub.add_parser("report", help="win-rate table in the paper's layout, beside the paper's numbers")

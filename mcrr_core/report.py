@@ -456,73 +456,115 @@ def record_steps(record: dict, task: str | None = None) -> int | None:
     return record["env_steps"] if task is None else record.get("task_steps", {}).get(task)
 
 
-def pick_per_interval(records: list[dict], every: int, task: str | None = None) -> dict[int, dict]:
-    """interval index k -> the first evaluation at or after k * every (and before (k+1) * every),
-    counting all env steps, or, with ``task``, that task's own env steps (records' task_steps)."""
-    picked = {}
+def group_per_interval(records: list[dict], every: int, task: str | None = None) -> dict[int, list[dict]]:
+    """interval index k -> the evaluations at or after k * every and before (k+1) * every, in
+    order, counting all env steps, or, with ``task``, that task's own env steps (task_steps)."""
+    groups: dict[int, list[dict]] = {}
     for r in records:
         steps = record_steps(r, task)
         if steps is not None:
-            picked.setdefault(steps // every, r)
-    return picked
+            groups.setdefault(steps // every, []).append(r)
+    return groups
+
+
+def pick_per_interval(records: list[dict], every: int, task: str | None = None) -> dict[int, dict]:
+    """interval index k -> the first evaluation of that interval (group_per_interval)."""
+    return {k: group[0] for k, group in group_per_interval(records, every, task).items()}
+
+
+MEANED_FIELDS = ("win_rate", "return", "q_tot_start", "discounted_return")
+
+
+def mean_result(records: list[dict], task: str) -> dict | None:
+    """The mean of several evaluations of one task (MEANED_FIELDS that all of them hold), with
+    'evaluations': how many; None if none of the records evaluated the task."""
+    results = [r["eval"][task] for r in records if task in r["eval"]]
+    if not results:
+        return None
+    mean = {k: sum(x[k] for x in results) / len(results) for k in MEANED_FIELDS if all(k in x for x in results)}
+    if all("return_bound" in x for x in results):
+        mean["return_bound"] = max(x["return_bound"] for x in results)
+    mean["evaluations"] = len(results)
+    return mean
+
+
+def _result_cell(result: dict | None, values: bool = False) -> str:
+    """'win rate (mean return)' of one task's evaluation, or with ``values`` 'first-step Q_tot /
+    discounted return' (a '!' where the value is above the return bound); '-' for none. A mean
+    of several evaluations (mean_result) ends in '[their count]'."""
+    if result is None or (values and "q_tot_start" not in result):   # no values before session 11
+        return "-"
+    if values:
+        mark = "!" if value_above_bound(result) else ""
+        cell = f"{result['q_tot_start']:.1f}{mark} / {result['discounted_return']:.1f}"
+    else:
+        cell = f"{result['win_rate']:.2f} ({result['return']:.1f})"
+    return cell + (f" [{result['evaluations']}]" if "evaluations" in result else "")
 
 
 def _curve_cell(record: dict | None, task: str, values: bool = False) -> str:
-    """'win rate (mean return)' of one evaluation record on a task, or with ``values`` 'first-step
-    Q_tot / discounted return' (a '!' where the value is above the return bound); '-' where the
-    record has none."""
-    if record is None or task not in record["eval"]:
+    """_result_cell of one evaluation record on a task; '-' where the record has none."""
+    return _result_cell(None if record is None else record["eval"].get(task), values)
+
+
+def _interval_cell(group: list[dict] | None, task: str, values: bool, mean: bool) -> str:
+    """An interval's cell: its first evaluation, or with ``mean`` the mean of all of them."""
+    if not group:
         return "-"
-    result = record["eval"][task]
-    if not values:
-        return f"{result['win_rate']:.2f} ({result['return']:.1f})"
-    if "q_tot_start" not in result:          # evaluations written before session 11 stored no values
-        return "-"
-    mark = "!" if value_above_bound(result) else ""
-    return f"{result['q_tot_start']:.1f}{mark} / {result['discounted_return']:.1f}"
+    return _result_cell(mean_result(group, task), values) if mean else _curve_cell(group[0], task, values)
 
 
-def _curve_title(values: bool) -> str:
-    return "first-step Q_tot / discounted return" if values else "greedy win rate (mean return)"
+def _interval_label(k: int, every: int, mean: bool) -> str:
+    return f"{k * every:,}-{(k + 1) * every:,}" if mean else f"{k * every:,}"
 
 
-def learning_curves_markdown(run_dir: str | Path, every: int = 100_000, values: bool = False) -> str:
+def _curve_title(values: bool, mean: bool = False) -> str:
+    title = "first-step Q_tot / discounted return" if values else "greedy win rate (mean return)"
+    return title + (", mean over each interval's evaluations [how many]" if mean else "")
+
+
+def learning_curves_markdown(run_dir: str | Path, every: int = 100_000, values: bool = False,
+                             mean: bool = False) -> str:
     """Greedy win rate (and mean return) per source task against env steps, from a run's or a
     checkpoint's metrics.jsonl: the first evaluation at or after each multiple of ``every``,
     and the last one; then the mean Q_tot of the last update (the sign of a diverging value).
-    values: each cell is the evaluation's first-step Q_tot against its discounted return."""
+    values: each cell is the evaluation's first-step Q_tot against its discounted return.
+    mean: a row per interval of ``every`` steps, each cell the mean of the interval's evaluations
+    (one evaluation of 32 episodes moves by about 1 in return from the next), and the Q_tot of
+    its last update."""
     tasks, records = read_curve(run_dir)
-    picked = list(pick_per_interval(records, every).values())
-    if picked[-1] is not records[-1]:
-        picked.append(records[-1])
+    rows = [(f"{group[0]['env_steps']:,}" if not mean else _interval_label(k, every, True), group)
+            for k, group in group_per_interval(records, every).items()]
+    if mean or rows[-1][1][0] is not records[-1]:
+        rows.append((f"{records[-1]['env_steps']:,}" + (" (last)" if mean else ""), [records[-1]]))
     out = ["| env steps | " + " | ".join(tasks) + " | Q_tot |", "|---|" + "---|" * (len(tasks) + 1)]
-    for r in picked:
-        q_tot = r.get("losses", {}).get("q_tot")
-        out.append(f"| {r['env_steps']:,} | " + " | ".join(_curve_cell(r, t, values) for t in tasks)
+    for label, group in rows:
+        q_tot = group[-1 if mean else 0].get("losses", {}).get("q_tot")
+        out.append(f"| {label} | " + " | ".join(_interval_cell(group, t, values, mean) for t in tasks)
                    + f" | {'-' if q_tot is None else f'{q_tot:.1f}'} |")
     return "\n".join(out) + "\n"
 
 
 def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, own_steps: bool = False,
-                            values: bool = False) -> str:
+                            values: bool = False, mean: bool = False) -> str:
     """Several runs side by side: one table per source task, a row per multiple of ``every``
     (each run's first evaluation in that interval) and a last row with each run's last one.
     own_steps: rows count each task's own env steps, for runs that share their budget
-    differently between the tasks (train.task_repeats). values: as in learning_curves_markdown."""
+    differently between the tasks (train.task_repeats). values, mean: as in learning_curves_markdown."""
     curves = {Path(d).name: read_curve(d) for d in run_dirs}
     tasks = list(dict.fromkeys(t for ts, _ in curves.values() for t in ts))
     steps_name = "env steps of the task" if own_steps else "env steps"
     out = []
     for task in tasks:
         counted = task if own_steps else None
-        picked = {name: pick_per_interval(records, every, counted) for name, (_, records) in curves.items()}
-        marks = sorted({k for p in picked.values() for k in p})
-        out.append(f"{task}: {_curve_title(values)}\n")
-        out.append(f"| >= {steps_name} | " + " | ".join(curves) + " |")
+        groups = {name: group_per_interval(records, every, counted) for name, (_, records) in curves.items()}
+        marks = sorted({k for g in groups.values() for k in g})
+        out.append(f"{task}: {_curve_title(values, mean)}\n")
+        out.append(f"| {steps_name if mean else '>= ' + steps_name} | " + " | ".join(curves) + " |")
         out.append("|---|" + "---|" * len(curves))
         for k in marks:
-            out.append(f"| {k * every:,} | " + " | ".join(_curve_cell(picked[n].get(k), task, values) for n in curves)
-                       + " |")
+            out.append(f"| {_interval_label(k, every, mean)} | "
+                       + " | ".join(_interval_cell(groups[n].get(k), task, values, mean) for n in curves) + " |")
         last = []
         for _, records in curves.values():
             steps = record_steps(records[-1], counted)

@@ -262,3 +262,30 @@ def test_curves_can_show_values_against_returns(tmp_path):
     md = compare_curves_markdown([tmp_path / "a", tmp_path / "b"], every=100_000, values=True)
     assert md.startswith("5m: first-step Q_tot / discounted return\n")
     assert "| last | 23.0! / 1.5 at 200,000 | 23.0! / 1.5 at 200,000 |" in md
+
+
+def test_curves_mean_over_each_interval(tmp_path):
+    """--mean: a cell is the mean of the interval's evaluations, with their count, for one run
+    and side by side; values average too."""
+    import json
+
+    from mcrr_core.report import compare_curves_markdown, learning_curves_markdown
+    for name, points in {"a": [(50_000, 0.0, 4.0), (150_000, 0.25, 8.0), (180_000, 0.75, 10.0)],
+                         "b": [(120_000, 1.0, 20.0)]}.items():
+        (tmp_path / name).mkdir()
+        rows = [{"env_steps": s, "losses": {"q_tot": q},
+                 "eval": {"5m": {"win_rate": w, "return": 20 * w, "q_tot_start": q, "discounted_return": q / 2,
+                                 "return_bound": 20.0}}} for s, w, q in points]
+        (tmp_path / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    md = learning_curves_markdown(tmp_path / "a", every=100_000, mean=True)
+    assert "| 0-100,000 | 0.00 (0.0) [1] | 4.0 |" in md
+    assert "| 100,000-200,000 | 0.50 (10.0) [2] | 10.0 |" in md           # (0.25 + 0.75) / 2, last update's Q_tot
+    assert "| 180,000 (last) | 0.75 (15.0) [1] | 10.0 |" in md
+    md = compare_curves_markdown([tmp_path / "a", tmp_path / "b"], every=100_000, mean=True)
+    assert "mean over each interval's evaluations" in md and "| env steps | a | b |" in md
+    assert "| 0-100,000 | 0.00 (0.0) [1] | - |" in md
+    assert "| 100,000-200,000 | 0.50 (10.0) [2] | 1.00 (20.0) [1] |" in md
+    md = compare_curves_markdown([tmp_path / "a", tmp_path / "b"], every=100_000, mean=True, values=True)
+    assert "| 100,000-200,000 | 9.0 / 4.5 [2] | 20.0 / 10.0 [1] |" in md
+    first = compare_curves_markdown([tmp_path / "a", tmp_path / "b"], every=100_000)
+    assert "| 100,000 | 0.25 (5.0) | 1.00 (20.0) |" in first                  # without --mean: the first one
