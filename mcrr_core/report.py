@@ -467,11 +467,6 @@ def group_per_interval(records: list[dict], every: int, task: str | None = None)
     return groups
 
 
-def pick_per_interval(records: list[dict], every: int, task: str | None = None) -> dict[int, dict]:
-    """interval index k -> the first evaluation of that interval (group_per_interval)."""
-    return {k: group[0] for k, group in group_per_interval(records, every, task).items()}
-
-
 MEANED_FIELDS = ("win_rate", "return", "q_tot_start", "discounted_return")
 
 
@@ -533,7 +528,7 @@ def learning_curves_markdown(run_dir: str | Path, every: int = 100_000, values: 
     (one evaluation of 32 episodes moves by about 1 in return from the next), and the Q_tot of
     its last update."""
     tasks, records = read_curve(run_dir)
-    rows = [(f"{group[0]['env_steps']:,}" if not mean else _interval_label(k, every, True), group)
+    rows = [(_interval_label(k, every, True) if mean else f"{group[0]['env_steps']:,}", group)
             for k, group in group_per_interval(records, every).items()]
     if mean or rows[-1][1][0] is not records[-1]:
         rows.append((f"{records[-1]['env_steps']:,}" + (" (last)" if mean else ""), [records[-1]]))

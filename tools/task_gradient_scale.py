@@ -22,7 +22,8 @@ batches (clipped at train.grad_clip as in training, no step), and prints
   Adam steps are beside those of a normaliser fitted to its own gradients.
 
 The median runs below 1 even for a task trained alone (0.62 for a single-task 5m_vs_6m run;
-reports/diagnostics-5m_vs_6m.md section 8), so compare the tasks of one run. The run directory is not written to: its resume/ is copied to a temporary folder.
+reports/diagnostics-5m_vs_6m.md section 8), so compare the tasks of one run. The run directory
+is not written to: its resume/ is copied to a temporary folder.
 """
 from __future__ import annotations
 
