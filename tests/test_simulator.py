@@ -7,7 +7,7 @@ import pytest
 from mcrr_core.env.combat_env import CombatEnv
 from mcrr_core.env.layout import (ENT_HEALTH, ENTITY_DIM, MOVE_E, MOVE_N, N_BASIC_ACTIONS, OWN_DIM,
                                   STATE_ENTITY_DIM, STOP)
-from mcrr_core.env.maps import MapError, MapSpec, get_map, load_map_file, maps_of_series
+from mcrr_core.env.maps import MapError, MapSpec, get_map, load_map_file, maps_of_series, short_task_name
 from mcrr_core.env.scripted import focus_fire, random_legal
 from mcrr_core.env.smac_views import flat_obs, flat_state
 from mcrr_core.env.units import Rules, UNIT_TYPES_DATA
@@ -436,11 +436,14 @@ def test_example_maps_load_with_their_switches():
     spec = get_map(f"{folder / 'smax_opponent.toml'}:5m_vs_6m_smax")
     assert (spec.n_agents, spec.n_enemies, spec.series) == (5, 6, "M")
     assert (spec.opponent, spec.opponent_decides, spec.paper_role) == ("smax_heuristic", "step", None)
-    spec = get_map(f"{folder / 'unit_separation.toml'}:5m_vs_6m_sep")
-    paper = get_map("5m_vs_6m")
-    assert (spec.allies, spec.enemies, spec.limit, spec.opponent) == (paper.allies, paper.enemies, paper.limit,
-                                                                      paper.opponent)
-    assert spec.unit_separation and not paper.unit_separation and spec.paper_role is None
-    assert spec.describe_rules() == "unit separation" and paper.describe_rules() == "-"
+    for name in ("5m", "5m_vs_6m", "8m_vs_9m", "10m_vs_11m"):     # the M source tasks with collisions
+        spec = get_map(f"{folder / 'unit_separation.toml'}:{name}_sep")
+        paper = get_map(name)
+        assert (spec.allies, spec.enemies, spec.limit, spec.opponent, spec.difficulty) == (
+            paper.allies, paper.enemies, paper.limit, paper.opponent, paper.difficulty)
+        assert spec.unit_separation and not paper.unit_separation and spec.paper_role is None
+        assert spec.describe_rules() == "unit separation" and paper.describe_rules() == "-"
+        assert short_task_name(f"{folder / 'unit_separation.toml'}:{name}_sep") == f"{name}_sep"
+        assert short_task_name(name) == name
     smax = get_map(f"{folder / 'smax_opponent.toml'}:5m_vs_6m_smax")
     assert smax.describe_rules() == "opponent smax_heuristic, opponent decides every step"

@@ -206,6 +206,12 @@ def all_maps() -> dict[str, MapSpec]:
     return _registry(os.environ.get("MCRR_MAP_PATH", ""))
 
 
+def short_task_name(name: str) -> str:
+    """What progress lines show for a task: `file.toml:5m_sep` -> `5m_sep`; a paper map's name as it is."""
+    file_part, _, map_part = name.rpartition(":")
+    return map_part if file_part.endswith(".toml") else name
+
+
 def get_map(name: str | MapSpec) -> MapSpec:
     """A map by name, by `file.toml:name`, or by the path of a file holding one map."""
     if isinstance(name, MapSpec):

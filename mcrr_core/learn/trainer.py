@@ -28,6 +28,7 @@ import torch
 from .. import checkpoint as ckpt
 from ..atomic_io import append_jsonl
 from ..env.combat_env import CombatEnv
+from ..env.maps import short_task_name
 from .collector import EpisodeCollector, evaluate_greedy
 from .config import TrainConfig, config_from_dict
 from .episode_buffer import EpisodeBuffer
@@ -293,8 +294,8 @@ class Trainer:
         total = self.cfg.run.total_env_steps
         eta = max(0, pause_at - self.env_steps) / max(rate, 1e-9)
         until = "" if pause_at == total else f" (--until {pause_at:,})"
-        wins = " ".join(f"{s.name}:{np.mean(s.recent_wins) if s.recent_wins else 0:.2f}" for s in self.tasks)
-        greedy = " ".join(f"{k}:{v['win_rate']:.2f}" for k, v in self.last_eval.items())
+        wins = " ".join(f"{short_task_name(s.name)}:{np.mean(s.recent_wins) if s.recent_wins else 0:.2f}" for s in self.tasks)
+        greedy = " ".join(f"{short_task_name(k)}:{v['win_rate']:.2f}" for k, v in self.last_eval.items())
         td = self.last_losses.get("td_loss")
         self.log(f"step {self.env_steps:,}/{total:,}{until} | {rate:,.0f} env steps/s, {episode_rate:.1f} episodes/s | "
                  f"{self.iterations} it | recent win {wins} | greedy {greedy} | "
