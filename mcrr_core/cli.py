@@ -248,12 +248,16 @@ def cmd_report(args) -> int:
 
 
 def cmd_curves(args) -> int:
-    from .report import compare_curves_markdown, learning_curves_markdown
+    from .report import compare_curves_markdown, learning_curves_markdown, parse_same_task
+    try:
+        same_task = parse_same_task(args.same_task)
+    except ValueError as err:
+        raise SystemExit(f"mcrr curves {err}") from None
     if len(args.run) == 1:
         print(learning_curves_markdown(args.run[0], every=args.every, values=args.values, mean=args.mean), end="")
     else:
         print(compare_curves_markdown(args.run, every=args.every, own_steps=args.own_steps, values=args.values,
-                                      mean=args.mean), end="")
+                                      mean=args.mean, same_task=same_task), end="")
     return 0
 
 
@@ -340,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mean", action="store_true",
                    help="each cell is the mean of all evaluations in its interval of --every steps, with "
                         "their count in [], instead of the interval's first evaluation")
+    s.add_argument("--same-task", action="append", default=[], metavar="VARIANT=TASK",
+                   help="several runs: read a variant map as TASK, so that it shares TASK's table (e.g. "
+                        "examples/maps/unit_separation.toml:5m_vs_6m_sep=5m_vs_6m; repeatable)")
     s.set_defaults(func=cmd_curves)
 
     s = sub.add_parser("report", help="win-rate table in the paper's layout, beside the paper's numbers")

@@ -540,13 +540,38 @@ def learning_curves_markdown(run_dir: str | Path, every: int = 100_000, values: 
     return "\n".join(out) + "\n"
 
 
+def parse_same_task(pairs: list[str]) -> dict[str, str]:
+    """`mcrr curves --same-task VARIANT=TASK` arguments -> {variant task name: task it is read as}."""
+    same = {}
+    for pair in pairs:
+        variant, sep, task = pair.rpartition("=")
+        if not sep or not variant or not task:
+            raise ValueError(f"--same-task {pair!r}: expected VARIANT=TASK, e.g. "
+                             "examples/maps/unit_separation.toml:5m_vs_6m_sep=5m_vs_6m")
+        same[variant] = task
+    return same
+
+
+def rename_tasks(tasks: list[str], records: list[dict], same: dict[str, str]) -> tuple[list[str], list[dict]]:
+    """A curve (read_curve) with each task in ``same`` read as the task it names, in its
+    evaluations and its own step counts; the records themselves are left as they were."""
+    if not same:
+        return tasks, records
+    renamed = [dict(r, eval={same.get(t, t): v for t, v in r["eval"].items()},
+                    task_steps={same.get(t, t): n for t, n in r.get("task_steps", {}).items()}) for r in records]
+    return list(dict.fromkeys(same.get(t, t) for t in tasks)), renamed
+
+
 def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, own_steps: bool = False,
-                            values: bool = False, mean: bool = False) -> str:
+                            values: bool = False, mean: bool = False, same_task: dict[str, str] | None = None) -> str:
     """Several runs side by side: one table per source task, a row per multiple of ``every``
     (each run's first evaluation in that interval) and a last row with each run's last one.
     own_steps: rows count each task's own env steps, for runs that share their budget
-    differently between the tasks (train.task_repeats). values, mean: as in learning_curves_markdown."""
-    curves = {Path(d).name: read_curve(d) for d in run_dirs}
+    differently between the tasks (train.task_repeats). values, mean: as in learning_curves_markdown.
+    same_task: {variant: task}: a run's variant map (e.g. a map file's 5m_vs_6m with collisions)
+    shares the table of the task it names, and the table's title says so."""
+    same = same_task or {}
+    curves = {Path(d).name: rename_tasks(*read_curve(d), same) for d in run_dirs}
     tasks = list(dict.fromkeys(t for ts, _ in curves.values() for t in ts))
     steps_name = "env steps of the task" if own_steps else "env steps"
     out = []
@@ -554,7 +579,9 @@ def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, ow
         counted = task if own_steps else None
         groups = {name: group_per_interval(records, every, counted) for name, (_, records) in curves.items()}
         marks = sorted({k for g in groups.values() for k in g})
-        out.append(f"{task}: {_curve_title(values, mean)}\n")
+        variants = [v for v, t in same.items() if t == task]
+        read_as = f" (with {', '.join(variants)} read as {task})" if variants else ""
+        out.append(f"{task}{read_as}: {_curve_title(values, mean)}\n")
         out.append(f"| {steps_name if mean else '>= ' + steps_name} | " + " | ".join(curves) + " |")
         out.append("|---|" + "---|" * len(curves))
         for k in marks:

@@ -289,3 +289,28 @@ def test_curves_mean_over_each_interval(tmp_path):
     assert "| 100,000-200,000 | 9.0 / 4.5 [2] | 20.0 / 10.0 [1] |" in md
     first = compare_curves_markdown([tmp_path / "a", tmp_path / "b"], every=100_000)
     assert "| 100,000 | 0.25 (5.0) | 1.00 (20.0) |" in first                  # without --mean: the first one
+
+
+def test_curves_read_a_variant_map_as_the_task_it_varies(tmp_path):
+    """--same-task VARIANT=TASK: a run on a map file's variant (e.g. 5m_vs_6m with collisions)
+    shares the table of the paper task, by its own steps too; a bad pair names what is expected."""
+    import json
+
+    from mcrr_core.report import compare_curves_markdown, parse_same_task
+    variant = "examples/maps/unit_separation.toml:5m_vs_6m_sep"
+    for name, task in {"plain": "5m_vs_6m", "sep": variant}.items():
+        (tmp_path / name).mkdir()
+        rows = [{"env_steps": 200_000, "task_steps": {task: 100_000, "5m": 100_000},
+                 "eval": {task: {"win_rate": 0.5 if name == "sep" else 0.0, "return": 10.0},
+                          "5m": {"win_rate": 1.0, "return": 20.0}}}]
+        (tmp_path / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    runs = [tmp_path / "plain", tmp_path / "sep"]
+    md = compare_curves_markdown(runs, every=100_000, own_steps=True, same_task=parse_same_task([f"{variant}=5m_vs_6m"]))
+    assert f"5m_vs_6m (with {variant} read as 5m_vs_6m): greedy win rate" in md
+    assert "| 100,000 | 0.00 (10.0) | 0.50 (10.0) |" in md
+    assert md.count("\n5m: ") + md.startswith("5m: ") == 1         # the untouched task keeps its table
+    apart = compare_curves_markdown(runs, every=100_000, own_steps=True)
+    assert f"{variant}: greedy win rate" in apart and "| 100,000 | - | 0.50 (10.0) |" in apart
+    import pytest
+    with pytest.raises(ValueError, match="expected VARIANT=TASK"):
+        parse_same_task(["5m_vs_6m_sep"])
