@@ -1,6 +1,8 @@
 """`mcrr report` builds the paper's table layout from evaluations (untrained checkpoint)."""
 import csv
 
+import pytest
+
 from mcrr_core.cli import main
 from mcrr_core.learn.fresh import save_untrained_checkpoint
 from mcrr_core.report import build_tables, evaluate_runs, paper_numbers, to_markdown
@@ -311,6 +313,5 @@ def test_curves_read_a_variant_map_as_the_task_it_varies(tmp_path):
     assert md.count("\n5m: ") + md.startswith("5m: ") == 1         # the untouched task keeps its table
     apart = compare_curves_markdown(runs, every=100_000, own_steps=True)
     assert f"{variant}: greedy win rate" in apart and "| 100,000 | - | 0.50 (10.0) |" in apart
-    import pytest
     with pytest.raises(ValueError, match="expected VARIANT=TASK"):
         parse_same_task(["5m_vs_6m_sep"])

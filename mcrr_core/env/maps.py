@@ -206,10 +206,15 @@ def all_maps() -> dict[str, MapSpec]:
     return _registry(os.environ.get("MCRR_MAP_PATH", ""))
 
 
+def split_file_map(name: str) -> tuple[str, str]:
+    """`file.toml:MAP` -> (file.toml, MAP); any other name -> ("", name)."""
+    file_part, _, map_part = name.rpartition(":") if name.count(":") == 1 else ("", "", name)
+    return (file_part, map_part) if file_part.endswith(".toml") else ("", name)
+
+
 def short_task_name(name: str) -> str:
     """What progress lines show for a task: `file.toml:5m_sep` -> `5m_sep`; a paper map's name as it is."""
-    file_part, _, map_part = name.rpartition(":")
-    return map_part if file_part.endswith(".toml") else name
+    return split_file_map(name)[1]
 
 
 def get_map(name: str | MapSpec) -> MapSpec:
@@ -219,8 +224,8 @@ def get_map(name: str | MapSpec) -> MapSpec:
     registry = all_maps()
     if name in registry:
         return registry[name]
-    file_part, _, map_part = name.rpartition(":") if name.count(":") == 1 else ("", "", name)
-    if file_part.endswith(".toml"):
+    file_part, map_part = split_file_map(name)
+    if file_part:
         maps = load_map_file(file_part)
         if map_part not in maps:
             raise MapError(f"{file_part}: no map named {map_part!r}; it has {', '.join(maps)}")
