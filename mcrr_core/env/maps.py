@@ -208,8 +208,10 @@ def all_maps() -> dict[str, MapSpec]:
 
 def split_file_map(name: str) -> tuple[str, str]:
     """`file.toml:MAP` -> (file.toml, MAP); any other name -> ("", name)."""
-    file_part, _, map_part = name.rpartition(":") if name.count(":") == 1 else ("", "", name)
-    return (file_part, map_part) if file_part.endswith(".toml") else ("", name)
+    file_part, colon, map_part = name.partition(":")
+    if colon and ":" not in map_part and file_part.endswith(".toml"):
+        return file_part, map_part
+    return "", name
 
 
 def short_task_name(name: str) -> str:
