@@ -52,15 +52,13 @@ def cmd_maps(args) -> int:
 
 
 def cmd_play(args) -> int:
-    import dataclasses
-
     import numpy as np
     from .env.combat_env import CombatEnv
     from .env.maps import get_map
     from .env.scripted import play_scripted
+    from .learn.config import RULE_FIELDS, EnvSection
     # each rule flag's dest is the MapSpec field it overrides; unset flags keep the map's value
-    rule_fields = ("opponent", "opponent_decides", "idle_agents_attack", "unit_separation")
-    spec = dataclasses.replace(get_map(args.map), **{f: getattr(args, f) for f in rule_fields if getattr(args, f)})
+    spec = EnvSection(**{f: getattr(args, f) for f in RULE_FIELDS if getattr(args, f)}).apply(get_map(args.map))
     if args.episodes < 1:
         raise SystemExit(f"--episodes: expected a positive number of episodes, got {args.episodes}")
     env = CombatEnv(spec, batch_size=args.episodes, seed=args.seed, auto_reset=False)

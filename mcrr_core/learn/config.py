@@ -9,10 +9,14 @@ with a one-line error naming the field.
 """
 from __future__ import annotations
 
-from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..toml_io import read_toml
+
+if TYPE_CHECKING:
+    from ..env.maps import MapSpec
 
 VARIANTS = ("mcrr", "no_role", "mattar", "qmix", "refil", "updet")
 TASK_GRADIENTS = ("shared", "own_adam", "balanced")
@@ -127,22 +131,58 @@ class TaskRepSection:
                                         # runs) with the same source tasks, seed and settings
 
 
+# The map fields a run may set for all of its tasks (and `mcrr play` for one), docs/simulator.md.
+RULE_FIELDS = ("opponent", "opponent_decides", "idle_agents_attack", "unit_separation")
+
+
+@dataclass
+class EnvSection:
+    """Simulator rules for every task of the run: its source tasks, its evaluations, and the
+    unseen tasks that `mcrr transfer`, `evaluate` and `replay` run with its checkpoint. An empty
+    string or false keeps each map's own value (mcrr_core/maps/*.toml); a value replaces it.
+    Checkpoints from before this section have none, so they keep the maps' values."""
+    opponent: str = ""                  # "" | attack_move | hold_position | smax_heuristic
+    opponent_decides: str = ""          # "" | loop | step
+    idle_agents_attack: bool = False    # true: idle agents fire at the closest enemy in range
+    unit_separation: bool = False       # true: overlapping ground units push apart (SC2's collision)
+
+    def apply(self, spec: "MapSpec") -> "MapSpec":
+        """The map with this section's rules in place of its own."""
+        changes = {name: getattr(self, name) for name in RULE_FIELDS if getattr(self, name)}
+        return replace(spec, **changes) if changes else spec
+
+    def validate(self) -> None:
+        from ..env.maps import OPPONENT_CLOCKS, OPPONENTS
+        for name, allowed in (("opponent", OPPONENTS), ("opponent_decides", OPPONENT_CLOCKS)):
+            value = getattr(self, name)
+            if value and value not in allowed:
+                raise ValueError(f"env.{name}: expected one of {', '.join(allowed)} (or \"\" for each "
+                                 f"map's own), got {value!r}")
+
+
 @dataclass
 class TrainConfig:
     run: RunSection = field(default_factory=RunSection)
     model: ModelSection = field(default_factory=ModelSection)
     train: TrainSection = field(default_factory=TrainSection)
     task_rep: TaskRepSection = field(default_factory=TaskRepSection)
+    env: EnvSection = field(default_factory=EnvSection)
 
     @property
     def flags(self) -> VariantFlags:
         return VariantFlags.of(self.run.variant)
+
+    def task_map(self, task: str) -> "MapSpec":
+        """The map a task of this run is played on: the named map under the run's [env] rules."""
+        from ..env.maps import get_map
+        return self.env.apply(get_map(task))
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def validate(self) -> "TrainConfig":
         VariantFlags.of(self.run.variant)
+        self.env.validate()
         if not self.run.source_tasks:
             raise ValueError("run.source_tasks: expected at least one task")
         if self.flags.task_rep and self.model.task_dim < len(self.run.source_tasks):

@@ -50,7 +50,7 @@ def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seed
     z = loaded.task_rep(task)
     per_seed = []
     for seed in seeds:
-        env = CombatEnv(task, batch_size=episodes, seed=50_000 + seed)
+        env = CombatEnv(loaded.cfg.task_map(task), batch_size=episodes, seed=50_000 + seed)
         per_seed.append(evaluate_greedy(loaded.model, env, z, gamma=loaded.cfg.train.gamma,
                                         epsilon=epsilon, seed=seed))
     wins = np.array([r["win_rate"] for r in per_seed])

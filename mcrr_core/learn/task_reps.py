@@ -17,9 +17,10 @@ import torch
 
 from .. import __version__
 from ..env.combat_env import CombatEnv
+from ..env.maps import MapSpec
 from ..nets.forward_model import EntityForwardModel, TransitionBatch, encode_actions
 from .collector import EpisodeCollector
-from .config import TrainConfig
+from .config import EnvSection, TrainConfig
 from .model import own_input
 from .task_transfer import fit_simplex_weights, orthogonal_task_representations, train_explainer_step
 
@@ -27,8 +28,8 @@ from .task_transfer import fit_simplex_weights, orthogonal_task_representations,
 class TransitionSource:
     """Exploratory transitions of one task, stored compactly (no padding), sampled as TransitionBatch."""
 
-    def __init__(self, map_name: str, steps: int, seed: int, envs: int = 32):
-        env = CombatEnv(map_name, batch_size=envs, seed=seed)
+    def __init__(self, task_map: MapSpec, steps: int, seed: int, envs: int = 32):
+        env = CombatEnv(task_map, batch_size=envs, seed=seed)
         self.slot_entity = torch.from_numpy(env.slot_entity)
         self.n_entities = env.n_entities
         self._episodes: list[tuple] = []
@@ -81,6 +82,8 @@ def _stage_key(cfg: TrainConfig) -> str:
               "hidden": cfg.model.hidden, "task_rep": {k: v for k, v in asdict(cfg.task_rep).items()
                                                        if k.startswith(("explore", "explainer"))},
               "version": __version__}
+    if cfg.env != EnvSection():                 # runs without [env] rules keep their earlier keys
+        fields["env"] = asdict(cfg.env)
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -114,7 +117,7 @@ def _train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForw
     start = time.perf_counter()
     sources = {}
     for k, task in enumerate(tasks):
-        sources[k] = TransitionSource(task, tr.explore_steps, seed + 1000 * k)
+        sources[k] = TransitionSource(cfg.task_map(task), tr.explore_steps, seed + 1000 * k)
         log(f"task representations: {tr.explore_steps} exploratory steps of {task} collected "
             f"({time.perf_counter() - start:.0f} s)")
     torch.manual_seed(seed)
@@ -136,7 +139,7 @@ def fit_unseen_task(model: EntityForwardModel, reps: torch.Tensor, task: str, cf
     """z_new = sum_i w_i z_i with w on the simplex, explainer frozen (MATTAR transfer)."""
     tr = cfg.task_rep
     log(f"transfer: collecting {tr.transfer_steps} exploratory steps of {task}")
-    source = TransitionSource(task, tr.transfer_steps, seed + 7)
+    source = TransitionSource(cfg.task_map(task), tr.transfer_steps, seed + 7)
     rng = np.random.default_rng(seed)
     batches = [source.sample(tr.explainer_batch, rng) for _ in range(min(tr.transfer_iterations, 200))]
     log(f"transfer: fitting simplex weights for {task} ({tr.transfer_iterations} steps)")

@@ -50,7 +50,7 @@ class TaskSlot:
     def __init__(self, index: int, name: str, cfg: TrainConfig):
         self.index, self.name = index, name
         seed = cfg.run.seed * 7919 + 101 * index
-        self.env = CombatEnv(name, batch_size=cfg.train.envs_per_task, seed=seed)
+        self.env = CombatEnv(cfg.task_map(name), batch_size=cfg.train.envs_per_task, seed=seed)
         self.collector = EpisodeCollector(self.env, np.random.default_rng(seed + 1))
         self.buffer = EpisodeBuffer(self.env, cfg.train.buffer_episodes)
         self.slot_entity = torch.from_numpy(self.env.slot_entity)
@@ -194,7 +194,7 @@ class Trainer:
         tc = self.cfg.train
         results = {}
         for slot in self.tasks:
-            env = CombatEnv(slot.name, batch_size=tc.eval_episodes,
+            env = CombatEnv(self.cfg.task_map(slot.name), batch_size=tc.eval_episodes,
                             seed=10_000 + self.cfg.run.seed * 100 + self.evaluations)
             results[slot.name] = evaluate_greedy(self.model, env, self.task_rep(slot.index), gamma=tc.gamma)
         self.evaluations += 1

@@ -118,7 +118,7 @@ def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes:
     loaded = checkpoint if isinstance(checkpoint, LoadedModel) else load_trained(checkpoint)
     z_task = resolve_task_rep(loaded, task, fit_missing, log)
     out = Path(out_dir) if out_dir is not None else default_out_dir(loaded, task, seed)
-    env = CombatEnv(task, batch_size=1, seed=seed, auto_reset=False)
+    env = CombatEnv(loaded.cfg.task_map(task), batch_size=1, seed=seed, auto_reset=False)
     rng = np.random.default_rng(seed)
     model, k = loaded.model, loaded.cfg.train.n_clusters
     slot_entity = torch.from_numpy(env.slot_entity)

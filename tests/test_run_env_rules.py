@@ -1,0 +1,91 @@
+"""A run's [env] rules (config section env) replace the maps' own rule fields on every task of the
+run: its training, its evaluations, and what its checkpoint later evaluates, transfers and replays."""
+import copy
+import dataclasses
+
+import pytest
+
+from mcrr_core.env.maps import get_map
+from mcrr_core.learn.config import config_from_dict, load_config
+from mcrr_core.learn.evaluation import evaluate_checkpoint
+from mcrr_core.learn.fresh import save_untrained_checkpoint
+from mcrr_core.learn.loading import load_trained
+from mcrr_core.learn.task_reps import _stage_key
+from mcrr_core.learn.trainer import Trainer
+
+SEPARATION_FILE = "examples/maps/unit_separation.toml"
+
+
+def same_game(a, b) -> bool:
+    """Two maps that play the same game: equal apart from their names, files and paper roles."""
+    def game(m):
+        return dataclasses.replace(m, name="", source_file="", paper_role=None)
+    return game(a) == game(b)
+
+
+def test_rules_replace_the_maps_values_and_empty_rules_keep_them():
+    cfg = load_config("configs/M-collisions.toml")
+    assert cfg.env.unit_separation
+    for task in cfg.run.source_tasks:
+        played = cfg.task_map(task)
+        assert played.name == task and played.unit_separation
+        # the same map as the example file's collision variant, which the earlier runs trained on
+        assert same_game(played, get_map(f"{SEPARATION_FILE}:{task}_sep"))
+    plain = load_config("configs/M.toml")
+    assert plain.task_map("5m_vs_6m") is get_map("5m_vs_6m")
+    # a rule set to the map's default value changes nothing; one set elsewhere still applies
+    cfg.env.opponent = "hold_position"
+    assert cfg.task_map("3m").opponent == "hold_position" and cfg.task_map("3m").unit_separation
+
+
+@pytest.mark.parametrize("table, error", [
+    ({"opponent": "rush"}, r"env.opponent: expected one of attack_move, hold_position, smax_heuristic"),
+    ({"opponent_decides": "second"}, r"env.opponent_decides: expected one of loop, step"),
+    ({"unit_separation": "yes"}, r"env.unit_separation: expected bool"),
+    ({"collisions": True}, r"env.collisions: unknown field"),
+])
+def test_bad_rules_name_the_field(table, error):
+    with pytest.raises(ValueError, match=error):
+        config_from_dict({"run": {"source_tasks": ["3m"]}, "env": table})
+
+
+def test_a_run_trains_under_its_rules_and_its_checkpoint_keeps_them(tmp_path):
+    cfg = config_from_dict({
+        "run": {"name": "rules", "variant": "qmix", "source_tasks": ["3m"], "total_env_steps": 200, "threads": 1},
+        "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
+        "train": {"envs_per_task": 4, "episodes_per_iteration": 4, "batch_episodes": 4, "buffer_episodes": 16,
+                  "eval_interval_steps": 100_000, "eval_episodes": 4},
+        "env": {"unit_separation": True}})
+    trainer = Trainer(cfg, tmp_path, log=lambda *_: None)
+    assert trainer.tasks[0].env.map.unit_separation
+    loaded = load_trained(trainer.train())
+    assert loaded.cfg.env.unit_separation and loaded.cfg.task_map("3m").unit_separation
+    # a checkpoint from before the section (its config.json has no env table) keeps the maps' rules
+    old = config_from_dict({k: v for k, v in loaded.cfg.to_dict().items() if k != "env"})
+    assert not old.task_map("3m").unit_separation
+
+
+def test_evaluating_under_the_rule_is_evaluating_on_a_map_that_sets_it(tmp_path):
+    """The same weights, evaluated on 5m with the run rule unit_separation, play exactly the
+    episodes they play on the example file's 5m_sep; without the rule, other episodes. Random
+    actions (epsilon 1) walk the marines into each other, so collisions change the outcome."""
+    plain = load_trained(save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("5m",),
+                                                   hidden=16, heads=2, role_dim=8, mixer_embed=8))
+    ruled = copy.copy(plain)
+    ruled.cfg = copy.deepcopy(plain.cfg)
+    ruled.cfg.env.unit_separation = True
+    kwargs = dict(episodes=16, seeds=(0, 1), epsilon=1.0)
+    with_rule = evaluate_checkpoint(ruled, "5m", **kwargs)
+    on_file_map = evaluate_checkpoint(plain, f"{SEPARATION_FILE}:5m_sep", **kwargs)
+    without = evaluate_checkpoint(plain, "5m", **kwargs)
+    keys = ("win_rate", "return", "length", "discounted_return")
+    assert [with_rule[k] for k in keys] == [on_file_map[k] for k in keys]
+    assert [with_rule[k] for k in keys] != [without[k] for k in keys]
+
+
+def test_rules_are_part_of_the_cached_task_representation_stage():
+    """Exploratory data played under other rules is other data: no shared cache entry."""
+    cfg = load_config("configs/M.toml")
+    ruled = copy.deepcopy(cfg)
+    ruled.env.unit_separation = True
+    assert _stage_key(cfg) != _stage_key(ruled)
