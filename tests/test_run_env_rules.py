@@ -1,7 +1,6 @@
 """A run's [env] rules (config section env) replace the maps' own rule fields on every task of the
 run: its training, its evaluations, and what its checkpoint later evaluates, transfers and replays."""
 import copy
-import dataclasses
 
 import pytest
 
@@ -16,13 +15,6 @@ from mcrr_core.learn.trainer import Trainer
 SEPARATION_FILE = "examples/maps/unit_separation.toml"
 
 
-def same_game(a, b) -> bool:
-    """Two maps that play the same game: equal apart from their names, files and paper roles."""
-    def game(m):
-        return dataclasses.replace(m, name="", source_file="", paper_role=None)
-    return game(a) == game(b)
-
-
 def test_rules_replace_the_maps_values_and_empty_rules_keep_them():
     cfg = load_config("configs/M-collisions.toml")
     assert cfg.env.unit_separation
@@ -30,7 +22,7 @@ def test_rules_replace_the_maps_values_and_empty_rules_keep_them():
         played = cfg.task_map(task)
         assert played.name == task and played.unit_separation
         # the same map as the example file's collision variant, which the earlier runs trained on
-        assert same_game(played, get_map(f"{SEPARATION_FILE}:{task}_sep"))
+        assert played.game() == get_map(f"{SEPARATION_FILE}:{task}_sep").game()
     plain = load_config("configs/M.toml")
     assert plain.task_map("5m_vs_6m") is get_map("5m_vs_6m")
     # a rule set to the map's default value changes nothing; one set elsewhere still applies

@@ -25,7 +25,7 @@ TOML file with the same shape in a folder named by the environment variable MCRR
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -89,6 +89,11 @@ class MapSpec:
     @property
     def n_actions(self) -> int:
         return 6 + self.n_target_slots
+
+    def game(self) -> "MapSpec":
+        """What is played, without what names it: two maps with equal games give the same episodes
+        under the same seeds (their names, files and paper roles may differ)."""
+        return replace(self, name="", source_file="", paper_role=None)
 
     def describe_rules(self) -> str:
         """The rule switches this map sets away from the SMAC-style defaults, or "-"."""
