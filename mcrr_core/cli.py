@@ -164,12 +164,19 @@ def cmd_evaluate(args) -> int:
     from .learn.evaluation import above_bound_text, evaluate_checkpoint, value_above_bound
     from .learn.loading import load_trained
     loaded = load_trained(args.checkpoint)
+    if args.env:
+        from .learn.config import config_from_dict, merge_tables, parse_override
+        raw = loaded.cfg.to_dict()
+        for text in args.env:
+            raw = merge_tables(raw, parse_override(f"env.{text}"))
+        loaded.cfg = config_from_dict(raw)
     for task in args.task:
         result = evaluate_checkpoint(loaded, task, episodes=args.episodes, seeds=args.seeds, epsilon=args.epsilon)
         if args.json:
             print(json.dumps(result), flush=True)
         else:
-            print(f"{task} ({result['kind']}): win rate {result['win_rate']:.3f} +- {result['win_rate_std']:.3f} "
+            rules = "" if result["rules"] == "-" else f"; {result['rules']}"
+            print(f"{task} ({result['kind']}{rules}): win rate {result['win_rate']:.3f} +- {result['win_rate_std']:.3f} "
                   f"over {result['episodes']} episodes x {len(result['seeds'])} seeds"
                   + (f", epsilon-greedy with epsilon {args.epsilon:g}" if args.epsilon > 0 else "") + "; "
                   f"return {result['return']:.2f}; length {result['length']:.1f} "
@@ -306,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seeds", type=_seed_list, default=[0], help="evaluation seeds, comma-separated")
     s.add_argument("--epsilon", type=_probability, default=0.0,
                    help="act epsilon-greedily, as training collects (default 0: greedy)")
+    s.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE",
+                   help="play under this simulator rule instead of the checkpoint's [env] (repeatable), "
+                        "e.g. unit_separation=false for a run trained with collisions")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_evaluate)
 

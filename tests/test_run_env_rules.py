@@ -81,3 +81,19 @@ def test_rules_are_part_of_the_cached_task_representation_stage():
     ruled = copy.deepcopy(cfg)
     ruled.env.unit_separation = True
     assert _stage_key(cfg) != _stage_key(ruled)
+
+
+def test_evaluate_env_flag_plays_under_another_rule(tmp_path, capsys):
+    import json
+
+    from mcrr_core.cli import main
+    path = save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("5m",),
+                                     hidden=16, heads=2, role_dim=8, mixer_embed=8)
+    args = ["evaluate", str(path), "--task", "5m", "--episodes", "8", "--epsilon", "1", "--json"]
+    assert main(args) == 0 and main(args + ["--env", "unit_separation=true"]) == 0
+    plain, ruled = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert (plain["rules"], ruled["rules"]) == ("-", "unit separation")
+    reference = evaluate_checkpoint(load_trained(path), f"{SEPARATION_FILE}:5m_sep", episodes=8, epsilon=1.0)
+    assert ruled["per_seed"] == reference["per_seed"]
+    assert main(args + ["--env", "opponent=rush"]) == 2
+    assert "env.opponent: expected one of attack_move" in capsys.readouterr().err

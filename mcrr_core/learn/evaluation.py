@@ -55,7 +55,7 @@ def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seed
                                         epsilon=epsilon, seed=seed))
     wins = np.array([r["win_rate"] for r in per_seed])
     return {"checkpoint": str(loaded.path), "variant": loaded.cfg.run.variant, "task": task,
-            "kind": loaded.task_kind(task), "win_rate": float(wins.mean()), "win_rate_std": float(wins.std()),
+            "kind": loaded.task_kind(task), "rules": loaded.cfg.task_map(task).describe_rules(), "win_rate": float(wins.mean()), "win_rate_std": float(wins.std()),
             **{k: float(np.mean([r[k] for r in per_seed])) for k in ("return", "length", "time_out_rate", "q_tot_start",
                                                                       "discounted_return", "return_bound")},
             "action_share": {k: float(np.mean([r["action_share"][k] for r in per_seed]))
