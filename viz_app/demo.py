@@ -6,8 +6,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-DEFAULT_CHECKPOINT = "checkpoints/mcrr-M"
-DEMO_TASKS = {"M": ("5m", "8m"), "SZ": ("2s3z", "1s8z"), "MMM": ("MMM", "MMM0")}
+# The M run with collisions whose curves climb on every source task (README, "M series with SC2's
+# collisions"); seed 1, the one of its three seeds that wins 5m_vs_6m most often.
+DEFAULT_CHECKPOINT = "checkpoints/mcrr-M-collisions-s1"
+DEMO_TASKS = {"M": ("5m_vs_6m", "9m_vs_10m"), "SZ": ("2s3z", "1s8z"), "MMM": ("MMM", "MMM0")}
 
 
 def pick_checkpoint(requested: str | None) -> Path | None:
@@ -41,7 +43,7 @@ def run(args) -> int:
     path = pick_checkpoint(args.checkpoint)
     if path is None:
         raise SystemExit("mcrr demo: no checkpoint under checkpoints/; train one with "
-                         "`mcrr train --config configs/M.toml` or pass --checkpoint DIR")
+                         "`mcrr train --config configs/M-collisions.toml` or pass --checkpoint DIR")
     loaded = load_trained(path)
     source, unseen = DEMO_TASKS.get(loaded.series, (loaded.source_tasks[0], None))
     if source not in loaded.source_tasks:
