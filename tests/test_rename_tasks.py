@@ -74,7 +74,9 @@ def test_renaming_is_refused_where_the_games_differ(variant_run, tmp_path):
         rename_run_tasks(variant_run, tmp_path / "b", {"3m": "4m"}, {"unit_separation": True})
     with pytest.raises(ValueError, match=r"env.collide: unknown rule"):
         rename_run_tasks(variant_run, tmp_path / "c", NAMES, {"collide": True})
-    assert not any((tmp_path / d).exists() for d in "abc")        # refused before writing anything
+    with pytest.raises(ValueError, match=r"name one task twice"):
+        rename_run_tasks(variant_run, tmp_path / "e", {f"{FILE}:5m_sep": f"{FILE}:5m_vs_6m_sep"})
+    assert not any((tmp_path / d).exists() for d in "abce")       # refused before writing anything
     (tmp_path / "d").mkdir()
     with pytest.raises(ValueError, match=r"d: exists; give a new directory"):
         rename_run_tasks(variant_run, tmp_path / "d", NAMES, {"unit_separation": True})

@@ -67,6 +67,9 @@ def renamed_run_config(config: dict, names: dict[str, str], env: dict, run_name:
 def check_same_games(old_train_config: dict, new_train_config: dict, names: dict[str, str], where: Path) -> None:
     """Each renamed task, under the new rules, must play its old task's game under the old rules."""
     old_cfg, new_cfg = config_from_dict(old_train_config), config_from_dict(new_train_config)
+    tasks = new_cfg.run.source_tasks
+    if len(set(tasks)) != len(tasks):
+        raise ValueError(f"{where}: the renamed source tasks {', '.join(tasks)} name one task twice")
     for old, new in names.items():
         if old not in old_cfg.run.source_tasks:
             raise ValueError(f"{where}: {old!r} is not one of its source tasks ({', '.join(old_cfg.run.source_tasks)})")
