@@ -97,3 +97,16 @@ def test_evaluate_env_flag_plays_under_another_rule(tmp_path, capsys):
     assert ruled["per_seed"] == reference["per_seed"]
     assert main(args + ["--env", "opponent=rush"]) == 2
     assert "env.opponent: expected one of attack_move" in capsys.readouterr().err
+
+
+def test_replays_name_the_rules_they_were_played_under(tmp_path):
+    from mcrr_core.replay.runner import replay_checkpoint
+    from viz_app.dashboard.data import scan_recordings
+    loaded = load_trained(save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("5m",),
+                                                    hidden=16, heads=2, role_dim=8, mixer_embed=8))
+    plain = replay_checkpoint(loaded, "5m", out_dir=tmp_path / "rec" / "plain", log=lambda *_: None)[0]
+    loaded.cfg.env.unit_separation = True
+    ruled = replay_checkpoint(loaded, "5m", out_dir=tmp_path / "rec" / "ruled", log=lambda *_: None)[0]
+    assert (plain.header["map"]["rules"], ruled.header["map"]["rules"]) == ("-", "unit separation")
+    rows = {row.id.split("/")[0]: row for row in scan_recordings(tmp_path / "rec")}
+    assert (rows["plain"].rules, rows["ruled"].rules) == ("-", "unit separation")

@@ -134,7 +134,7 @@ def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes:
         "unit_type_names": list(UNIT_TYPES), "entity_names": entity_names,
         "mixer_token_names": ["env"] + labels, "n_clusters": k, "cluster_on": "embedding",
         "task_weights": task_entry.get("weights"), "map": {"width": env.map.width, "height": env.map.height,
-                                                            "limit": env.limit},
+                                                            "limit": env.limit, "rules": env.map.describe_rules()},
         "code_version": __version__, "created_unix": time.time()}
     traces = []
     for ep in range(episodes):

@@ -185,7 +185,9 @@ def _row(r: RecordingRow, selected: bool) -> html.Button:
         html.Span(className="check"),
         html.Div(className="rec-row", children=[
             html.Span(r.checkpoint, className="rec-ckpt"),
-            html.Span([html.Span(r.task, className="rec-task"), html.Span(kind, className=f"badge badge-{kind}")]),
+            html.Span([html.Span(r.task, className="rec-task"), html.Span(kind, className=f"badge badge-{kind}")]
+                      + ([html.Span("rules", className="badge badge-rules", title=f"simulator rules: {r.rules}")]
+                         if r.rules != "-" else [])),
             html.Span(r.series), html.Span(str(r.seed)), html.Span(str(r.episode)),
             html.Span(_fmt_won(None if r.status == "running" else r.won),
                       className="" if r.status == "running" else ("won-yes" if r.won else ("won-no" if r.won is False else ""))),

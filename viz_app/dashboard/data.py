@@ -67,6 +67,7 @@ class RecordingRow:
     length: int | None = None
     ret: float | None = None
     status: str = "error"
+    rules: str = "-"                     # simulator rules the episode was played under ("-": the defaults)
     mtime_ns: int = 0
     error: str | None = None
 
@@ -107,7 +108,8 @@ def scan_recordings(root: str | Path) -> list[RecordingRow]:
                 task_kind=str(h.get("task_kind", "")), series=str(h.get("series", "")),
                 seed=h.get("seed"), episode=h.get("episode"), won=h.get("won"),
                 length=int(h.get("n_steps", 0)), ret=_float_or_none(h.get("return")),
-                status=str(h.get("status", "?")), mtime_ns=mtime_ns))
+                status=str(h.get("status", "?")), rules=str((h.get("map") or {}).get("rules", "-")),
+                mtime_ns=mtime_ns))
         except (TypeError, ValueError) as e:
             rows.append(RecordingRow(id=rid, error=f"{rid}: bad header ({e})", mtime_ns=mtime_ns))
     return rows
