@@ -314,8 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--epsilon", type=_probability, default=0.0,
                    help="act epsilon-greedily, as training collects (default 0: greedy)")
     s.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE",
-                   help="play under this simulator rule instead of the checkpoint's [env] (repeatable), "
-                        "e.g. unit_separation=false for a run trained with collisions")
+                   help="play under this simulator rule instead of the checkpoint's [env] (repeatable; "
+                        "false or \"\" means each map's own value), e.g. unit_separation=false for a run "
+                        "trained with collisions")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_evaluate)
 
