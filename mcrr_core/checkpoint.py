@@ -546,7 +546,7 @@ def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
                     optimizer_state: Mapping[str, Any] | None = None,
                     provenance: Mapping[str, Any],
                     extra_tensors: Mapping[str, Mapping[str, torch.Tensor]] | None = None,
-                    metrics_jsonl: str | Path | None = None) -> Path:
+                    metrics_jsonl: str | Path | bytes | None = None) -> Path:
     """Write a checkpoint directory at ``path``, replacing any previous checkpoint atomically.
 
     * ``config``: JSON dict to rebuild the networks and the task series.
@@ -559,7 +559,7 @@ def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
     * ``provenance``: dict, ideally from :func:`make_provenance`; ``code_version``,
       ``git_commit`` and ``command`` are filled in when absent.
     * ``extra_tensors``: ``{group: {name: tensor}}``, each stored as ``<group>.safetensors``.
-    * ``metrics_jsonl``: path of the run's metric log, copied in as ``metrics.jsonl``.
+    * ``metrics_jsonl``: path of the run's metric log, copied in as ``metrics.jsonl`` (or its bytes).
 
     Refuses to replace an existing directory that is not an mcrr checkpoint. On failure the
     previous checkpoint is untouched and no temporary directory is left; raises
@@ -590,7 +590,9 @@ def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
             raise CheckpointError(f"extra_tensors: group name {group!r} must match "
                                   f"{_GROUP_RE.pattern} and not be one of {sorted(RESERVED_GROUPS)}")
         files[f"{group}.safetensors"] = _tensor_bytes(extra_tensors[group], f"{group}.safetensors")
-    if metrics_jsonl is not None:
+    if isinstance(metrics_jsonl, bytes):
+        files[METRICS] = metrics_jsonl
+    elif metrics_jsonl is not None:
         try:
             files[METRICS] = Path(metrics_jsonl).read_bytes()
         except OSError as exc:

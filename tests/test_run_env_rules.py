@@ -15,6 +15,12 @@ from mcrr_core.learn.trainer import Trainer
 SEPARATION_FILE = "examples/maps/unit_separation.toml"
 
 
+def untrained_5m_checkpoint(tmp_path):
+    """A small random single-task (qmix) checkpoint on 5m, for playing episodes under rules."""
+    return save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("5m",),
+                                     hidden=16, heads=2, role_dim=8, mixer_embed=8)
+
+
 def test_rules_replace_the_maps_values_and_empty_rules_keep_them():
     cfg = load_config("configs/M-collisions.toml")
     assert cfg.env.unit_separation
@@ -61,8 +67,7 @@ def test_evaluating_under_the_rule_is_evaluating_on_a_map_that_sets_it(tmp_path)
     """The same weights, evaluated on 5m with the run rule unit_separation, play exactly the
     episodes they play on the example file's 5m_sep; without the rule, other episodes. Random
     actions (epsilon 1) walk the marines into each other, so collisions change the outcome."""
-    plain = load_trained(save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("5m",),
-                                                   hidden=16, heads=2, role_dim=8, mixer_embed=8))
+    plain = load_trained(untrained_5m_checkpoint(tmp_path))
     ruled = copy.copy(plain)
     ruled.cfg = copy.deepcopy(plain.cfg)
     ruled.cfg.env.unit_separation = True
@@ -87,8 +92,7 @@ def test_evaluate_env_flag_plays_under_another_rule(tmp_path, capsys):
     import json
 
     from mcrr_core.cli import main
-    path = save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("5m",),
-                                     hidden=16, heads=2, role_dim=8, mixer_embed=8)
+    path = untrained_5m_checkpoint(tmp_path)
     args = ["evaluate", str(path), "--task", "5m", "--episodes", "8", "--epsilon", "1", "--json"]
     assert main(args) == 0 and main(args + ["--env", "unit_separation=true"]) == 0
     plain, ruled = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
@@ -102,8 +106,7 @@ def test_evaluate_env_flag_plays_under_another_rule(tmp_path, capsys):
 def test_replays_name_the_rules_they_were_played_under(tmp_path):
     from mcrr_core.replay.runner import replay_checkpoint
     from viz_app.dashboard.data import scan_recordings
-    loaded = load_trained(save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("5m",),
-                                                    hidden=16, heads=2, role_dim=8, mixer_embed=8))
+    loaded = load_trained(untrained_5m_checkpoint(tmp_path))
     plain = replay_checkpoint(loaded, "5m", out_dir=tmp_path / "rec" / "plain", log=lambda *_: None)[0]
     loaded.cfg.env.unit_separation = True
     ruled = replay_checkpoint(loaded, "5m", out_dir=tmp_path / "rec" / "ruled", log=lambda *_: None)[0]

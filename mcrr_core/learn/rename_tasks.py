@@ -17,8 +17,7 @@ from __future__ import annotations
 
 import copy
 import json
-import os
-import tempfile
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -75,22 +74,14 @@ def check_same_games(old_train_config: dict, new_train_config: dict, names: dict
             raise ValueError(f"{where}: {old!r} is not one of its source tasks ({', '.join(old_cfg.run.source_tasks)})")
         was, now = old_cfg.task_map(old).game(), new_cfg.task_map(new).game()
         if was != now:
-            differ = [f for f in was.__dataclass_fields__ if getattr(was, f) != getattr(now, f)]
+            differ = [f.name for f in fields(was) if getattr(was, f.name) != getattr(now, f.name)]
             raise ValueError(f"{old} -> {new}: not the same game under the new rules (differs in "
                              f"{', '.join(differ)}); set them with --env FIELD=VALUE")
 
 
-def write_renamed_jsonl(records: list, names: dict[str, str], path: Path) -> Path:
+def renamed_jsonl(records: list, names: dict[str, str]) -> str:
     """A metric log, one JSON record a line, with the tasks renamed."""
-    atomic_io.write_text_atomic(path, "".join(json.dumps(rename_values(r, names), sort_keys=True) + "\n"
-                                              for r in records))
-    return path
-
-
-def _renamed_metrics_file(records: list, names: dict[str, str], tmp_dir: Path) -> Path:
-    fd, name = tempfile.mkstemp(suffix=".jsonl", dir=tmp_dir)
-    os.close(fd)
-    return write_renamed_jsonl(records, names, Path(name))
+    return "".join(json.dumps(rename_values(r, names), sort_keys=True) + "\n" for r in records)
 
 
 def rename_run_tasks(src: str | Path, dst: str | Path, names: dict[str, str], env: dict | None = None,
@@ -102,6 +93,7 @@ def rename_run_tasks(src: str | Path, dst: str | Path, names: dict[str, str], en
     if not names:
         raise ValueError("expected at least one task to rename (OLD=NEW)")
     pairs = _checkpoint_dirs(src, dst)
+    src_is_run = pairs[0][0] != src                                 # a run directory, not one checkpoint
     loaded = [(ckpt.load_checkpoint(a), b) for a, b in pairs]        # all read before anything is written
     env = dict(env or {})
     for c, _ in loaded:
@@ -115,17 +107,13 @@ def rename_run_tasks(src: str | Path, dst: str | Path, names: dict[str, str], en
     dst.mkdir(parents=True)
     written = []
     run_log = src / "metrics.jsonl"
-    if run_log.exists() and not (src / ckpt.MANIFEST).exists():
-        write_renamed_jsonl(atomic_io.read_jsonl(run_log), names, dst / "metrics.jsonl")
+    if src_is_run and run_log.exists():
+        atomic_io.write_text_atomic(dst / "metrics.jsonl", renamed_jsonl(atomic_io.read_jsonl(run_log), names))
     for (c, target), config in zip(loaded, new_configs):
-        metrics = _renamed_metrics_file(c.metrics, names, dst) if c.metrics is not None else None
-        try:
-            provenance = dict(rename_values(c.provenance, names), renamed=record)
-            written.append(ckpt.save_checkpoint(
-                target, config=config, weights=c.weights, task_reps=rename_values(c.task_reps, names),
-                train_state=rename_values(c.train_state, names), optimizer_state=c.optimizer_state,
-                provenance=provenance, extra_tensors=c.extra_tensors or None, metrics_jsonl=metrics))
-        finally:
-            if metrics is not None:
-                metrics.unlink()
+        metrics = renamed_jsonl(c.metrics, names).encode() if c.metrics is not None else None
+        provenance = dict(rename_values(c.provenance, names), renamed=record)
+        written.append(ckpt.save_checkpoint(
+            target, config=config, weights=c.weights, task_reps=rename_values(c.task_reps, names),
+            train_state=rename_values(c.train_state, names), optimizer_state=c.optimizer_state,
+            provenance=provenance, extra_tensors=c.extra_tensors or None, metrics_jsonl=metrics))
     return written
