@@ -190,7 +190,7 @@ def cmd_evaluate(args) -> int:
 
 def cmd_transfer(args) -> int:
     use_threads()
-    from .learn.evaluation import transfer_tasks
+    from .learn.transfer import transfer_tasks
     from .learn.loading import load_trained
     loaded = load_trained(args.checkpoint)
     tasks = list(args.task or [])

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from mcrr_core.env import layout
-from mcrr_core.learn.task_transfer import (
+from mcrr_core.learn.transfer import (
     fit_simplex_weights,
     orthogonal_task_representations,
     train_explainer_step,

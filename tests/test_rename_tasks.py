@@ -1,15 +1,22 @@
-"""Renaming a run's tasks (mcrr_core/learn/rename_tasks.py): a run on a map file's collision
+"""Renaming a run's tasks (tools/rename_run_tasks.py): a run on a map file's collision
 variants becomes the run of the paper's tasks under the run rule unit_separation, plays exactly
 the same episodes, keeps every number, resumes, and is refused where the games would differ."""
+import importlib.util
 import json
+from pathlib import Path
 
 import pytest
 
 from mcrr_core.learn.config import config_from_dict
 from mcrr_core.learn.evaluation import evaluate_checkpoint
 from mcrr_core.learn.loading import load_trained
-from mcrr_core.learn.rename_tasks import rename_run_tasks, rename_values
 from mcrr_core.learn.trainer import Trainer
+
+TOOL = Path(__file__).resolve().parent.parent / "tools" / "rename_run_tasks.py"
+_spec = importlib.util.spec_from_file_location("rename_run_tasks", TOOL)
+rename_tool = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(rename_tool)
+rename_run_tasks, rename_values = rename_tool.rename_run_tasks, rename_tool.rename_values
 
 FILE = "examples/maps/unit_separation.toml"
 NAMES = {f"{FILE}:5m_sep": "5m", f"{FILE}:5m_vs_6m_sep": "5m_vs_6m"}

@@ -231,7 +231,7 @@ def test_bad_checkpoints_fail_with_one_clear_line(tmp_path):
 
 
 def test_transfer_stores_simplex_weights(tmp_path):
-    from mcrr_core.learn.evaluation import transfer_tasks
+    from mcrr_core.learn.transfer import transfer_tasks
     trainer = Trainer(tiny_config("mcrr", steps=300), tmp_path, log=quiet)
     path = trainer.train()
     fitted = transfer_tasks(load_trained(path), ["5m"], log=quiet)
@@ -397,7 +397,7 @@ def test_transfer_unseen_fits_every_other_task_of_the_series(tmp_path, capsys):
 
 
 def test_transfer_from_one_source_task_is_the_source_representation(tmp_path):
-    from mcrr_core.learn.evaluation import transfer_tasks
+    from mcrr_core.learn.transfer import transfer_tasks
     path = Trainer(tiny_config("mcrr", ("3m",), steps=200), tmp_path, log=quiet).train()
     lines = []
     fitted = transfer_tasks(load_trained(path), ["5m"], log=lines.append)

@@ -1,12 +1,12 @@
-"""Greedy evaluation and zero-shot transfer of a trained checkpoint."""
+"""Greedy evaluation of a trained checkpoint and the rules that judge a run's evaluations
+(collapse, diverging values). Fitting unseen tasks is in transfer.py."""
 from __future__ import annotations
 
 import numpy as np
 
 from ..env.combat_env import CombatEnv
 from .collector import evaluate_greedy
-from .loading import LoadedModel, save_fitted_task_reps
-from .task_reps import fit_unseen_task
+from .loading import LoadedModel
 
 
 COLLAPSE_FRACTION = 0.5   # a run whose last evaluation is below this share of its best has collapsed
@@ -61,29 +61,3 @@ def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seed
             "action_share": {k: float(np.mean([r["action_share"][k] for r in per_seed]))
                              for k in per_seed[0]["action_share"]},
             "episodes": episodes, "epsilon": epsilon, "seeds": list(seeds), "per_seed": per_seed}
-
-
-def transfer_tasks(loaded: LoadedModel, tasks: list[str], seed: int = 0, log=print) -> dict[str, dict]:
-    """Fit z_new = sum_i w_i z_i for each unseen task and store it in the checkpoint."""
-    if not loaded.cfg.flags.task_rep:
-        raise ValueError(f"{loaded.path}: variant {loaded.cfg.run.variant} has no task representations to transfer")
-    if loaded.forward_model is None:
-        raise ValueError(f"{loaded.path}: checkpoint has no representation explainer weights")
-    import torch
-    sources = loaded.source_tasks
-    reps = torch.tensor([loaded.checkpoint.task_reps[t]["z"] for t in sources], dtype=torch.float32)
-    fitted = {}
-    for task in tasks:
-        loaded.check_task(task)
-        if task in sources:
-            raise ValueError(f"{task} is a source task of {loaded.path}; transfer fits unseen tasks")
-        if len(sources) == 1:      # the simplex over one source is a point: w = 1, nothing to fit
-            log(f"transfer: {task}: one source task ({sources[0]}), so w = 1 without fitting")
-            weights, z_new, history = [1.0], reps[0], []
-        else:
-            weights, z_new, history = fit_unseen_task(loaded.forward_model, reps, task, loaded.cfg, seed=seed,
-                                                      log=log)
-        fitted[task] = {"z": z_new.tolist(), "weights": {s: float(w) for s, w in zip(sources, weights)},
-                        "kind": "fitted", "fit_loss": history[-1] if history else None}
-    save_fitted_task_reps(loaded, fitted)
-    return fitted

@@ -4,8 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .config import config_from_dict
-from .task_reps import make_explainer
-from .task_transfer import orthogonal_task_representations
+from .transfer import make_explainer, orthogonal_task_representations
 from .trainer import Trainer
 
 

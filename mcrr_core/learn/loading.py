@@ -11,7 +11,7 @@ from ..env.maps import MapError, get_map, maps_of_series
 from ..nets.forward_model import EntityForwardModel
 from .config import TrainConfig, config_from_dict
 from .model import MCRRModel
-from .task_reps import make_explainer
+from .transfer import make_explainer
 
 
 @dataclass
@@ -89,16 +89,3 @@ def load_trained(path: str | Path) -> LoadedModel:
         ckpt.load_weights_into(fm, explainer)
     return LoadedModel(path=p, checkpoint=c, cfg=cfg, model=model, series=c.config.get("series", "custom"),
                        forward_model=fm)
-
-
-def save_fitted_task_reps(loaded: LoadedModel, fitted: dict[str, dict]) -> None:
-    """Store fitted unseen-task representations in the checkpoint (atomic re-save)."""
-    c = loaded.checkpoint
-    task_reps = dict(c.task_reps)
-    task_reps.update(fitted)
-    metrics = loaded.path / "metrics.jsonl"      # read into memory before the directory swap
-    ckpt.save_checkpoint(loaded.path, config=c.config, weights=c.weights, task_reps=task_reps,
-                         train_state=c.train_state, optimizer_state=c.optimizer_state,
-                         provenance=c.provenance, extra_tensors=c.extra_tensors or None,
-                         metrics_jsonl=metrics if metrics.exists() else None)
-    c.task_reps = task_reps

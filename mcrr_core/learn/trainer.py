@@ -36,7 +36,7 @@ from .evaluation import above_bound_text, fell_below_best, mean_win_rate, values
 from .iteration import run_task_iteration
 from .learner import Learner
 from .model import MCRRModel
-from .task_reps import make_explainer, train_task_representations
+from .transfer import make_explainer, train_task_representations
 
 
 def cpu_seconds() -> float:
@@ -154,7 +154,7 @@ class Trainer:
     def initialise_from_checkpoint(self) -> None:
         """Role-aided initialisation (paper Figure 2): weights and task representations of a
         trained checkpoint; an unseen task without a fitted representation is fitted first."""
-        from .evaluation import transfer_tasks
+        from .transfer import transfer_tasks
         from .loading import load_trained
         init = load_trained(self.cfg.run.init_from)
         if init.cfg.run.variant != self.cfg.run.variant or init.cfg.model != self.cfg.model:

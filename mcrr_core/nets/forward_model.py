@@ -4,7 +4,7 @@ MATTAR stage of MCRR (Algorithm A1, lines 1-13): each source task k has a fixed 
 ``z_k``; a forward model predicts, from the current observations, state and joint action, the
 next observations, the next state and the team reward. Its task-dependent parameters come from
 a hypernetwork of ``z_task``, so ``z_task`` must "explain" the task's dynamics. At transfer time
-the model is frozen and only ``z_new`` is learnt (see ``mcrr_core.learn.task_transfer``).
+the model is frozen and only ``z_new`` is learnt (see ``mcrr_core.learn.transfer``).
 
 Population invariance: every unit is a token and every per-unit function is shared, so the same
 weights run on any (N agents, M enemies, E = N - 1 + M entities per agent).

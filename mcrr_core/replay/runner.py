@@ -17,7 +17,7 @@ from .. import __version__
 from ..env.combat_env import CombatEnv
 from ..env.layout import UNIT_TYPES
 from ..learn.collector import epsilon_greedy, obs_tensors
-from ..learn.evaluation import transfer_tasks
+from ..learn.transfer import transfer_tasks
 from ..learn.loading import LoadedModel, load_trained
 from ..learn.model import chosen_q
 from .role_clusters import episode_clusters, raw_step_labels, step_clusters
