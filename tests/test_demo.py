@@ -1,5 +1,7 @@
-"""`mcrr demo` replays a shipped checkpoint, writes traces and .rrd files, and serves the
-dashboard on 127.0.0.1 (a short-lived process)."""
+"""`mcrr demo` replays a checkpoint on a source and an unseen task of its series, writes traces
+and .rrd files, and serves the dashboard on 127.0.0.1 (a short-lived process). It runs on an
+untrained checkpoint of the demo's tasks; that the default shipped checkpoint is there and
+replays is tests/test_shipped_checkpoints.py's."""
 import os
 import socket
 import subprocess
@@ -8,7 +10,6 @@ import time
 import urllib.request
 from pathlib import Path
 
-import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -19,12 +20,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.skipif(not any(ROOT.glob("checkpoints/*/manifest.json")), reason="no shipped checkpoint")
-def test_demo_writes_recordings_and_serves_the_dashboard(tmp_path):
+def test_demo_writes_recordings_and_serves_the_dashboard(tmp_path, untrained_m_with_unseen):
     port = free_port()
     env = dict(os.environ, MCRR_THREADS="1")
-    proc = subprocess.Popen([sys.executable, "-m", "mcrr_core.cli", "demo", "--recordings", str(tmp_path),
-                             "--port", str(port)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "mcrr_core.cli", "demo", "--checkpoint", str(untrained_m_with_unseen),
+                             "--recordings", str(tmp_path), "--port", str(port)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.time() + 120

@@ -1,4 +1,6 @@
-"""Every checkpoint shipped under checkpoints/ loads, matches its config and replays."""
+"""Every checkpoint shipped under checkpoints/ loads, matches its config and replays, and the
+demo's default checkpoint is one of them. The only test that reads checkpoints/: every other
+test runs on checkpoints that tests/conftest.py makes."""
 from pathlib import Path
 
 import pytest
@@ -12,8 +14,16 @@ ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
 SHIPPED = sorted(p.parent for p in ROOT.glob("*/manifest.json"))
 
 
-def test_checkpoints_are_shipped():
+def test_checkpoints_are_shipped_with_the_demos_default():
+    from viz_app.demo import DEFAULT_CHECKPOINT
     assert SHIPPED, "checkpoints/ holds no trained checkpoint; `make demo` needs one"
+    assert ROOT.parent / DEFAULT_CHECKPOINT in SHIPPED, f"{DEFAULT_CHECKPOINT}: `make demo`'s checkpoint is not shipped"
+
+
+def test_every_shipped_checkpoint_is_listed_in_the_readme():
+    listed = (ROOT / "README.md").read_text()
+    missing = [p.name for p in SHIPPED if f"`{p.name}`" not in listed]
+    assert not missing, f"checkpoints/README.md does not list {missing}"
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])

@@ -505,16 +505,19 @@ def test_task_repeats_give_each_task_its_share_of_a_round(tmp_path):
     assert resumed.task_repeats == [1, 3]
 
 
-def test_greedy_evaluation_discounts_the_return_it_sets_against_the_value():
+def test_greedy_evaluation_discounts_the_return_it_sets_against_the_value(untrained_3m):
     """discounted_return = mean of sum_t gamma^t r_t: gamma = 1 gives the plain return, a
-    smaller gamma less (rewards are >= 0); q_tot_start is the mixer's value of the first step."""
+    smaller gamma less (rewards are >= 0, and random play deals damage, so they are > 0 here);
+    q_tot_start is the mixer's value of the first step's greedy actions."""
     from mcrr_core.env.combat_env import CombatEnv
     from mcrr_core.learn.collector import evaluate_greedy, obs_tensors
-    loaded = load_trained("checkpoints/mcrr-3m")          # a trained policy: it wins, so rewards > 0
+    loaded = load_trained(untrained_3m)
     model, z = loaded.model, loaded.task_rep("3m")
-    plain = evaluate_greedy(model, CombatEnv("3m", batch_size=6, seed=4), z, gamma=1.0)
-    assert plain["return"] > 5 and plain["discounted_return"] == pytest.approx(plain["return"], abs=1e-3)
-    discounted = evaluate_greedy(model, CombatEnv("3m", batch_size=6, seed=4), z, gamma=0.9)
+    play = lambda gamma: evaluate_greedy(model, CombatEnv("3m", batch_size=6, seed=4), z, gamma=gamma,
+                                         epsilon=1.0, seed=2)
+    plain = play(1.0)
+    assert plain["return"] > 0 and plain["discounted_return"] == pytest.approx(plain["return"], abs=1e-3)
+    discounted = play(0.9)
     assert discounted["return"] == plain["return"] and discounted["discounted_return"] < 0.9 * plain["return"]
     env = CombatEnv("3m", batch_size=6, seed=4)
     obs = obs_tensors(env.reset())
@@ -522,30 +525,31 @@ def test_greedy_evaluation_discounts_the_return_it_sets_against_the_value():
         out = model.agent_step(obs, torch.from_numpy(env.slot_entity), z, None)
         q_chosen = out.q.masked_fill(~obs["avail_actions"], -torch.inf).max(-1).values
         q_tot = model.mix(q_chosen, obs, out.role)[0]
-    assert plain["q_tot_start"] == pytest.approx(float(q_tot.mean()), abs=1e-3)
+    greedy = evaluate_greedy(model, CombatEnv("3m", batch_size=6, seed=4), z)
+    assert greedy["q_tot_start"] == pytest.approx(float(q_tot.mean()), abs=1e-3)
 
 
-def test_greedy_evaluation_counts_time_outs(tmp_path):
+def test_greedy_evaluation_counts_time_outs(tmp_path, untrained_3m):
     """An episode ends by time-out when the map's step limit comes before either side is out:
     3 marines a side cannot kill a 45-hp marine in 2 steps, so every episode times out; on 3m
-    (limit 60) the trained policy wins every episode before the limit."""
+    (limit 60) the built-in AI ends every episode of random play well before the limit."""
     from mcrr_core.env.combat_env import CombatEnv
     from mcrr_core.learn.collector import evaluate_greedy
-    loaded = load_trained("checkpoints/mcrr-3m")
+    loaded = load_trained(untrained_3m)
     model, z = loaded.model, loaded.task_rep("3m")
     (tmp_path / "short.toml").write_text('[maps.3m_short]\nallies = { marine = 3 }\nenemies = { marine = 3 }\nlimit = 2\n')
     short = evaluate_greedy(model, CombatEnv(f"{tmp_path / 'short.toml'}:3m_short", batch_size=5, seed=1), z)
     assert (short["time_out_rate"], short["win_rate"], short["length"]) == (1.0, 0.0, 2.0)
-    full = evaluate_greedy(model, CombatEnv("3m", batch_size=5, seed=1), z)
+    full = evaluate_greedy(model, CombatEnv("3m", batch_size=5, seed=1), z, epsilon=1.0, seed=1)
     assert full["time_out_rate"] == 0.0 and full["length"] < 60
 
 
-def test_evaluation_with_epsilon_one_ignores_the_q_values(capsys):
+def test_evaluation_with_epsilon_one_ignores_the_q_values(capsys, untrained_3m):
     """epsilon = 1 draws every action at random from the seed: two different networks then play
-    the same episodes; epsilon = 0 is the greedy default, and the trained policy wins more."""
+    the same episodes; epsilon = 0 is the greedy default and plays the network's own choices."""
     from mcrr_core.env.combat_env import CombatEnv
     from mcrr_core.learn.collector import evaluate_greedy
-    loaded = load_trained("checkpoints/mcrr-3m")
+    loaded = load_trained(untrained_3m)
     model, z = loaded.model, loaded.task_rep("3m")
     other = copy.deepcopy(model)
     with torch.no_grad():
@@ -558,10 +562,10 @@ def test_evaluation_with_epsilon_one_ignores_the_q_values(capsys):
     assert random_a["q_tot_start"] != random_b["q_tot_start"]          # the values still differ
     greedy = play(model, 0.0)
     assert greedy == evaluate_greedy(model, CombatEnv("3m", batch_size=8, seed=2), z)
-    assert greedy["win_rate"] > random_a["win_rate"]
+    assert greedy["action_share"] != random_a["action_share"]       # its own actions, not the draws
     from mcrr_core.cli import main
     with pytest.raises(SystemExit):
-        main(["evaluate", "checkpoints/mcrr-3m", "--task", "3m", "--epsilon", "1.5"])
+        main(["evaluate", str(untrained_3m), "--task", "3m", "--epsilon", "1.5"])
     assert "--epsilon: expected a number from 0 to 1, got '1.5'" in capsys.readouterr().err
 
 
@@ -581,12 +585,13 @@ def test_values_above_the_largest_episode_return_are_flagged():
                                        "largest episode return 20: values diverging")
 
 
-def test_evaluate_flags_the_shipped_diverged_run_and_not_a_healthy_one(capsys):
-    """no_role-M-s2 collapsed late in training with its values far above any return (the
-    README's diagnosis); mcrr-M did not. `mcrr evaluate` says which is which."""
+def test_evaluate_flags_diverged_values_and_not_healthy_ones(capsys, diverged_5m, healthy_5m):
+    """A checkpoint whose values sit far above any return (the mixer's V(s) planted 50 higher,
+    as in a run whose values diverged) is flagged by `mcrr evaluate`; the same weights without
+    the offset are not."""
     from mcrr_core.cli import main
     flag = "the values have diverged"
-    assert main(["evaluate", "checkpoints/no_role-M-s2", "--task", "5m", "--episodes", "4"]) == 0
+    assert main(["evaluate", str(diverged_5m), "--task", "5m", "--episodes", "4"]) == 0
     assert flag in capsys.readouterr().out
-    assert main(["evaluate", "checkpoints/mcrr-M", "--task", "5m", "--episodes", "4"]) == 0
+    assert main(["evaluate", str(healthy_5m), "--task", "5m", "--episodes", "4"]) == 0
     assert flag not in capsys.readouterr().out
