@@ -114,7 +114,6 @@ def run_benchmark(run):
 
 
 def cmd_train(args) -> int:
-    from .learn.config import load_config
     from .learn.trainer import Trainer
     if args.resume:
         if args.set or args.seed is not None:
@@ -190,8 +189,8 @@ def cmd_evaluate(args) -> int:
 
 def cmd_transfer(args) -> int:
     use_threads()
-    from .learn.transfer import transfer_tasks
     from .learn.loading import load_trained
+    from .learn.transfer import transfer_tasks
     loaded = load_trained(args.checkpoint)
     tasks = list(args.task or [])
     if args.unseen:

@@ -69,7 +69,7 @@ def test_learning_curves_pick_one_evaluation_per_interval(tmp_path):
     md = learning_curves_markdown(tmp_path, every=100_000)
     lines = md.splitlines()
     assert lines[0] == "| env steps | 5m | 10m_vs_11m | Q_tot |"
-    assert [l.split(" | ")[0] for l in lines[2:]] == ["| 100", "| 110,000", "| 230,000"]
+    assert [line.split(" | ")[0] for line in lines[2:]] == ["| 100", "| 110,000", "| 230,000"]
     assert "| 110,000 | 0.50 (5.0) | 0.25 (2.5) | 7.2 |" in md
     assert "| 230,000 | 1.00 (10.0) | 0.50 (5.0) | - |" in md
     (tmp_path / "metrics.jsonl").unlink()

@@ -13,7 +13,7 @@ def hand_loss(q, k, labels, W, group=None):
     group = group or [0] * len(q)
     total = 0.0
     for i in range(len(q)):
-        def s(j):
+        def s(j, i=i):
             return sum(q[i][a] * W[a][b] * k[j][b] for a in range(len(W)) for b in range(len(W)))
         same_set = [j for j in range(len(q)) if group[j] == group[i]]
         num = sum(math.exp(s(j)) for j in same_set if labels[j] == labels[i])

@@ -9,8 +9,8 @@ from mcrr_core.learn.config import config_from_dict, load_config
 from mcrr_core.learn.evaluation import evaluate_checkpoint
 from mcrr_core.learn.fresh import save_untrained_checkpoint
 from mcrr_core.learn.loading import load_trained
-from mcrr_core.learn.transfer import _stage_key
 from mcrr_core.learn.trainer import Trainer
+from mcrr_core.learn.transfer import _stage_key
 
 SEPARATION_FILE = "examples/maps/unit_separation.toml"
 

@@ -42,7 +42,6 @@ from mcrr_core import atomic_io  # noqa: E402
 from mcrr_core import checkpoint as ckpt  # noqa: E402
 from mcrr_core.learn.config import RULE_FIELDS, config_from_dict  # noqa: E402
 
-
 CHECKPOINT_PARTS = ("model", "best", "resume")   # the checkpoints a run directory holds
 
 

@@ -12,7 +12,6 @@ is not included. Prints a table, then one JSON line per measurement.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import statistics

@@ -63,7 +63,7 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
 
     # --- positions: two lines advancing to a front in the middle, then jittering fights
     start = np.zeros((U, 2), np.float32)
-    for side, (lo, n, x0, dx) in enumerate(((0, N, 6.0, -1.8), (N, M, 26.0, 1.8))):
+    for lo, n, x0, dx in ((0, N, 6.0, -1.8), (N, M, 26.0, 1.8)):
         k = np.arange(n)
         start[lo:lo + n, 0] = x0 + dx * (k % 2)
         start[lo:lo + n, 1] = 16 + 2.2 * (k // 2 - (n - 1) // 4)

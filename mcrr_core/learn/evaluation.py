@@ -8,7 +8,6 @@ from ..env.combat_env import CombatEnv
 from .collector import evaluate_greedy
 from .loading import LoadedModel
 
-
 COLLAPSE_FRACTION = 0.5   # a run whose last evaluation is below this share of its best has collapsed
 # a first-step Q_tot above this multiple of the largest episode return is a diverging value; the
 # margin covers shield regeneration and healing, which let a real return pass the bound a little

@@ -4,8 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from .config import config_from_dict
-from .transfer import make_explainer, orthogonal_task_representations
 from .trainer import Trainer
+from .transfer import make_explainer, orthogonal_task_representations
 
 
 def save_untrained_checkpoint(out_dir: str | Path, variant: str = "mcrr", source_tasks=("2s3z", "3s5z"),

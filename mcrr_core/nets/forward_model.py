@@ -232,7 +232,7 @@ class EntityForwardModel(nn.Module):
 
     def forward(self, batch: TransitionBatch, z_task: torch.Tensor) -> dict[str, torch.Tensor]:
         relu = torch.relu
-        b, n, m = batch.batch_size, batch.n_agents, batch.n_enemies
+        n, m = batch.n_agents, batch.n_enemies
         # ---- observation branch ----
         own_tok = self.own_encoder(torch.cat([batch.own_in, batch.action_basic], -1))  # [B,N,D]
         ent_tok = self.entity_encoder(
