@@ -487,7 +487,7 @@ def _result_cell(result: dict | None, values: bool = False) -> str:
     """'win rate (mean return)' of one task's evaluation, or with ``values`` 'first-step Q_tot /
     discounted return' (a '!' where the value is above the return bound); '-' for none. A mean
     of several evaluations (mean_result) ends in '[their count]'."""
-    if result is None or (values and "q_tot_start" not in result):   # no values before session 11
+    if result is None or (values and "q_tot_start" not in result):   # a record without first-step values cannot be judged
         return "-"
     if values:
         mark = "!" if value_above_bound(result) else ""

@@ -87,8 +87,8 @@ def shot(page, name):
 
 
 # Waits return as soon as the page shows the text, so generous limits cost nothing on an idle
-# machine; a 2-core machine that is also training needs them (session 10: the t-SNE refit took
-# over 30 s with two training runs on both cores).
+# machine; a 2-core machine that is also training needs them (a t-SNE refit takes over 30 s
+# with two training runs on both cores).
 UI_TIMEOUT = 40_000            # a callback's redraw
 FIT_TIMEOUT = 120_000          # a projection fitted in the background (t-SNE, UMAP)
 

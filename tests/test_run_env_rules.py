@@ -27,7 +27,7 @@ def test_rules_replace_the_maps_values_and_empty_rules_keep_them():
     for task in cfg.run.source_tasks:
         played = cfg.task_map(task)
         assert played.name == task and played.unit_separation
-        # the same map as the example file's collision variant, which the earlier runs trained on
+        # the same map as the example file's collision variant, on which the shipped collision runs were trained
         assert played.game() == get_map(f"{SEPARATION_FILE}:{task}_sep").game()
     plain = load_config("configs/M.toml")
     assert plain.task_map("5m_vs_6m") is get_map("5m_vs_6m")

@@ -1,4 +1,4 @@
-"""The simulator's numbers follow from the unit table (SIMULATOR.md)."""
+"""The simulator's numbers follow from the unit table (mcrr_core/env/units.toml; docs/simulator.md)."""
 import math
 
 import numpy as np

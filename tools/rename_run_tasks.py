@@ -18,10 +18,10 @@ the run's source tasks, or when the target exists.
 
 SRC is a run directory (model/, best/, resume/ and metrics.jsonl) or one checkpoint directory.
 Example: the M run trained on the collision variants of the M maps becomes a run of
-configs/M-collisions.toml's tasks (docs/training-runs.md, "M with collisions"):
+configs/M-collisions.toml's tasks (docs/research/training-runs.md, "M with collisions"):
 
     P=examples/maps/unit_separation.toml
-    .venv/bin/python tools/rename_run_tasks.py training-state/mcrr-M-sep-bal-s1 training-state/mcrr-M-collisions-s1 \\
+    .venv/bin/python tools/rename_run_tasks.py runs/mcrr-M-sep-bal-s1 runs/mcrr-M-collisions-s1 \\
         --env unit_separation=true --name mcrr-M-collisions-s1 \\
         $(for t in 5m 5m_vs_6m 8m_vs_9m 10m_vs_11m; do echo --task $P:${t}_sep=$t; done)
 """

@@ -1,6 +1,6 @@
 """The same scripted agents on SMAX (JaxMARL's SMAC re-implementation), for docs/simulator.md.
 
-SIMULATOR.md asks to compare our simulator with SMAX where SMAX has the map. SMAX needs JAX, which
+docs/simulator.md compares our simulator with SMAX where SMAX has the map. SMAX needs JAX, which
 the project does not depend on, so this runs in its own environment:
 
     python3.11 -m venv /tmp/smaxenv && /tmp/smaxenv/bin/pip install jaxmarl==0.2.0

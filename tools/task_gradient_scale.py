@@ -6,7 +6,7 @@ task, weighted by how often each task is updated. A task whose gradients are sma
 others' then takes smaller steps than it would alone, where the normaliser is its own. This tool
 measures that from a run's resume state:
 
-    .venv/bin/python tools/task_gradient_scale.py training-state/mcrr-M-lambda-tot-share-eps
+    .venv/bin/python tools/task_gradient_scale.py runs/RUN
         [--episodes 64] [--batches 16] [--epsilon 0.05]
 
 For each source task it collects episodes with the saved weights (epsilon-greedy, into an empty
@@ -22,7 +22,7 @@ batches (clipped at train.grad_clip as in training, no step), and prints
   Adam steps are beside those of a normaliser fitted to its own gradients.
 
 The median runs below 1 even for a task trained alone (0.62 for a single-task 5m_vs_6m run;
-reports/diagnostics-5m_vs_6m.md section 8), so compare the tasks of one run. The run directory
+docs/research/diagnostics-5m_vs_6m.md section 8), so compare the tasks of one run. The run directory
 is not written to: its resume/ is copied to a temporary folder.
 """
 from __future__ import annotations

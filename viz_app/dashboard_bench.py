@@ -158,7 +158,7 @@ def main(argv=None) -> int:
         path = fx.write_recording(root, n_steps=args.steps, seed=0)
         rid = path.relative_to(root).as_posix()
         methods = ["pca"] + ([] if args.no_tsne else ["tsne"])
-        warm = ProjectionService()   # fit once and write the cache files, as an earlier session would
+        warm = ProjectionService()   # fit once and write the cache files, as an earlier process would
         for method in methods:
             st = warm.wait(root, [rid], method, timeout=900)
             assert st.state == "ready", st.error

@@ -6,8 +6,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-# The M run with collisions whose curves climb on every source task (README, "M series with SC2's
-# collisions"); seed 1, the one of its three seeds that wins 5m_vs_6m most often.
+# The M run with collisions whose curves climb on every source task (docs/results.md, "M series
+# with collisions"); seed 1, the one of its three seeds that wins 5m_vs_6m most often.
 DEFAULT_CHECKPOINT = "checkpoints/mcrr-M-collisions-s1"
 DEMO_TASKS = {"M": ("5m_vs_6m", "9m_vs_10m"), "SZ": ("2s3z", "1s8z"), "MMM": ("MMM", "MMM0")}
 

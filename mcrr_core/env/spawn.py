@@ -1,7 +1,7 @@
 """Start positions: each side in a formation, agents on the left, enemies on the right.
 
-SMAC's maps place the groups at fixed points; ours are generated (a choice SIMULATOR.md leaves
-open, documented in docs/simulator.md): a grid of up to `ROWS` units per column, 1.2 apart,
+SMAC's maps place the groups at fixed points; ours are generated (our choice, documented in
+docs/simulator.md): a grid of up to `ROWS` units per column, 1.2 apart,
 melee units in the front column, medivacs at the back, centred at x = width/4 (agents) and
 3*width/4 (enemies), with a seeded group offset in y (+-1.5) and per-unit jitter (+-0.3).
 The two groups start 16 apart, well outside each other's sight range (9).

@@ -14,7 +14,7 @@ UNITS_FILE = Path(__file__).with_name("units.toml")
 
 @dataclass(frozen=True)
 class Rules:
-    """Game rules shared by every map (SMAC defaults; SIMULATOR.md)."""
+    """Game rules shared by every map (SMAC defaults; docs/simulator.md)."""
     game_loops_per_second: float = 22.4   # SC2 "faster" speed
     loops_per_step: int = 8               # SMAC step_mul
     sight_range: float = 9.0

@@ -105,7 +105,7 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
     rate, return and length: the share of episodes that ended by time-out (the map's step
     limit; where it is 0, `train.time_out_terminal` changes nothing on that map), the share
     of each action kind over the living agents' steps (a policy that stops fighting shows as
-    move-heavy, see docs/training-runs.md), and the mixer's Q_tot of the first state and
+    move-heavy, see docs/design.md, "Diverging values"), and the mixer's Q_tot of the first state and
     action beside the discounted return the episode got from there (a value far above it is
     an overestimate; past a time-out the value may also count what the episode would have
     gone on to win, so a gap of up to gamma^limit is honest), and the largest return an

@@ -24,7 +24,7 @@ TASK_GRADIENTS = ("shared", "own_adam", "balanced")
 
 @dataclass(frozen=True)
 class VariantFlags:
-    """What each variant keeps (MCRR.md's table); one code path, these flags choose."""
+    """What each variant keeps (docs/design.md, "Variants"); one code path, these flags choose."""
     role_encoder: bool     # role encoder + contrastive loss + k-means
     role_in_q: bool        # z_i^t is an input of the individual Q-network
     role_in_mixer: bool    # z_i^t indexes the mixer's attention (the paper's "w/o Role" drops it)
@@ -88,7 +88,7 @@ class TrainSection:
     td_lambda: float = 0.0              # TD(lambda) targets; 0 = one-step QMIX (the paper's);
                                         # pymarl2 uses 0.6 on hard SMAC maps
     time_out_terminal: bool = False     # true: a time-out ends the value (no bootstrap past it); false:
-                                        # a truncation (SMAC/pymarl, SIMULATOR.md); see td_loss.py
+                                        # a truncation (SMAC/pymarl); see td_loss.py
     grad_clip: float = 10.0
     task_gradients: str = "shared"      # multi-task steps (see learner.py): "shared" one Adam, raw
                                         # gradients; "own_adam" one Adam state per source task;
@@ -214,10 +214,10 @@ class TrainConfig:
         return self
 
 
-# Fields that earlier versions wrote into checkpoints; read and ignored so those still load.
+# Fields that older checkpoints hold and the config no longer has; read and ignored so those load.
 RETIRED_FIELDS = {"run.unseen_tasks"}
-# Fields that earlier versions wrote under another name, read as today's: old name -> (new field
-# in the same section, {old value: new value}). train.optimizer_per_task was session 16's first name.
+# Fields that older checkpoints hold under another name, read as the current field: old name ->
+# (field in the same section, {old value: new value}).
 RENAMED_FIELDS = {"train.optimizer_per_task": ("task_gradients", {True: "own_adam", False: "shared"})}
 
 

@@ -27,8 +27,8 @@ def fell_below_best(best: float, last: float) -> bool:
 def value_above_bound(result: dict) -> bool:
     """Whether one task's evaluation (an evaluate_greedy result) has a first-step Q_tot above
     VALUE_BOUND_MARGIN x the largest return an episode can bring: no policy can earn that, so
-    the values are diverging (docs/training-runs.md). Records written before evaluations
-    carried the bound are not judged."""
+    the values are diverging (docs/design.md, "Diverging values"). Records that do not carry
+    the bound are not judged."""
     return "return_bound" in result and result["q_tot_start"] > VALUE_BOUND_MARGIN * result["return_bound"]
 
 

@@ -1,7 +1,7 @@
 """One training iteration on one task: collect episodes into the task's buffer, then one TD
 update on a batch of it (shared by the trainer and `mcrr bench train`).
 
-(Overlapping the collection with the update in a second thread was measured and did not pay:
+(Overlapping the collection with the update in a second thread does not pay:
 the acting loop is many small torch calls that hold the GIL. More simulator copies per task
 batch the acting instead: 16 copies give 1.4x the env steps/s of 8 on 3m.)"""
 from __future__ import annotations

@@ -141,7 +141,7 @@ class Trainer:
         # the evaluation with the highest mean greedy win rate over the source tasks (best/)
         self.best: dict = {"mean_win_rate": 0.0, "env_steps": None}
         self.stopped_by: str | None = None      # what stopped train() early (a signal, --until), if any
-        # Provenance of a run that spans several processes (resumes, sessions, code versions):
+        # Provenance of a run that spans several processes (resumes, machines, code versions):
         # one record per process, this one last. The code version is read now, at start.
         self.history: list[dict] = []
         self.segment = {"command": list(sys.argv if command is None else command), **ckpt.git_info(),
@@ -304,7 +304,7 @@ class Trainer:
 
     def collapse_warning(self) -> str:
         """' | WARNING ...' while the last greedy evaluation's mean source win rate is below half
-        of the best one (a run whose values diverged; see docs/training-runs.md), else ''."""
+        of the best one (a run whose values diverged; see docs/design.md, "Diverging values"), else ''."""
         best = self.best["mean_win_rate"]
         last = mean_win_rate(self.last_eval) if self.last_eval else None
         if best < COLLAPSE_MIN_BEST or last is None or not fell_below_best(best, last):
@@ -462,7 +462,7 @@ class Trainer:
                                  f"{self.env_steps:,} that {path} already has")
             self.cfg.run.total_env_steps = total_env_steps
         self.learner.updates = ts["updates"]
-        if "gradient_balance" in ts:       # resume states before session 16 ran no "balanced" runs
+        if "gradient_balance" in ts:       # absent from states of runs that never balanced
             self.learner.load_balance_state(ts["gradient_balance"])
         # resume states written before the history was kept know only their last process
         self.history = ts.get("history") or [

@@ -219,7 +219,7 @@ def _stage_key(cfg: TrainConfig) -> str:
               "hidden": cfg.model.hidden, "task_rep": {k: v for k, v in asdict(cfg.task_rep).items()
                                                        if k.startswith(("explore", "explainer"))},
               "version": __version__}
-    if cfg.env != EnvSection():                 # runs without [env] rules keep their earlier keys
+    if cfg.env != EnvSection():                 # rules enter the key only when a run sets them
         fields["env"] = asdict(cfg.env)
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 

@@ -306,7 +306,7 @@ class ProjectionService:
                 raise ValueError("no steps recorded yet")
             job.phase, job.fraction = f"fitting {METHODS[method]} on {len(x):,} points", None
             if method == "umap":
-                job.phase += " (a session's first UMAP compiles with numba)"
+                job.phase += " (a process's first UMAP compiles with numba)"
             t0 = time.perf_counter()
             y = fit_2d(x, method)
             seconds = time.perf_counter() - t0
