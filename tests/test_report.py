@@ -315,3 +315,16 @@ def test_curves_read_a_variant_map_as_the_task_it_varies(tmp_path):
     assert f"{variant}: greedy win rate" in apart and "| 100,000 | - | 0.50 (10.0) |" in apart
     with pytest.raises(ValueError, match="expected VARIANT=TASK"):
         parse_same_task(["5m_vs_6m_sep"])
+
+
+def test_a_diverged_checkpoints_own_log_is_judged_collapsed_and_diverged(diverged_5m, healthy_5m):
+    """The report reads a checkpoint's metric log as the loader returns it: the planted log of
+    a diverging run (win rate 0.9 -> 0.0, first-step Q_tot 15 -> 24 -> 65 against a bound of
+    20) is collapsed, with values above the bound from its third evaluation (3,000 env steps);
+    a checkpoint saved without evaluations gives nothing to judge."""
+    from mcrr_core.checkpoint import load_checkpoint
+    from mcrr_core.report import collapsed, training_eval_summary
+    summary = training_eval_summary(load_checkpoint(diverged_5m).metrics)
+    assert summary["train_eval_best"] == pytest.approx(0.9) and summary["train_eval_last"] == 0.0
+    assert collapsed(summary) and summary["train_values_diverged_step"] == 3000
+    assert training_eval_summary(load_checkpoint(healthy_5m).metrics) == {}

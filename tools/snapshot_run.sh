@@ -3,7 +3,8 @@
 # Copies a running (or stopped) run's state, runs/NAME/{resume,model,best,metrics.jsonl}, into
 # training-state/NAME and commits it, so that the run can be resumed on another machine
 # (docs/cli.md, "Long runs"). training-state/ holds only runs in progress: a finished run leaves
-# its checkpoint in checkpoints/ and its state is removed. Files already in training-state/NAME that the run does not have are kept.
+# its checkpoint in checkpoints/ and its state is removed. Files already in training-state/NAME
+# that the run does not have are kept.
 # The copy is built beside the target and swapped in, so an interrupted snapshot loses nothing.
 set -euo pipefail
 shopt -s nullglob
