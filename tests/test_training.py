@@ -280,6 +280,7 @@ def test_config_extends_merges_field_by_field_and_overrides_apply(tmp_path):
 
 def test_train_seed_flag_names_the_run_after_the_seed():
     import argparse
+
     from mcrr_core.cli import _train_config
     args = argparse.Namespace(config="configs/M-mattar.toml", seed=2, set=["run.total_env_steps=1000"])
     cfg = _train_config(args)
