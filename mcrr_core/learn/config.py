@@ -234,7 +234,7 @@ def _build(cls, raw: dict, where: str):
             key, values = RENAMED_FIELDS[name]
             match = [new for old, new in values.items() if type(old) is type(value) and old == value]
             if not match:
-                raise ValueError(f"{name}: expected one of {', '.join(map(repr, values))} (now {where}.{key}), "
+                raise ValueError(f"{name}: expected one of {', '.join(map(repr, values))} (read as {where}.{key}), "
                                  f"got {value!r}")
             value = match[0]
         if key not in known:
