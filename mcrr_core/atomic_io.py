@@ -31,6 +31,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,8 @@ __all__ = [
     "replace_dir_atomic",
     "recover_interrupted_replace",
     "remove_stale_temps",
+    "remove_stale_file_temps",
+    "write_target",
     "dumps_json",
 ]
 
@@ -57,6 +60,9 @@ PathLike = str | os.PathLike[str]
 # directory while it is being swapped out (only on filesystems without an atomic exchange).
 TMP_MARK = ".tmp-"
 OLD_MARK = ".old-"
+# A temporary sibling of a single file older than this is a leftover of a writer that was
+# killed (a write takes seconds at most); younger ones may belong to a writer still at work.
+STALE_TEMP_AGE_S = 600.0
 
 
 class AtomicWriteError(OSError):
@@ -130,12 +136,33 @@ def write_new_file(path: PathLike, data: bytes) -> None:
 # --------------------------------------------------------------------------------------------
 
 
+def write_target(path: PathLike) -> Path:
+    """Where a write to ``path`` lands: the file or directory a symlink points to (so saving
+    through a link updates its target and keeps the link), else ``path`` itself."""
+    path = Path(path)
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
+
+
+def remove_stale_file_temps(path: PathLike, min_age_s: float = STALE_TEMP_AGE_S) -> list[Path]:
+    """Delete ``<path>.tmp-*`` files left by killed writers (older than ``min_age_s``)."""
+    path = Path(path)
+    removed = []
+    now = time.time()
+    for stale in path.parent.glob(glob.escape(path.name) + TMP_MARK + "*"):
+        with contextlib.suppress(OSError):
+            if stale.is_file() and not stale.is_symlink() and now - stale.stat().st_mtime > min_age_s:
+                stale.unlink()
+                removed.append(stale)
+    return removed
+
+
 def write_bytes_atomic(path: PathLike, data: bytes) -> None:
-    """Atomically replace ``path`` with ``data``.
+    """Atomically replace ``path`` with ``data`` (through a symlink: its target).
 
     After a crash or error ``path`` holds either its old contents or ``data``, never a mix.
+    Temporary files of earlier writes to ``path`` that were killed are removed.
     """
-    path = Path(path)
+    path = write_target(path)
     parent = path.parent if str(path.parent) else Path(".")
     try:
         fd, tmp = tempfile.mkstemp(prefix=path.name + TMP_MARK, dir=parent)
@@ -155,6 +182,7 @@ def write_bytes_atomic(path: PathLike, data: bytes) -> None:
             os.unlink(tmp)
         raise _fail(path, exc) from exc
     _fsync_dir(parent)
+    remove_stale_file_temps(path)
 
 
 def write_text_atomic(path: PathLike, text: str, encoding: str = "utf-8") -> None:

@@ -9,8 +9,9 @@ import numpy as np
 
 def print_rows(rows: list[dict], as_json: bool) -> None:
     if as_json:
+        from .serialization import finite_or_none
         for row in rows:
-            print(json.dumps(row), flush=True)
+            print(json.dumps(finite_or_none(row), allow_nan=False), flush=True)
         return
     if not rows:
         return

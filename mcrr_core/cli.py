@@ -28,6 +28,30 @@ def _seed_list(text: str) -> list[int]:
     return _int_list(text, minimum=0)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _json_line(obj) -> str:
+    """Standard JSON (a value that could not be computed, NaN or inf, is null)."""
+    import json
+    from .serialization import finite_or_none
+    return json.dumps(finite_or_none(obj), allow_nan=False)
+
+
+def _writable_file(path) -> None:
+    """Fail before any work when the file ``path`` cannot be written (its folder a file, or not writable)."""
+    if path:
+        from .learn.run_folder import check_writable_folder
+        check_writable_folder(Path(path).parent)
+
+
 def _probability(text: str) -> float:
     try:
         value = float(text)
@@ -92,7 +116,7 @@ def cmd_bench_train(args) -> list[dict]:
 def add_bench_env_arguments(s) -> None:
     s.add_argument("--map", action="append", help="map name (repeatable); default 2s3z")
     s.add_argument("--batch", type=_int_list, default=[1, 64], help="comma-separated batch sizes")
-    s.add_argument("--steps", type=int, default=20000, help="env steps (copies x calls) per measurement")
+    s.add_argument("--steps", type=_positive_int, default=20000, help="env steps (copies x calls) per measurement")
     s.add_argument("--seed", type=int, default=0)
 
 
@@ -100,7 +124,7 @@ def add_bench_train_arguments(s) -> None:
     s.add_argument("--map", action="append", help="map name (repeatable); default 3m")
     s.add_argument("--variant", type=lambda t: t.split(","), default=["mcrr", "no_role", "mattar", "qmix"],
                    help="comma-separated variants")
-    s.add_argument("--iterations", type=int, default=20, help="timed iterations")
+    s.add_argument("--iterations", type=_positive_int, default=20, help="timed iterations")
     s.add_argument("--seed", type=int, default=0)
 
 
@@ -114,8 +138,11 @@ def run_benchmark(run):
 
 
 def cmd_train(args) -> int:
+    from .learn.run_folder import check_writable_folder
     from .learn.trainer import Trainer
     if args.resume:
+        if args.restart:
+            raise SystemExit("mcrr train: --resume continues a run, --restart starts it again: give one")
         if args.set or args.seed is not None:
             raise SystemExit("mcrr train --resume: a run continues with its own config; "
                              "--set and --seed only apply when a run starts")
@@ -129,10 +156,11 @@ def cmd_train(args) -> int:
         if args.threads:
             cfg.run.threads = args.threads
         out = Path(args.out) if args.out else Path("runs") / cfg.run.name
-        if (out / "resume" / "manifest.json").exists():
-            raise SystemExit(f"mcrr train: {out} already holds a run; use --resume to continue it "
-                             f"or --out to start a new one")
-        trainer = Trainer(cfg, out, command=sys.argv)
+        if (out / "resume" / "manifest.json").exists() and not args.restart:
+            raise SystemExit(f"mcrr train: {out} already holds a run; use --resume to continue it, "
+                             f"--out to start a new one or --restart to start clean there")
+        check_writable_folder(out)
+        trainer = Trainer(cfg, out, command=sys.argv, restart=args.restart)
     print(f"training {trainer.cfg.run.variant} on {', '.join(trainer.cfg.run.source_tasks)} -> {trainer.out}")
     trainer.train(until_env_steps=args.until)
     return 0
@@ -159,7 +187,6 @@ def _default_out(config_path):
 
 def cmd_evaluate(args) -> int:
     use_threads()
-    import json
     from .learn.evaluation import above_bound_text, evaluate_checkpoint, value_above_bound
     from .learn.loading import load_trained
     loaded = load_trained(args.checkpoint)
@@ -172,7 +199,7 @@ def cmd_evaluate(args) -> int:
     for task in args.task:
         result = evaluate_checkpoint(loaded, task, episodes=args.episodes, seeds=args.seeds, epsilon=args.epsilon)
         if args.json:
-            print(json.dumps(result), flush=True)
+            print(_json_line(result), flush=True)
         else:
             rules = "" if result["rules"] == "-" else f"; {result['rules']}"
             print(f"{task} ({result['kind']}{rules}): win rate {result['win_rate']:.3f} +- {result['win_rate_std']:.3f} "
@@ -202,7 +229,9 @@ def cmd_transfer(args) -> int:
     fitted = transfer_tasks(loaded, tasks, seed=args.seed)
     for task, entry in fitted.items():
         ws = ", ".join(f"{k} {v:.3f}" for k, v in sorted(entry["weights"].items(), key=lambda kv: -kv[1]))
-        print(f"{task}: w = {ws}  (forward-model loss {entry['fit_loss']:.4f})")
+        fit = ("one source task: nothing to fit" if entry["fit_loss"] is None
+               else f"forward-model loss {entry['fit_loss']:.4f}")
+        print(f"{task}: w = {ws}  ({fit})")
     print(f"stored in {loaded.path}")
     return 0
 
@@ -212,6 +241,10 @@ def cmd_replay(args) -> int:
     from .plugins import collect
     from .replay.runner import default_out_dir, replay_checkpoint
     from .learn.loading import load_trained
+    if args.out:
+        from .learn.run_folder import check_writable_folder
+        check_writable_folder(args.out)
+    _writable_file(None if args.rrd in (None, "auto") else args.rrd)
     loaded = load_trained(args.checkpoint)
     sinks, closers = [], []
     if args.rrd or args.connect or args.spawn:
@@ -237,15 +270,18 @@ def cmd_replay(args) -> int:
 
 def cmd_report(args) -> int:
     use_threads()
+    from .atomic_io import write_text_atomic
     from .report import (build_tables, comparison_markdown, evaluate_runs, finetune_markdown, to_markdown,
                          write_csv)
+    for path in (args.markdown, args.csv, args.cache):
+        _writable_file(path)
     results = evaluate_runs(args.runs, episodes=args.episodes, seeds=args.seeds, cache_path=args.cache)
     tables = build_tables(results)
     md = "\n".join([to_markdown(tables), comparison_markdown(results)]
                     + [finetune_markdown(f) for f in args.finetune or []])
     print(md)
     if args.markdown:
-        Path(args.markdown).write_text(md)
+        write_text_atomic(args.markdown, md)
     if args.csv:
         write_csv(tables, args.csv)
     return 0
@@ -293,11 +329,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="configs/*.toml")
     s.add_argument("--out", help="run directory (default runs/<run.name>)")
     s.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    s.add_argument("--threads", type=int, help="torch threads (overrides run.threads; use 1 when runs share cores)")
-    s.add_argument("--until", type=int, metavar="ENV_STEPS",
+    s.add_argument("--restart", action="store_true",
+                   help="start a new run in --out even though it holds an earlier run's metrics or state "
+                        "(they are removed)")
+    s.add_argument("--threads", type=_positive_int,
+                   help="torch threads (overrides run.threads; use 1 when runs share cores)")
+    s.add_argument("--until", type=_positive_int, metavar="ENV_STEPS",
                    help="pause once the run has this many env steps (saves resume/ and model/; "
                         "continue later with --resume), e.g. to give runs equal budgets")
-    s.add_argument("--total", type=int, metavar="ENV_STEPS",
+    s.add_argument("--total", type=_positive_int, metavar="ENV_STEPS",
                    help="with --resume: raise the run's budget (run.total_env_steps) to this many env "
                         "steps, to train a finished run further")
     s.add_argument("--seed", type=int, help="training seed (sets run.seed and appends -s<seed> to run.name)")
@@ -308,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("evaluate", help="greedy win rate and return of a checkpoint on tasks")
     s.add_argument("checkpoint")
     s.add_argument("--task", action="append", required=True)
-    s.add_argument("--episodes", type=int, default=32)
+    s.add_argument("--episodes", type=_positive_int, default=32)
     s.add_argument("--seeds", type=_seed_list, default=[0], help="evaluation seeds, comma-separated")
     s.add_argument("--epsilon", type=_probability, default=0.0,
                    help="act epsilon-greedily, as training collects (default 0: greedy)")
@@ -330,9 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("replay", help="replay a checkpoint on a task: traces (+ Rerun stream or .rrd)")
     s.add_argument("checkpoint")
     s.add_argument("--task", required=True)
-    s.add_argument("--episodes", type=int, default=1)
+    s.add_argument("--episodes", type=_positive_int, default=1)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--epsilon", type=float, default=0.0, help="exploration during the replay (0 = greedy)")
+    s.add_argument("--epsilon", type=_probability, default=0.0, help="exploration during the replay (0 = greedy)")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--rrd", nargs="?", const="auto", help="write a Rerun .rrd (default: next to the traces)")
     g.add_argument("--connect", help="stream to a running Rerun viewer (gRPC URL)")
@@ -343,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("curves", help="learning curves of runs: greedy win rate (mean return) per source task")
     s.add_argument("run", nargs="+", help="run directories or checkpoints (reads their metrics.jsonl); "
                                           "several: one table per source task, runs side by side")
-    s.add_argument("--every", type=int, default=100_000, help="one row per this many env steps")
+    s.add_argument("--every", type=_positive_int, default=100_000, help="one row per this many env steps")
     s.add_argument("--own-steps", action="store_true",
                    help="several runs: count each task's own env steps (runs with other train.task_repeats)")
     s.add_argument("--values", action="store_true",
@@ -359,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("report", help="win-rate table in the paper's layout, beside the paper's numbers")
     s.add_argument("runs", nargs="+", help="checkpoints or run directories")
-    s.add_argument("--episodes", type=int, default=32)
+    s.add_argument("--episodes", type=_positive_int, default=32)
     s.add_argument("--seeds", type=_seed_list, default=[0, 1, 2], help="evaluation seeds")
     s.add_argument("--cache", default="reports/eval-cache.json", help="stored evaluations (JSON)")
     s.add_argument("--finetune", action="append", metavar="CURVES_JSON",

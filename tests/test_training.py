@@ -575,14 +575,15 @@ def test_values_above_the_largest_episode_return_are_flagged():
     diverging value; 21 is inside the margin that shield regeneration and healing need, and
     records written before evaluations carried the bound are not judged."""
     from mcrr_core.learn.evaluation import values_above_bound
+    from mcrr_core.learn.progress import value_warning
     results = {"5m": {"q_tot_start": 23.4, "return_bound": 20.0},
                "8m_vs_9m": {"q_tot_start": 21.0, "return_bound": 20.0},
                "10m_vs_11m": {"q_tot_start": 99.0}}
     assert values_above_bound(results) == {"5m": 23.4}
     trainer = Trainer(tiny_config("mcrr", steps=600), "/nonexistent-unused", log=quiet)
-    assert trainer.value_warning() == ""
+    assert value_warning(trainer) == ""
     trainer.last_eval = results
-    assert trainer.value_warning() == (" | WARNING: Q_tot of the first step (5m 23.4) is above 1.1 x the "
+    assert value_warning(trainer) == (" | WARNING: Q_tot of the first step (5m 23.4) is above 1.1 x the "
                                        "largest episode return 20: values diverging")
 
 

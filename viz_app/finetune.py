@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mcrr_core.atomic_io import write_text_atomic
+
 
 def add_arguments(p) -> None:
     p.add_argument("checkpoint", help="multi-task checkpoint (its variant and network sizes are reused)")
@@ -27,9 +29,9 @@ def plot(curves: dict[str, list[tuple[int, float]]], task: str, path: Path) -> N
     fig.update_layout(title=f"Fine-tuning on {task}: role-aided initialisation vs from scratch",
                       xaxis_title="env steps", yaxis_title="greedy win rate", yaxis_range=[-0.02, 1.02],
                       template="plotly_white")
-    fig.write_html(str(path), include_plotlyjs=True)
+    write_text_atomic(path, fig.to_html(include_plotlyjs=True))
     from .svg_chart import line_chart_svg
-    path.with_suffix(".svg").write_text(line_chart_svg(
+    write_text_atomic(path.with_suffix(".svg"), line_chart_svg(
         curves, f"Fine-tuning on {task}: role-aided initialisation vs from scratch",
         "env steps", "greedy win rate"))
 

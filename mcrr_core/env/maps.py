@@ -6,6 +6,8 @@ TOML file with the same shape in a folder named by the environment variable MCRR
 (`--map path/to/my_maps.toml:my_map`, or a path to a file holding exactly one map).
 
     series = "custom"                  # optional, default "custom"
+    replaces_builtin = []              # optional: built-in map names this file redefines (a file
+                                       # on MCRR_MAP_PATH may not take one otherwise)
     [maps.4m_vs_2z]
     allies = { marine = 4 }            # unit type -> count, in spawn order
     enemies = { zealot = 2 }
@@ -180,6 +182,11 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
 
 
 def load_map_file(path: str | Path) -> dict[str, MapSpec]:
+    return _read_map_file(path)[0]
+
+
+def _read_map_file(path: str | Path) -> tuple[dict[str, MapSpec], list[str]]:
+    """The maps of a file and its `replaces_builtin` list (built-in map names it may redefine)."""
     path = Path(path)
     raw = read_toml(path, "map file", MapError)
     maps = raw.get("maps")
@@ -188,7 +195,13 @@ def load_map_file(path: str | Path) -> dict[str, MapSpec]:
     series = raw.get("series", "custom")
     if not isinstance(series, str):
         raise MapError(f"{path}: series: expected a string, got {series!r}")
-    return {name: parse_map_table(name, table, series, str(path)) for name, table in maps.items()}
+    replaces = raw.get("replaces_builtin", [])
+    if not isinstance(replaces, list) or not all(isinstance(n, str) for n in replaces):
+        raise MapError(f"{path}: replaces_builtin: expected a list of built-in map names, got {replaces!r}")
+    undefined = [n for n in replaces if n not in maps]
+    if undefined:
+        raise MapError(f"{path}: replaces_builtin: {undefined[0]!r} is not a map of this file")
+    return {name: parse_map_table(name, table, series, str(path)) for name, table in maps.items()}, replaces
 
 
 def _user_map_files() -> list[Path]:
@@ -202,8 +215,16 @@ def _user_map_files() -> list[Path]:
 @lru_cache(maxsize=None)
 def _registry(user_path_key: str) -> dict[str, MapSpec]:
     registry: dict[str, MapSpec] = {}
-    for path in sorted(PACKAGE_MAPS_DIR.glob("*.toml")) + _user_map_files():
+    for path in sorted(PACKAGE_MAPS_DIR.glob("*.toml")):
         registry.update(load_map_file(path))
+    builtin = set(registry)
+    for path in _user_map_files():
+        maps, replaces = _read_map_file(path)
+        taken = sorted(set(maps) & builtin - set(replaces))
+        if taken:
+            raise MapError(f"{path}: maps.{taken[0]}: a built-in map has this name; rename it, or list it "
+                           f"in replaces_builtin = [...] to redefine the built-in map")
+        registry.update(maps)
     return registry
 
 

@@ -69,6 +69,19 @@ class ModelSection:
     mixer_heads: int = 1
     transformer_depth: int = 2          # blocks of the updet variant's agent network (UPDeT: 2)
 
+    def validate(self) -> None:
+        """Every size at least 1 and every head count a divisor of its width, so that a bad
+        config fails here, naming the field, rather than inside a network."""
+        for name in ("hidden", "heads", "role_dim", "task_dim", "mixer_embed", "mixer_heads",
+                     "transformer_depth"):
+            value = getattr(self, name)
+            if value < 1:
+                raise ValueError(f"model.{name}: expected an integer >= 1, got {value}")
+        for heads, width in (("heads", "hidden"), ("mixer_heads", "mixer_embed")):
+            if getattr(self, width) % getattr(self, heads):
+                raise ValueError(f"model.{heads}: expected a divisor of model.{width} "
+                                 f"({getattr(self, width)}), got {getattr(self, heads)}")
+
 
 @dataclass
 class TrainSection:
@@ -182,6 +195,7 @@ class TrainConfig:
 
     def validate(self) -> "TrainConfig":
         VariantFlags.of(self.run.variant)
+        self.model.validate()
         self.env.validate()
         if not self.run.source_tasks:
             raise ValueError("run.source_tasks: expected at least one task")
@@ -200,8 +214,6 @@ class TrainConfig:
             raise ValueError(f"train.td_lambda: expected a number in [0, 1], got {self.train.td_lambda}")
         if not 0.0 <= self.train.imagined_weight <= 1.0:
             raise ValueError(f"train.imagined_weight: expected a number in [0, 1], got {self.train.imagined_weight}")
-        if self.model.transformer_depth < 1:
-            raise ValueError(f"model.transformer_depth: expected at least 1, got {self.model.transformer_depth}")
         if self.train.task_gradients not in TASK_GRADIENTS:
             raise ValueError(f"train.task_gradients: expected one of {', '.join(TASK_GRADIENTS)}, "
                              f"got {self.train.task_gradients!r}")

@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import copy
 import csv
+import io
 import json
 from pathlib import Path
 
+from ..atomic_io import write_text_atomic
+from ..metrics_log import win_rate_curve
 from .config import config_from_dict
 from .loading import load_trained
 from .trainer import Trainer
@@ -18,8 +21,7 @@ INIT_ARM, SCRATCH_ARM = "role-aided initialisation", "from scratch"
 
 def curves_of(run_dir: Path, task: str) -> list[tuple[int, float]]:
     """[(env steps, greedy win rate on task)] of every evaluation in run_dir/metrics.jsonl."""
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    return [(r["env_steps"], r["eval"][task]["win_rate"]) for r in rows]
+    return win_rate_curve(run_dir, task)
 
 
 def default_out(checkpoint: str | Path, task: str) -> Path:
@@ -56,10 +58,11 @@ def finetune(checkpoint: str | Path, task: str, out: str | Path, *, steps: int, 
             return None
         curves[label] = curves_of(run_dir, task)
     written = {"task": task, "checkpoint": str(init.path), "init_epsilon": init_eps, "curves": curves}
-    (out / "curves.json").write_text(json.dumps(written))
-    with open(out / "curves.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["arm", "env_steps", "win_rate"])
-        for label, points in curves.items():
-            w.writerows([label, s, v] for s, v in points)
+    write_text_atomic(out / "curves.json", json.dumps(written))
+    table = io.StringIO(newline="")
+    w = csv.writer(table)
+    w.writerow(["arm", "env_steps", "win_rate"])
+    for label, points in curves.items():
+        w.writerows([label, s, v] for s, v in points)
+    write_text_atomic(out / "curves.csv", table.getvalue())
     return written

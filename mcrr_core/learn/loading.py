@@ -71,21 +71,38 @@ def resolve_checkpoint_dir(path: str | Path) -> Path:
 
 
 def load_trained(path: str | Path) -> LoadedModel:
+    """The checkpoint at ``path`` (a run directory means its model/), networks rebuilt. Every
+    problem is a one-line CheckpointError naming the file and the field."""
     p = resolve_checkpoint_dir(path)
     c = ckpt.load_checkpoint(p)
-    if c.config.get("format") != "mcrr-run-config" or "train_config" not in c.config:
-        raise ckpt.CheckpointError(f"{p / 'config.json'}: format: expected 'mcrr-run-config' with a train_config")
+    config = p / ckpt.CONFIG
+    if c.config.get("format") != "mcrr-run-config" or not isinstance(c.config.get("train_config"), dict):
+        raise ckpt.CheckpointError(f"{config}: format: expected 'mcrr-run-config' with a train_config table")
     try:
         cfg = config_from_dict(c.config["train_config"])
-    except ValueError as e:
-        raise ckpt.CheckpointError(f"{p / 'config.json'}: train_config.{e}") from None
-    model = MCRRModel(cfg.model, cfg.flags)
-    ckpt.load_weights_into(model, ckpt.weights_under(c.weights, "model"))
+    except (ValueError, MapError) as e:
+        raise ckpt.CheckpointError(f"{config}: train_config.{e}") from None
+    series = c.config.get("series", "custom")
+    if not isinstance(series, str):
+        raise ckpt.CheckpointError(f"{config}: series: expected a series name (a string), got {series!r}")
+    try:
+        model = MCRRModel(cfg.model, cfg.flags)
+        fm = make_explainer(cfg) if ckpt.weights_under(c.weights, "explainer") else None
+    except (ValueError, RuntimeError) as e:
+        raise ckpt.CheckpointError(f"{config}: train_config.model: networks of these sizes cannot be "
+                                   f"built ({ckpt._short(e)})") from None
+    for prefix, module in (("model", model), ("explainer", fm)):
+        if module is None:
+            continue
+        try:
+            ckpt.load_weights_into(module, ckpt.weights_under(c.weights, prefix))
+        except ckpt.CheckpointError as e:
+            detail = str(e).removeprefix(f"{ckpt.WEIGHTS} ")
+            raise ckpt.CheckpointError(f"{p / ckpt.WEIGHTS}: the {prefix}.* tensors {detail}") from None
+    if cfg.flags.task_rep:
+        wrong = [t for t, e in c.task_reps.items() if len(e["z"]) != cfg.model.task_dim]
+        if wrong:
+            raise ckpt.CheckpointError(f"{p / ckpt.TASK_REPS}: {wrong[0]}.z: expected {cfg.model.task_dim} "
+                                       f"numbers (model.task_dim), got {len(c.task_reps[wrong[0]]['z'])}")
     model.eval()
-    fm = None
-    explainer = ckpt.weights_under(c.weights, "explainer")
-    if explainer:
-        fm = make_explainer(cfg)
-        ckpt.load_weights_into(fm, explainer)
-    return LoadedModel(path=p, checkpoint=c, cfg=cfg, model=model, series=c.config.get("series", "custom"),
-                       forward_model=fm)
+    return LoadedModel(path=p, checkpoint=c, cfg=cfg, model=model, series=series, forward_model=fm)

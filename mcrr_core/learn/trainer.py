@@ -13,95 +13,33 @@ Run directory OUT/:
 """
 from __future__ import annotations
 
-import json
 import resource
-import signal
 import sys
-import threading
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .. import checkpoint as ckpt
-from ..atomic_io import append_jsonl
 from ..env.combat_env import CombatEnv
-from ..env.maps import short_task_name
-from .collector import EpisodeCollector, evaluate_greedy
-from .config import TrainConfig, config_from_dict
-from .episode_buffer import EpisodeBuffer
-from .evaluation import above_bound_text, fell_below_best, mean_win_rate, values_above_bound
+from . import run_checkpoints
+from .collector import evaluate_greedy
+from .config import TrainConfig
+from .evaluation import mean_win_rate
 from .iteration import run_task_iteration
 from .learner import Learner
 from .model import MCRRModel
-from .transfer import make_explainer, train_task_representations
+from .progress import ProgressReporter, progress_line
+from .run_folder import RunFolder
+from .stop_signal import StopOnSignal
+from .transfer import train_task_representations
+from .task_slot import TaskSlot
 
 
 def cpu_seconds() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
-
-
-class TaskSlot:
-    """Everything one source task owns during training."""
-
-    def __init__(self, index: int, name: str, cfg: TrainConfig):
-        self.index, self.name = index, name
-        seed = cfg.run.seed * 7919 + 101 * index
-        self.env = CombatEnv(cfg.task_map(name), batch_size=cfg.train.envs_per_task, seed=seed)
-        self.collector = EpisodeCollector(self.env, np.random.default_rng(seed + 1))
-        self.buffer = EpisodeBuffer(self.env, cfg.train.buffer_episodes)
-        self.slot_entity = torch.from_numpy(self.env.slot_entity)
-        self.env_steps = 0
-        self.recent_wins: deque = deque(maxlen=64)
-
-    def state_tensors(self) -> dict[str, torch.Tensor]:
-        c = self.collector
-        out = {f"env.{k}": torch.from_numpy(v) for k, v in self.env.state_arrays().items()}
-        out.update({f"stage.{k}": torch.from_numpy(v.copy()) for k, v in c.stage_obs.items()})
-        out.update({"stage.actions": torch.from_numpy(c.stage_actions.copy()),
-                    "stage.reward": torch.from_numpy(c.stage_reward.copy()),
-                    "stage.t": torch.from_numpy(c.t.copy())})
-        if c.hidden is not None:
-            out["stage.hidden"] = c.hidden.clone()
-        return out
-
-    def load_state_tensors(self, t: dict[str, torch.Tensor]) -> None:
-        c = self.collector
-        self.env.load_state_arrays({k[4:]: v.numpy() for k, v in t.items() if k.startswith("env.")})
-        for k in c.stage_obs:
-            c.stage_obs[k][:] = t[f"stage.{k}"].numpy()
-        c.stage_actions[:] = t["stage.actions"].numpy()
-        c.stage_reward[:] = t["stage.reward"].numpy()
-        c.t[:] = t["stage.t"].numpy()
-        c.hidden = t["stage.hidden"].clone() if "stage.hidden" in t else None
-
-
-class StopOnSignal:
-    """Turns SIGTERM / SIGINT into a request to stop at the next iteration boundary."""
-
-    def __init__(self):
-        self.requested: str | None = None
-        self._previous = {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, _frame):
-        self.requested = signal.Signals(signum).name
-
-    def __exit__(self, *exc):
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-        return False
-
-
-COLLAPSE_MIN_BEST = 0.2     # a run must have won this much (mean greedy source win rate) to collapse
 
 
 def epsilon(cfg: TrainConfig, task_steps: int) -> float:
@@ -111,9 +49,13 @@ def epsilon(cfg: TrainConfig, task_steps: int) -> float:
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, out_dir: str | Path, log=print, command: list[str] | None = None):
+    def __init__(self, cfg: TrainConfig, out_dir: str | Path, log=print, command: list[str] | None = None,
+                 restart: bool = False):
         self.cfg = cfg
         self.out = Path(out_dir)
+        self.run_folder = RunFolder(self.out)
+        self.restart = restart      # a fresh start may clear an earlier run's metrics in out_dir
+        self.started = False        # train() ran, or the state was resumed: out_dir holds this run
         self.log = log
         self.command = command
         torch.set_num_threads(cfg.run.threads)
@@ -200,48 +142,39 @@ class Trainer:
         self.evaluations += 1
         return results
 
+    # ------------------------------------------------------------------ the loop
     def train(self, stop_after_iterations: int | None = None, until_env_steps: int | None = None) -> Path:
         """Train to run.total_env_steps (or pause after a number of iterations: saves resume/).
         until_env_steps pauses at the first iteration boundary at or past that many env steps
         (resume/ and model/ saved; equal budgets across runs). SIGTERM or Ctrl-C stops at the
-        end of the current iteration after saving resume/ and model/."""
-        with StopOnSignal() as stop:
-            return self._train(stop_after_iterations, until_env_steps, stop)
+        end of the current iteration after saving resume/ and model/. The run folder is locked
+        for the whole call: one writer per run folder."""
+        self.run_folder.lock()
+        try:
+            if not self.started:
+                self.run_folder.check_fresh_start(self.restart)
+                self.started = True
+            with StopOnSignal() as stop:
+                return self._train(stop_after_iterations, until_env_steps, stop)
+        finally:
+            self.run_folder.unlock()
 
     def _train(self, stop_after_iterations, until_env_steps, stop) -> Path:
         cfg, tc = self.cfg, self.cfg.train
         start_wall, start_cpu = time.perf_counter(), cpu_seconds()
         base_wall, base_cpu = self.wall_time, self.cpu_time
         self.prepare_task_representations()
-        self.out.mkdir(parents=True, exist_ok=True)
         total = cfg.run.total_env_steps
         pause_at = total if until_env_steps is None else min(total, until_env_steps)  # what the ETA counts to
-        last_print = 0.0
-        steps_at_print, episodes_at_print, time_at_print = self.env_steps, self.episodes, time.perf_counter()
+        progress = ProgressReporter(self)
         while self.env_steps < total:
-            for slot in self.round_slots:
-                stats, losses = run_task_iteration(slot, self.model, self.learner, self.task_rep(slot.index),
-                                                   epsilon(cfg, slot.env_steps), tc, self.rng)
-                slot.env_steps += stats["env_steps"]
-                self.episodes += stats["episodes"]
-                self.env_steps += stats["env_steps"]
-                slot.recent_wins.append(stats["win_rate"])
-                if losses is not None:
-                    self.last_losses = losses
-                    self.add_task_losses(slot.name, losses)
-            self.iterations += 1
+            self.run_round()
             self.wall_time = base_wall + time.perf_counter() - start_wall
             self.cpu_time = base_cpu + cpu_seconds() - start_cpu
             if self.env_steps >= self.next_eval or self.env_steps >= total:
                 self.record_evaluation()
                 self.next_eval += tc.eval_interval_steps
-            now = time.perf_counter()
-            if now - last_print > 10 or self.env_steps >= total:
-                span = max(1e-9, now - time_at_print)
-                rate = (self.env_steps - steps_at_print) / span
-                episode_rate = (self.episodes - episodes_at_print) / span
-                steps_at_print, episodes_at_print, time_at_print, last_print = self.env_steps, self.episodes, now, now
-                self.print_progress(rate, episode_rate, pause_at)
+            progress.maybe_print(pause_at, force=self.env_steps >= total)
             if self.env_steps >= self.next_save and self.env_steps < total:
                 self.save_resume()
                 self.save_model()
@@ -258,6 +191,20 @@ class Trainer:
                 return self.save_model()
         self.save_resume()
         return self.save_model()
+
+    def run_round(self) -> None:
+        """One iteration of each source task (train.task_repeats of them per task)."""
+        for slot in self.round_slots:
+            stats, losses = run_task_iteration(slot, self.model, self.learner, self.task_rep(slot.index),
+                                               epsilon(self.cfg, slot.env_steps), self.cfg.train, self.rng)
+            slot.env_steps += stats["env_steps"]
+            self.episodes += stats["episodes"]
+            self.env_steps += stats["env_steps"]
+            slot.recent_wins.append(stats["win_rate"])
+            if losses is not None:
+                self.last_losses = losses
+                self.add_task_losses(slot.name, losses)
+        self.iterations += 1
 
     def add_task_losses(self, task: str, losses: dict) -> None:
         sums = self.loss_sums.setdefault(task, {})
@@ -284,194 +231,57 @@ class Trainer:
                   "env_steps_per_s": round(self.env_steps / max(1e-9, self.wall_time), 1),
                   "eval": results, "losses": self.last_losses, "task_losses": self.take_task_losses(),
                   "task_steps": {s.name: s.env_steps for s in self.tasks}}
-        append_jsonl(self.out / "metrics.jsonl", record)
+        self.run_folder.append_metrics(record)
         mean = mean_win_rate(results)
         if self.cfg.train.keep_best and mean > self.best["mean_win_rate"]:
             self.best = {"mean_win_rate": mean, "env_steps": self.env_steps}
             self.save_model(self.out / "best", quiet=True)
 
     def print_progress(self, rate: float, episode_rate: float, pause_at: int) -> None:
-        total = self.cfg.run.total_env_steps
-        eta = max(0, pause_at - self.env_steps) / max(rate, 1e-9)
-        until = "" if pause_at == total else f" (--until {pause_at:,})"
-        wins = " ".join(f"{short_task_name(s.name)}:{np.mean(s.recent_wins) if s.recent_wins else 0:.2f}" for s in self.tasks)
-        greedy = " ".join(f"{short_task_name(k)}:{v['win_rate']:.2f}" for k, v in self.last_eval.items())
-        td = self.last_losses.get("td_loss")
-        self.log(f"step {self.env_steps:,}/{total:,}{until} | {rate:,.0f} env steps/s, {episode_rate:.1f} episodes/s | "
-                 f"{self.iterations} it | recent win {wins} | greedy {greedy} | "
-                 f"td {td if td is None else round(td, 4)} | ETA {eta / 60:.1f} min{self.collapse_warning()}"
-                 f"{self.value_warning()}")
-
-    def collapse_warning(self) -> str:
-        """' | WARNING ...' while the last greedy evaluation's mean source win rate is below half
-        of the best one (a run whose values diverged; see docs/design.md, "Diverging values"), else ''."""
-        best = self.best["mean_win_rate"]
-        last = mean_win_rate(self.last_eval) if self.last_eval else None
-        if best < COLLAPSE_MIN_BEST or last is None or not fell_below_best(best, last):
-            return ""
-        kept = f", weights kept in {self.out / 'best'}" if self.cfg.train.keep_best else ""
-        return (f" | WARNING: greedy mean {last:.2f} is below half of the best "
-                f"{best:.2f} at step {self.best['env_steps']:,}{kept}")
-
-    def value_warning(self) -> str:
-        """' | WARNING ...' while the last greedy evaluation found a first-step Q_tot above what
-        any episode can return (the values are diverging, before the win rates show it), else ''."""
-        above = values_above_bound(self.last_eval)
-        if not above:
-            return ""
-        bound = self.last_eval[next(iter(above))]["return_bound"]      # one rule (reward_scale_rate) for all maps
-        tasks = ", ".join(f"{task} {q:.1f}" for task, q in above.items())
-        return f" | WARNING: Q_tot of the first step ({tasks}) is {above_bound_text(bound)}: values diverging"
+        self.log(progress_line(self, rate, episode_rate, pause_at))
 
     # ------------------------------------------------------------------ checkpoints
-    def _task_reps_record(self) -> dict:
-        if self.task_reps is None:
-            return {}
-        return {name: {"z": self.task_reps[k].tolist(), "weights": None, "kind": "source"}
-                for k, name in enumerate(self.cfg.run.source_tasks)}
-
-    def _config_record(self) -> dict:
-        return {"format": "mcrr-run-config", "train_config": self.cfg.to_dict(), "series": self.series,
-                "source_tasks": list(self.cfg.run.source_tasks)}
-
-    def _provenance(self, **extra) -> dict:
-        return ckpt.make_provenance(seeds={"run": self.cfg.run.seed},
-                                    steps={"env_steps": self.env_steps, "iterations": self.iterations,
-                                           "updates": self.learner.updates,
-                                           **{f"env_steps/{s.name}": s.env_steps for s in self.tasks}},
-                                    wall_time_s=self.wall_time, cpu_time_s=self.cpu_time,
-                                    evaluation=self.last_eval, command=self.command,
-                                    history=self._history(), **extra)
-
-    def _history(self) -> list[dict]:
+    def process_history(self) -> list[dict]:
+        """One record per process of this run, this one last."""
         return self.history + [dict(self.segment, to_env_steps=self.env_steps)]
-
-    def _model_weights(self) -> dict[str, torch.Tensor]:
-        w = {f"model.{k}": v for k, v in self.model.state_dict().items()}
-        if self.forward_model is not None:
-            w.update({f"explainer.{k}": v for k, v in self.forward_model.state_dict().items()})
-        return w
 
     def save_model(self, path: Path | None = None, quiet: bool = False) -> Path:
         """The model alone, to model/ (the last weights) or another path (best/)."""
-        path = self.out / "model" if path is None else path
-        metrics = self.out / "metrics.jsonl"
-        extra = {}
-        if self.best["env_steps"] is not None:
-            extra["best"] = {"rule": "highest mean greedy win rate over the source tasks",
-                             **self.best, "directory": "best"}
-        ckpt.save_checkpoint(path, config=self._config_record(), weights=self._model_weights(),
-                             task_reps=self._task_reps_record(), provenance=self._provenance(**extra),
-                             metrics_jsonl=metrics if metrics.exists() else None)
+        path = run_checkpoints.save_model(self, self.out / "model" if path is None else path)
         if not quiet:
             self.log(f"saved model checkpoint {path}")
         return path
 
-    def _generators(self) -> dict[str, np.random.Generator]:
-        """Every numpy generator of the run, by the name it is saved under."""
-        out = {"trainer": self.rng}
-        for s in self.tasks:
-            out[f"env{s.index}"] = s.env.rng
-            out[f"collector{s.index}"] = s.collector.rng
-        return out
-
-    def _td_optimizer_names(self) -> list[str]:
-        """Names of the TD optimisers' states in resume/: "td", or "td.<task>" per source task."""
-        if len(self.learner.optimizers) == 1:
-            return ["td"]
-        return [f"td.{name}" for name in self.cfg.run.source_tasks]
-
     def save_resume(self) -> Path:
-        path = self.out / "resume"
-        weights = self._model_weights()
-        weights.update({f"target.{k}": v for k, v in self.learner.target.state_dict().items()})
-        optim = {name: opt.state_dict() for name, opt in zip(self._td_optimizer_names(), self.learner.optimizers)}
-        if self.learner.role_optimizer is not None:
-            optim["role"] = self.learner.role_optimizer.state_dict()
-        extra = ({f"task{s.index}_state": s.state_tensors() for s in self.tasks}
-                 if self.cfg.train.resume_exact else {})
-        if self.cfg.train.save_buffers:
-            extra.update({f"task{s.index}_buffer": s.buffer.state_tensors() for s in self.tasks})
-        train_state = {
-            "env_steps": self.env_steps, "episodes": self.episodes, "iterations": self.iterations,
-            "evaluations": self.evaluations,
-            "next_eval": self.next_eval, "next_save": self.next_save, "updates": self.learner.updates,
-            "wall_time": self.wall_time, "cpu_time": self.cpu_time, "last_eval": self.last_eval,
-            "task_env_steps": [s.env_steps for s in self.tasks],
-            "recent_wins": [list(s.recent_wins) for s in self.tasks],
-            "buffers_saved": self.cfg.train.save_buffers, "best": self.best,
-            "gradient_balance": self.learner.balance_state(),
-            "history": self._history(),
-            "rng": ckpt.capture_rng_state(self._generators())}
-        ckpt.save_checkpoint(path, config=self._config_record(), weights=weights,
-                             task_reps=self._task_reps_record(), train_state=train_state,
-                             optimizer_state=optim, provenance=self._provenance(), extra_tensors=extra)
-        return path
-
-    def _trim_metrics(self) -> None:
-        """Drop metric records written after the checkpoint being resumed (they will be redone)."""
-        from ..atomic_io import read_jsonl, write_text_atomic
-        path = self.out / "metrics.jsonl"
-        if path.exists():
-            kept = [r for r in read_jsonl(path) if r.get("env_steps", 0) <= self.env_steps]
-            write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in kept))
+        return run_checkpoints.save_resume(self, self.out / "resume")
 
     @classmethod
     def resume(cls, out_dir: str | Path, log=print, command=None, threads: int | None = None,
                total_env_steps: int | None = None) -> "Trainer":
         """Continue the run saved in out_dir/resume. total_env_steps raises the run's budget
         (run.total_env_steps) to train a finished or paused run further; nothing else of its
-        config changes."""
-        path = Path(out_dir) / "resume"
-        c = ckpt.load_checkpoint(path)
-        if c.train_state is None:
-            raise ckpt.CheckpointError(f"{path}: train_state.json missing; not a resumable checkpoint")
-        cfg = config_from_dict(c.config["train_config"])
-        if threads:
-            cfg.run.threads = threads      # a runtime setting; the run's results do not depend on it
-        self = cls(cfg, out_dir, log=log, command=command)
-        ckpt.load_weights_into(self.model, ckpt.weights_under(c.weights, "model"))
-        ckpt.load_weights_into(self.learner.target, ckpt.weights_under(c.weights, "target"))
-        if c.task_reps:
-            self.task_reps = torch.tensor([c.task_reps[t]["z"] for t in cfg.run.source_tasks])
-            self.forward_model = make_explainer(cfg)
-            ckpt.load_weights_into(self.forward_model, ckpt.weights_under(c.weights, "explainer"))
-        for name, opt in zip(self._td_optimizer_names(), self.learner.optimizers):
-            if name not in c.optimizer_state:
-                raise ckpt.CheckpointError(f"{path}: optimizer state {name!r} missing (expected "
-                                           f"{', '.join(self._td_optimizer_names())})")
-            opt.load_state_dict(c.optimizer_state[name])
-        if self.learner.role_optimizer is not None:
-            self.learner.role_optimizer.load_state_dict(c.optimizer_state["role"])
-        ts = c.train_state
-        for s in self.tasks:
-            if f"task{s.index}_state" in c.extra_tensors:
-                s.load_state_tensors(c.extra_tensors[f"task{s.index}_state"])
-            if ts["buffers_saved"]:
-                s.buffer.load_state_tensors(c.extra_tensors[f"task{s.index}_buffer"])
-            s.env_steps = ts["task_env_steps"][s.index]
-            s.recent_wins.extend(ts["recent_wins"][s.index])
-        for key in ("env_steps", "iterations", "evaluations", "next_eval", "next_save", "wall_time",
-                    "cpu_time", "last_eval"):
-            setattr(self, key, ts[key])
-        self.episodes = ts.get("episodes", 0)    # not recorded by the first checkpoints
-        self.best = ts.get("best") or self.best   # runs saved before best/ existed start afresh
-        if total_env_steps is not None:
-            if total_env_steps <= self.env_steps:
-                raise ValueError(f"--total {total_env_steps:,}: expected more env steps than the "
-                                 f"{self.env_steps:,} that {path} already has")
-            self.cfg.run.total_env_steps = total_env_steps
-        self.learner.updates = ts["updates"]
-        if "gradient_balance" in ts:       # absent from states of runs that never balanced
-            self.learner.load_balance_state(ts["gradient_balance"])
-        # resume states written before the history was kept know only their last process
-        self.history = ts.get("history") or [
-            {"command": c.provenance.get("command"), "git_commit": c.provenance.get("git_commit"),
-             "git_dirty": c.provenance.get("git_dirty"), "to_env_steps": ts["env_steps"],
-             "note": "earlier processes of this run were not recorded"}]
-        self.segment["from_env_steps"] = self.env_steps
-        ckpt.restore_rng_state(ts["rng"], self._generators())
-        self._trim_metrics()
+        config changes. The run folder stays locked from here to the end of train()."""
+        folder = RunFolder(out_dir)
+        folder.lock()
+        try:
+            path = folder.out / "resume"
+            c = ckpt.load_checkpoint(path)
+            cfg = run_checkpoints.read_resume_config(c)
+            ts = run_checkpoints.check_train_state(c, len(cfg.run.source_tasks))
+            if threads:
+                cfg.run.threads = threads      # a runtime setting; the run's results do not depend on it
+            self = cls(cfg, out_dir, log=log, command=command)
+            self.run_folder, self.started = folder, True
+            run_checkpoints.restore_resume(self, c, ts)
+            if total_env_steps is not None:
+                if total_env_steps <= self.env_steps:
+                    raise ValueError(f"--total {total_env_steps:,}: expected more env steps than the "
+                                     f"{self.env_steps:,} that {path} already has")
+                self.cfg.run.total_env_steps = total_env_steps
+            folder.trim_metrics(self.env_steps)
+        except BaseException:
+            folder.unlock()
+            raise
         log(f"resumed {path} at step {self.env_steps:,} (iteration {self.iterations})"
             + ("" if ts["buffers_saved"] else "; replay buffers were not saved and start empty"))
         return self
