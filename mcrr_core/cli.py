@@ -259,7 +259,7 @@ def cmd_replay(args) -> int:
         closers.append(close)
     try:
         replay_checkpoint(loaded, args.task, episodes=args.episodes, seed=args.seed, epsilon=args.epsilon,
-                          out_dir=args.out, sinks=sinks)
+                          out_dir=args.out, sinks=sinks, cluster_on=args.cluster_on)
     finally:
         for close in closers:
             close()
@@ -378,7 +378,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--connect", help="stream to a running Rerun viewer (gRPC URL)")
     g.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
     s.add_argument("--out", help="trace folder (default recordings/<checkpoint>-<task>-s<seed>)")
+    s.add_argument("--cluster-on", choices=["role", "embedding"],
+                   help="vector the per-step k-means clusters: role (z, the vector the views project; the "
+                        "default) or embedding (e; the default without a role encoder)")
     s.set_defaults(func=cmd_replay)
+
+    from .roles.command import add_roles_command
+    add_roles_command(sub)
 
     s = sub.add_parser("curves", help="learning curves of runs: greedy win rate (mean return) per source task")
     s.add_argument("run", nargs="+", help="run directories or checkpoints (reads their metrics.jsonl); "

@@ -60,6 +60,16 @@ def _run_dashboard_bench(args) -> list[dict]:
     return []
 
 
+def _add_roles_bench_arguments(parser) -> None:
+    from .roles_bench import add_arguments
+    add_arguments(parser)
+
+
+def _run_roles_bench(args) -> list[dict]:
+    from .roles_bench import run
+    return run(args)
+
+
 def _add_finetune_arguments(p) -> None:
     from .finetune import add_arguments
     add_arguments(p)
@@ -77,5 +87,6 @@ COMMANDS = {
     "demo": ("the embedded default: shipped checkpoint -> replays (+ .rrd) -> dashboard", _add_demo_arguments, _run_demo),
 }
 BENCHMARKS = {"replay": (_add_replay_bench_arguments, _run_replay_bench),
-              "dashboard": (_add_dashboard_bench_arguments, _run_dashboard_bench)}
+              "dashboard": (_add_dashboard_bench_arguments, _run_dashboard_bench),
+              "roles": (_add_roles_bench_arguments, _run_roles_bench)}
 REPLAY_SINKS = {"rerun": rerun_sink_factory}

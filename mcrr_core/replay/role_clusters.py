@@ -1,6 +1,11 @@
 """k-means roles on a replayed episode, with labels that keep their meaning over time.
 
-Per step: k-means (the checkpoint's K) over the living agents' embeddings. Raw k-means label
+Which vector is clustered is the trace header's `cluster_on`: "role" (z, the role encoder's
+output, the vector the dashboard and Rerun project) by default, "embedding" (e, what training's
+k-means feeds the contrastive loss) for a checkpoint without a role encoder or when asked
+(`mcrr replay --cluster-on embedding`). `cluster_trace` re-clusters a saved trace on either.
+
+Per step: k-means (the checkpoint's K) over the living agents' vectors. Raw k-means label
 ids are arbitrary, so each step's clusters are matched to the previous step's by the Hungarian
 method on centroid distances; the first step's clusters are numbered by their lowest agent
 index. A relabelled (permuted) k-means output therefore yields the same final labels, and a
@@ -14,6 +19,7 @@ from scipy.optimize import linear_sum_assignment
 from sklearn.cluster import KMeans
 
 from ..nets import kmeans_labels
+from ..roles.space import check_cluster_on, default_cluster_on, silhouette  # noqa: F401 (re-exported)
 
 
 def kmeans(points: np.ndarray, k: int, seed: int) -> np.ndarray:
@@ -56,23 +62,6 @@ def match_to_previous(labels: np.ndarray, points: np.ndarray, prev_centroids: di
     return np.array([mapping[int(x)] for x in labels], np.int64)
 
 
-def silhouette(points: np.ndarray, labels: np.ndarray) -> float:
-    """Mean silhouette coefficient (NaN unless 2 <= clusters < points); small sets, exact."""
-    n, ids = len(points), np.unique(labels)
-    if not 2 <= len(ids) < n:
-        return float("nan")
-    d = np.sqrt(((points[:, None, :] - points[None, :, :]) ** 2).sum(-1))
-    same = labels[:, None] == labels[None, :]
-    size = same.sum(1)
-    a = np.where(size > 1, (d * same).sum(1) / np.maximum(size - 1, 1), 0.0)
-    b = np.full(n, np.inf)
-    for c in ids:
-        in_c = labels == c
-        b = np.where(~in_c, np.minimum(b, d[:, in_c].mean(1)), b)
-    s = np.where(size > 1, (b - a) / np.maximum(np.maximum(a, b), 1e-12), 0.0)
-    return float(s.mean())
-
-
 def raw_step_labels(embedding: np.ndarray, alive: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
     """Unmatched k-means labels [T, N] (-1 dead), every step clustered separately in one call."""
     T, N, _ = embedding.shape
@@ -81,7 +70,12 @@ def raw_step_labels(embedding: np.ndarray, alive: np.ndarray, k: int, seed: int 
     if mask.any():
         group = torch.from_numpy(np.broadcast_to(np.arange(T)[:, None], (T, N))[mask].copy())
         pts = torch.from_numpy(np.ascontiguousarray(embedding[mask], dtype=np.float32))
-        out[mask] = kmeans_labels(pts, k, seed=seed, group=group).numpy()
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)       # tiny tensors: one thread is 4-8x faster on a busy machine
+        try:
+            out[mask] = kmeans_labels(pts, k, seed=seed, group=group).numpy()
+        finally:
+            torch.set_num_threads(threads)
     return out
 
 
@@ -116,3 +110,17 @@ def episode_clusters(embedding: np.ndarray, alive: np.ndarray, k: int, seed: int
     if mask.any():
         labels[mask] = canonical_order(kmeans(embedding[mask].astype(np.float64), k, seed))
     return labels
+
+
+
+def cluster_trace(arrays: dict, on: str, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Re-cluster a trace's steps on `on` ("role" | "embedding") without a new replay:
+    (cluster_step labels [T, N] int (-1 dead), silhouette per step [T] in that space), made the
+    way the replay makes them (per-step k-means, matched step to step)."""
+    check_cluster_on(on, arrays["role"].shape[-1])
+    points = arrays[on]
+    T, N = arrays["action"].shape
+    alive = arrays["unit_alive"][:T, :N].astype(bool)
+    if T == 0:
+        return np.full((0, N), -1, np.int64), np.zeros(0, np.float32)
+    return step_clusters(points.astype(np.float32), alive, k, seed)

@@ -20,7 +20,8 @@ from ..learn.collector import epsilon_greedy, obs_tensors
 from ..learn.transfer import transfer_tasks
 from ..learn.loading import LoadedModel, load_trained
 from ..learn.model import chosen_q
-from .role_clusters import episode_clusters, raw_step_labels, step_clusters
+from .role_clusters import (check_cluster_on, default_cluster_on, episode_clusters, raw_step_labels,
+                            step_clusters)
 from .trace import TRACE_FORMAT, TRACE_SUFFIX, TRACE_VERSION, Trace, save_trace
 
 TraceSink = Callable[[Trace], None]
@@ -72,14 +73,16 @@ class EpisodeRecorder:
         targets = self.steps["unit_target"] + [np.full(env.n_units, -1)]
         alive_units = np.stack([x["alive"][0] for x in u]).astype(np.uint8)
         emb = np.stack(self.steps["embedding"]).astype(np.float32) if T else np.zeros((0, N, 0), np.float32)
+        role = np.stack(self.steps["role"]).astype(np.float32) if T else np.zeros((0, N, 0), np.float32)
+        points = role if self.header["cluster_on"] == "role" else emb       # the clustered vector [T, N, D]
         alive_agents = alive_units[:T, :N].astype(bool)
         done = len(self.raw_labels)
         if T > done:   # live rewrites only cluster the new steps
-            new = raw_step_labels(emb[done:], alive_agents[done:], k, seed + done)
+            new = raw_step_labels(points[done:], alive_agents[done:], k, seed + done)
             self.raw_labels = np.concatenate([self.raw_labels, new])
-        labels, quality = step_clusters(emb, alive_agents, k, raw=self.raw_labels)
+        labels, quality = step_clusters(points, alive_agents, k, raw=self.raw_labels)
         if status == "complete" and T:
-            ep_labels = episode_clusters(emb, alive_agents, k, seed)
+            ep_labels = episode_clusters(points, alive_agents, k, seed)
         else:          # the episode-wide clustering is made once, when the episode is complete
             ep_labels = np.full((T, N), -1)
         q = np.stack(self.steps["q"]).astype(np.float32)
@@ -97,7 +100,7 @@ class EpisodeRecorder:
             "action": np.stack(self.steps["action"]).astype(np.int32),
             "avail": avail, "q": np.where(avail > 0, q, np.nan).astype(np.float32),
             "q_chosen": np.stack(self.steps["q_chosen"]).astype(np.float32),
-            "embedding": emb, "role": np.stack(self.steps["role"]).astype(np.float32),
+            "embedding": emb, "role": role,
             "entity_attention": np.stack(self.steps["entity_attention"]).astype(np.float32),
             "mixer_attention": np.stack(self.steps["mixer_attention"]).astype(np.float32),
             "reward": np.array(self.steps["reward"], np.float32),
@@ -114,8 +117,12 @@ class EpisodeRecorder:
 def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes: int = 1, seed: int = 0,
                       epsilon: float = 0.0, out_dir: str | Path | None = None,
                       sinks: list[TraceSink] = (), live_every: int = 25, fit_missing: bool = True,
-                      log=print) -> list[Trace]:
+                      cluster_on: str | None = None, log=print) -> list[Trace]:
+    """cluster_on: "role" (z) or "embedding" (e) for the per-step k-means; None: z when the
+    checkpoint has a role encoder, else e. The trace header records it."""
     loaded = checkpoint if isinstance(checkpoint, LoadedModel) else load_trained(checkpoint)
+    role_width = loaded.cfg.model.role_dim if loaded.model.role is not None else 0
+    cluster_on = check_cluster_on(cluster_on or default_cluster_on(role_width), role_width, str(loaded.path))
     z_task = resolve_task_rep(loaded, task, fit_missing, log)
     out = Path(out_dir) if out_dir is not None else default_out_dir(loaded, task, seed)
     env = CombatEnv(loaded.cfg.task_map(task), batch_size=1, seed=seed, auto_reset=False)
@@ -132,7 +139,7 @@ def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes:
         "task": task, "task_kind": loaded.task_kind(task), "seed": seed, "epsilon": epsilon,
         "gamma": loaded.cfg.train.gamma, "n_agents": N, "n_enemies": env.n_enemies, "unit_names": labels,
         "unit_type_names": list(UNIT_TYPES), "entity_names": entity_names,
-        "mixer_token_names": ["env"] + labels, "n_clusters": k, "cluster_on": "embedding",
+        "mixer_token_names": ["env"] + labels, "n_clusters": k, "cluster_on": cluster_on,
         "task_weights": task_entry.get("weights"), "map": {"width": env.map.width, "height": env.map.height,
                                                             "limit": env.limit, "rules": env.map.describe_rules()},
         "code_version": __version__, "created_unix": time.time()}

@@ -14,10 +14,12 @@ the last; U = N agents then M enemies; A = 6 + S actions; E = N-1+M entities per
     embedding [T, N, H] f32 (e_i^t)   role [T, N, R] f32 (z_i^t; R=0 without a role encoder)
     entity_attention [T, N, heads, E] f32   mixer_attention [T, N, 1+N+M] f32
     reward [T] f32   q_tot [T] f32
-    cluster_step [T, N] i32   k-means per step on e (alive agents; -1 dead), labels matched
-                              step to step (Hungarian on centroids) so a colour is one role
+    cluster_step [T, N] i32   k-means per step on the header's cluster_on vector ("role": z, the
+                              default; "embedding": e) over the alive agents (-1 dead), labels
+                              matched step to step (Hungarian on centroids) so a colour is one role
     cluster_episode [T, N] i32   one k-means over all steps of the episode
-    cluster_quality [T] f32   silhouette of cluster_step at each step (NaN where undefined)
+    cluster_quality [T] f32   silhouette of cluster_step at each step, in the clustered space (NaN
+                              where undefined)
 
 Optional header field "gamma" (the checkpoint's discount): with it, return_to_go() gives the
 discounted return from each step on, the quantity Q_tot estimates.

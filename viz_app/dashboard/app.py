@@ -25,6 +25,7 @@ from dash import ALL, ClientsideFunction, Input, Output, State, dcc, html, no_up
 from mcrr_core.replay.trace import TraceError
 
 from . import figures as fg
+from . import roles_tab
 from . import theme as th
 from .data import RecordingRow, UnsafePath, file_stamp, load_view, resolve_id, scan_recordings
 from .projections import METHODS, ProjectionService
@@ -124,7 +125,8 @@ def build_layout(root: Path) -> html.Div:
                                    options=[{"label": "task", "value": "task"},
                                             {"label": "checkpoint", "value": "checkpoint"},
                                             {"label": "recording", "value": "recording"},
-                                            {"label": "cluster", "value": "cluster"}]),
+                                            {"label": "cluster", "value": "cluster"},
+                                            {"label": "matched role", "value": "matched"}]),
                     dcc.Checklist(id="compare-alive", value=[], className="follow", inputClassName="rec-input",
                                   options=[{"label": " alive agents only", "value": "alive"}])])]),
             _graph("compare-graph", 560)])])
@@ -146,6 +148,8 @@ def build_layout(root: Path) -> html.Div:
                     selected_className="tab--selected", children=fig3),
             dcc.Tab(label="Cross-task comparison", value="compare", className="tab",
                     selected_className="tab--selected", children=compare),
+            dcc.Tab(label="Roles", value="roles", className="tab", selected_className="tab--selected",
+                    children=roles_tab.roles_layout()),
         ]),
         dcc.Interval(id="poll", interval=POLL_MS, n_intervals=0),
         dcc.Interval(id="play-tick", interval=PLAY_MS, disabled=True),
@@ -358,10 +362,12 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
     s = min(max(step, 0), view.T - 1)
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
     got = _projected(service, root, proj, focus)
+    plane_q = None
     if isinstance(got, str):
         role = th.message_figure(got, title="Role evolution", error="failed" in got or "refused" in got)
     else:
         _, coords, p, note = got
+        plane_q = roles_tab.step_plane_silhouette(coords, view.cluster, s)
         role = fg.role_figure(view, coords, s, colour or "cluster", int(trail or 0), extent=p.extent,
                               highlight=agent, method=METHODS.get(p.method, p.method), note=note)
     opts = map_opts or []
@@ -375,7 +381,8 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
     q = view.quality[s]
     to_go = "" if view.return_to_go is None else f" (discounted return to go {view.return_to_go[s]:.2f})"
     info = [f"{n_alive[0]} vs {n_alive[1]} alive · reward {view.reward[s]:.3f} · Q_tot {view.q_tot[s]:.2f}{to_go} · "
-            f"silhouette {'—' if not np.isfinite(q) else f'{q:.2f}'}"]
+            f"silhouette {'—' if not np.isfinite(q) else f'{q:.2f}'} in {view.cluster_symbol}"
+            + ("" if plane_q is None else f", {'—' if not np.isfinite(plane_q) else f'{plane_q:.2f}'} in the plane")]
     if view.running:
         info.append(html.Span(" · live", className="live-inline"))
     return role, map_fig, bars, mbars, label, info
@@ -424,8 +431,12 @@ def compare_view(service, root, proj, mode, alive_only):
             coords.append(c[:T])
     if not views:
         return th.message_figure("no readable recording selected", height=560, error=True)
+    caption = None
+    if mode == "matched":          # clusters renumbered to roles matched across the recordings
+        views, caption = roles_tab.with_matched_roles(views, METHODS.get(p.method, p.method))
+        mode = "cluster"
     return fg.compare_figure(views, coords, mode or "task", METHODS.get(p.method, p.method), extent=p.extent,
-                             alive_only="alive" in (alive_only or []))
+                             alive_only="alive" in (alive_only or []), caption=caption)
 
 
 # ================================================================== play
@@ -510,6 +521,7 @@ def create_app(recordings_root, service: ProjectionService | None = None) -> das
     app._mcrr_service = service or ProjectionService()
     app._mcrr_root = root
     register_callbacks(app, root, app._mcrr_service)
+    roles_tab.register(app, root, app._mcrr_service)
     return app
 
 

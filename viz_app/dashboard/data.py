@@ -22,6 +22,9 @@ import numpy as np
 
 from mcrr_core.env.layout import UNIT_TYPES
 from mcrr_core.replay.trace import TRACE_SUFFIX, TraceError, list_traces, load_trace
+from mcrr_core.roles.features import step_features
+from mcrr_core.roles.space import SPACE_SYMBOL, cluster_on_of
+from mcrr_core.roles.space import caption as space_caption
 
 __all__ = ["UnsafePath", "resolve_id", "file_stamp", "RecordingRow", "scan_recordings",
            "RecordingView", "load_view", "clear_cache"]
@@ -156,7 +159,8 @@ class RecordingView:
     reward: np.ndarray         # [T]
     q_tot: np.ndarray          # [T]
     return_to_go: np.ndarray | None   # [T] discounted return from each step (None: trace without gamma)
-    hover: np.ndarray          # [T, N] str: agent, unit type, step, cluster, alive
+    hover: np.ndarray          # [T, N] str: agent, unit type, step, cluster, action, target, Q
+    action_text: np.ndarray    # [T, N] str: "attack → enemy 2 (marine) · Q 1.23"
     map_extent: tuple          # (x0, x1, y0, y1) over the whole episode, padded
     n_clusters: int
 
@@ -183,6 +187,16 @@ class RecordingView:
 
     def agent_label(self, i: int) -> str:
         return f"agent {i} ({self.type_names[i]})"
+
+    @property
+    def cluster_symbol(self) -> str:
+        """z or e: the vector `cluster` was computed on (header cluster_on)."""
+        return SPACE_SYMBOL[cluster_on_of(self.header)]
+
+    def cluster_caption(self, projection: str = "") -> str:
+        """'colour: k-means k=3 on z, per step; position: PCA of z' (without a projection: the colour part)."""
+        text = space_caption(cluster_on_of(self.header), self.n_clusters, projection or "-", self.points_kind)
+        return text if projection else text.split(";")[0]
 
 
 def _build_view(path: Path, stamp) -> RecordingView:
@@ -215,12 +229,14 @@ def _build_view(path: Path, stamp) -> RecordingView:
     cluster = a["cluster_step"]
     agent_alive = alive[:T, :N]
     steps = np.arange(T)[:, None]
+    acts = action_texts(h, a, labels)
     hover = np.empty((T, N), dtype=object)
     for i in range(N):
         for t in range(T):
             c = int(cluster[t, i])
             hover[t, i] = (f"<b>agent {i}</b> · {type_names[i]}<br>step {t}<br>"
-                           f"role cluster {c if c >= 0 else '—'}<br>{'alive' if agent_alive[t, i] else 'dead'}")
+                           f"role cluster {c if c >= 0 else '—'}<br>"
+                           + (acts[t, i] if agent_alive[t, i] else "dead"))
     ent_unit = np.array([[k for k in range(N) if k != i] + list(range(N, U)) for i in range(N)],
                         dtype=np.int64).reshape(N, N - 1 + M)
     del steps
@@ -238,8 +254,27 @@ def _build_view(path: Path, stamp) -> RecordingView:
         ent_att_mean=a["entity_attention"].mean(axis=2), ent_att=a["entity_attention"], ent_unit=ent_unit,
         mixer_att=a["mixer_attention"], entity_names=[list(map(str, n)) for n in h["entity_names"]],
         mixer_names=_mixer_names(h, 1 + N + M, labels), quality=a["cluster_quality"],
-        reward=a["reward"], q_tot=a["q_tot"], return_to_go=tr.return_to_go(), hover=hover,
+        reward=a["reward"], q_tot=a["q_tot"], return_to_go=tr.return_to_go(), hover=hover, action_text=acts,
         map_extent=map_extent, n_clusters=n_clusters)
+
+
+ACTION_WORDS = {"no_op": "no-op", "stop": "stop", "move_north": "move north", "move_south": "move south",
+                "move_east": "move east", "move_west": "move west", "attack": "attack", "heal": "heal"}
+
+
+def action_texts(header: dict, arrays: dict, unit_labels: list) -> np.ndarray:
+    """[T, N] "action → target · Q q_chosen" for each agent-step (mcrr_core.roles' action kinds)."""
+    from mcrr_core.roles.features import ACTION_KINDS
+    f = step_features(header, arrays)
+    T, N = f.kind.shape
+    out = np.empty((T, N), dtype=object)
+    q = arrays["q_chosen"]
+    for t in range(T):
+        for i in range(N):
+            u = int(f.target[t, i])
+            tgt = f" → {unit_labels[u]}" if 0 <= u < len(unit_labels) else ""
+            out[t, i] = f"{ACTION_WORDS[ACTION_KINDS[int(f.kind[t, i])]]}{tgt} · Q {float(q[t, i]):.2f}"
+    return out
 
 
 def _mixer_names(header: dict, X: int, labels: list) -> list:

@@ -41,6 +41,20 @@ def categories(view: RecordingView, t: np.ndarray, i: np.ndarray, mode: str):
     return names, colours, order
 
 
+def add_caption(lay: dict, text: str) -> dict:
+    """A small line under the title saying what colours and what positions the points."""
+    if text:
+        lay.setdefault("annotations", []).append(
+            {"text": text, "showarrow": False, "xref": "paper", "yref": "paper", "x": 0, "y": 1.0,
+             "xanchor": "left", "yanchor": "bottom", "font": {"color": th.MUTED, "size": 11}, "name": "caption"})
+        lay["margin"] = dict(lay.get("margin") or {}, t=max(58, (lay.get("margin") or {}).get("t", 40)))
+    return lay
+
+
+def _caption(view: RecordingView, method: str, mode: str) -> str:
+    return view.cluster_caption(method) if mode == "cluster" else ""
+
+
 def _axis_range(extent, which):
     return [extent[0], extent[1]] if which == "x" else [extent[2], extent[3]]
 
@@ -101,9 +115,11 @@ def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = 
                     legend={"orientation": "h", "y": -0.02, "x": 0, "yanchor": "top",
                             "font": {"color": th.MUTED, "size": 11}, "bgcolor": "rgba(0,0,0,0)"},
                     margin={"l": 16, "r": 16, "t": 40, "b": 40})
+    add_caption(lay, _caption(view, method, mode))
     if note:
-        lay["annotations"] = [{"text": note, "showarrow": False, "xref": "paper", "yref": "paper", "x": 1, "y": 1.0,
-                               "xanchor": "right", "yanchor": "bottom", "font": {"color": th.ACCENT, "size": 11}}]
+        lay.setdefault("annotations", []).append({"text": note, "showarrow": False, "xref": "paper", "yref": "paper",
+                                                  "x": 1, "y": 1.0, "xanchor": "right", "yanchor": "bottom",
+                                                  "font": {"color": th.ACCENT, "size": 11}})
     return {"data": data, "layout": lay}
 
 
@@ -183,6 +199,10 @@ def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", exte
                             "font": {"size": 12, "color": th.MUTED}})
     lay["shapes"] = shapes
     lay["annotations"] = annotations
+    if mode == "cluster":   # above the panels' own titles
+        lay["annotations"].append({"text": view.cluster_caption(method), "showarrow": False, "xref": "paper",
+                                   "yref": "paper", "x": 0, "y": 1.09, "xanchor": "left", "yanchor": "bottom",
+                                   "font": {"color": th.MUTED, "size": 11}, "name": "caption"})
     return {"data": data, "layout": lay}
 
 
@@ -251,6 +271,8 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
         tgt_u = int(tgt[u])
         line = f"<br>→ {view.unit_labels[tgt_u]}" if alive[u] and 0 <= tgt_u < U else ""
         c = f"<br>role cluster {int(view.cluster[tc, u])}" if u < N and view.cluster[tc, u] >= 0 else ""
+        if u < N and alive[u] and t < view.T:      # an agent's action this step, its target and its Q
+            line = f"<br>{view.action_text[t, u]}"
         state = f"hp {view.hp[t, u]:.0f}/{view.hp_max[u]:.0f}" if alive[u] else "dead"
         return f"<b>{view.unit_labels[u]}</b><br>{state}{c}{line}"
 
@@ -299,7 +321,8 @@ def timeline_figure(view: RecordingView, height: int = 330) -> dict:
         colour = th.DEAD if v == 0 else th.CLUSTER[(v - 1) % len(th.CLUSTER)]
         scale += [[v / n, colour], [(v + 1) / n, colour]]
     labels = [view.agent_label(i) for i in range(view.N)]
-    hover = np.array([[f"{labels[i]}<br>step {t}<br>" + (f"role cluster {int(view.cluster[t, i])}"
+    hover = np.array([[f"{labels[i]}<br>step {t}<br>" + (f"role cluster {int(view.cluster[t, i])}<br>"
+                                                          f"{view.action_text[t, i]}"
                                                           if view.cluster[t, i] >= 0 else "dead")
                        for t in range(view.T)] for i in range(view.N)], dtype=object)
     finite = np.isfinite(view.quality)
@@ -327,6 +350,7 @@ def timeline_figure(view: RecordingView, height: int = 330) -> dict:
                                  {"text": "silhouette undefined at every step (too few alive agents per cluster)",
                                   "xref": "paper", "yref": "paper", "x": 0.5, "y": 0.12, "showarrow": False,
                                   "font": {"size": 11, "color": th.MUTED}}]))
+    add_caption(lay, f"{view.cluster_caption()} · silhouette in {view.cluster_symbol}")
     return {"data": data, "layout": lay}
 
 
@@ -410,7 +434,7 @@ def mixer_bars(view: RecordingView, agent: int, step: int = 0, height: int = 380
 
 # ------------------------------------------------------------------ cross-task comparison
 def compare_figure(views: list[RecordingView], coords: list[np.ndarray], mode: str = "task", method: str = "PCA",
-                   extent=None, alive_only: bool = False, height: int = 560) -> dict:
+                   extent=None, alive_only: bool = False, height: int = 560, caption: str | None = None) -> dict:
     """Several recordings in one joint projection, every step, coloured by task, checkpoint or cluster."""
     data = []
     keys = {"task": lambda v: v.task, "checkpoint": lambda v: v.checkpoint, "recording": lambda v: v.label}
@@ -446,4 +470,5 @@ def compare_figure(views: list[RecordingView], coords: list[np.ndarray], mode: s
                     legend={"orientation": "v", "x": 1.0, "xanchor": "right", "y": 1, "bgcolor": "rgba(21,27,35,0.8)",
                             "font": {"color": th.TEXT, "size": 11}},
                     margin={"l": 16, "r": 16, "t": 40, "b": 16}, uirevision="compare")
+    add_caption(lay, caption if caption is not None else (_caption(views[0], method, mode) if views else ""))
     return {"data": data, "layout": lay}
