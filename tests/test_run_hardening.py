@@ -21,7 +21,8 @@ from mcrr_core import checkpoint as ckpt
 from mcrr_core.cli import main
 from mcrr_core.learn.config import config_from_dict
 from mcrr_core.learn.fresh import save_untrained_checkpoint
-from mcrr_core.learn.loading import load_trained, save_fitted_task_reps
+from mcrr_core.learn.loading import load_trained
+from mcrr_core.learn.transfer import save_fitted_task_reps
 from mcrr_core.learn.trainer import Trainer
 
 REPO = Path(__file__).resolve().parent.parent
@@ -245,7 +246,8 @@ def test_a_transfer_killed_while_saving_is_cleaned_up_by_the_next(tmp_path):
     killed = run_python(f"""
         import os, signal
         from mcrr_core import atomic_io
-        from mcrr_core.learn.loading import load_trained, save_fitted_task_reps
+        from mcrr_core.learn.loading import load_trained
+        from mcrr_core.learn.transfer import save_fitted_task_reps
         write = atomic_io.write_new_file
         def write_then_die(path, data):
             write(path, data)
