@@ -373,9 +373,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=_positive_int, default=1)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--epsilon", type=_probability, default=0.0, help="exploration during the replay (0 = greedy)")
-    g = s.add_mutually_exclusive_group()
+    g = s.add_argument_group("Rerun (any combination)")
     g.add_argument("--rrd", nargs="?", const="auto", help="write a Rerun .rrd (default: next to the traces)")
-    g.add_argument("--connect", help="stream to a running Rerun viewer (gRPC URL)")
+    g.add_argument("--connect", help="stream to a running Rerun viewer or relay "
+                                     "(rerun+http://HOST:9876/relay, or a port)")
     g.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
     s.add_argument("--out", help="trace folder (default recordings/<checkpoint>-<task>-s<seed>)")
     s.add_argument("--cluster-on", choices=["role", "embedding"],

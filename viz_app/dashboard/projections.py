@@ -33,6 +33,7 @@ import numpy as np
 from mcrr_core.atomic_io import write_bytes_atomic
 from mcrr_core.replay.trace import TraceError
 
+from ..projection import pca_2d
 from .data import UnsafePath, file_stamp, load_view, resolve_id
 
 METHODS = {"pca": "PCA", "tsne": "t-SNE", "umap": "UMAP"}
@@ -54,7 +55,7 @@ def fit_2d(x: np.ndarray, method: str) -> np.ndarray:
         return np.zeros((0, 2), np.float32)
     x = np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
     if method == "pca" or P < 8:
-        return _pca(x)
+        return pca_2d(x)[0]
     if method == "tsne":
         from sklearn.manifold import TSNE
         p = PARAMS["tsne"]
@@ -69,20 +70,6 @@ def fit_2d(x: np.ndarray, method: str) -> np.ndarray:
         reducer = umap.UMAP(n_components=2, n_neighbors=min(p["n_neighbors"], P - 1), min_dist=p["min_dist"],
                             random_state=p["random_state"])
         return reducer.fit_transform(x).astype(np.float32)
-
-
-def _pca(x: np.ndarray) -> np.ndarray:
-    xc = x - x.mean(axis=0, keepdims=True)
-    if xc.shape[1] == 0:
-        return np.zeros((x.shape[0], 2), np.float32)
-    _, _, vt = np.linalg.svd(xc, full_matrices=False)
-    comps = vt[:2]
-    # fix the sign so the same data always gives the same picture
-    signs = np.sign(comps[np.arange(comps.shape[0]), np.abs(comps).argmax(axis=1)])
-    y = xc @ (comps * signs[:, None]).T
-    if y.shape[1] < 2:
-        y = np.concatenate([y, np.zeros((y.shape[0], 2 - y.shape[1]))], axis=1)
-    return y.astype(np.float32)
 
 
 # ------------------------------------------------------------------ results and cache files

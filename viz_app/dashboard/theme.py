@@ -1,25 +1,25 @@
 """Colours, palettes and the base Plotly layout of the dashboard (dark theme; CSS in assets/)."""
 from __future__ import annotations
 
+from .. import palette
+
 BG = "#0d1117"
 PANEL = "#151b23"
 GRID = "#232b36"
 TEXT = "#e6edf3"
 MUTED = "#8b949e"
 ACCENT = "#f0b429"        # the selected agent, the step marker, attention lines
-DEAD = "#4a5361"
-ENEMY = "#8f98a3"
-ENEMY_EDGE = "#ff6b6b"
-HEAL = "#3fb950"
+DEAD = palette.DEAD
+ENEMY = palette.ENEMY_FILL
+ENEMY_EDGE = palette.ENEMY
+HEAL = palette.HEAL
 HP_OK = "#3fb950"
 HP_BG = "#30363d"
 FONT = "Inter, 'Segoe UI', 'Helvetica Neue', Arial, sans-serif"
 
-# role clusters: distinct on a dark background, no red (red means enemy)
-CLUSTER = ["#4cc9f0", "#f72585", "#ffd166", "#06d6a0", "#b388ff", "#ff9f1c", "#90be6d", "#4895ef",
-           "#e0aaff", "#80ffdb"]
-AGENTS = ["#4cc9f0", "#f72585", "#ffd166", "#06d6a0", "#b388ff", "#ff9f1c", "#90be6d", "#4895ef",
-          "#e0aaff", "#80ffdb", "#f4a261", "#2ec4b6", "#c77dff", "#ffafcc", "#a8dadc", "#e9c46a"]
+# role clusters and agents: the palette shared with the Rerun recordings (viz_app/palette.py)
+CLUSTER = list(palette.CLUSTER)
+AGENTS = list(palette.AGENTS)
 UNIT_TYPE_COLOUR = {"marine": "#4cc9f0", "marauder": "#ffd166", "medivac": "#06d6a0",
                     "stalker": "#b388ff", "zealot": "#ff9f1c"}
 UNIT_TYPE_SIZE = {"marine": 11, "marauder": 16, "medivac": 17, "stalker": 15, "zealot": 13}
