@@ -76,30 +76,43 @@ def cmd_maps(args) -> int:
 
 
 def cmd_play(args) -> int:
+    import json
     import numpy as np
     from .env.combat_env import CombatEnv
     from .env.maps import get_map
     from .env.scripted import play_scripted
     from .learn.config import RULE_FIELDS, EnvSection
     # each rule flag's dest is the MapSpec field it overrides; unset flags keep the map's value
-    spec = EnvSection(**{f: getattr(args, f) for f in RULE_FIELDS if getattr(args, f)}).apply(get_map(args.map))
+    spec = EnvSection(**{f: getattr(args, f) for f in RULE_FIELDS
+                         if getattr(args, f) not in (None, "")}).apply(get_map(args.map))
     if args.episodes < 1:
         raise SystemExit(f"--episodes: expected a positive number of episodes, got {args.episodes}")
-    env = CombatEnv(spec, batch_size=args.episodes, seed=args.seed, auto_reset=False)
-    print(f"{env.map.name}: {env.map.describe_side('allies')} (agents, scripted {args.policy}) vs "
-          f"{env.map.describe_side('enemies')} (built-in AI '{spec.opponent}', deciding every "
-          f"{spec.opponent_decides}), limit {env.limit} steps")
+    env = CombatEnv(spec, batch_size=args.episodes, seed=args.seed, auto_reset=False,
+                    mirrored_start=args.mirrored_start, agents_follow_ai=args.policy == "ai")
     o = play_scripted(env, args.policy, np.random.default_rng(args.seed))
+    rates = {"win_rate": float(o.won.mean()), "loss_rate": float(o.lost.mean()),
+             "draw_rate": float((~o.won & ~o.lost).mean()), "return": float(o.episode_return.mean()),
+             "enemy_health_removed": float(o.health_removed.mean())}
+    if args.json:
+        print(json.dumps({"map": env.map.name, "policy": args.policy, "episodes": args.episodes,
+                          "seed": args.seed, "rules": spec.describe_rules(),
+                          "mirrored_start": args.mirrored_start, **rates}))
+        return 0
+    agents = "the built-in AI" if args.policy == "ai" else f"scripted {args.policy}"
+    print(f"{env.map.name}: {env.map.describe_side('allies')} (agents, {agents}) vs "
+          f"{env.map.describe_side('enemies')} (built-in AI '{spec.opponent}', deciding every "
+          f"{spec.opponent_decides}), limit {env.limit} steps; rules: {spec.describe_rules()}")
     if args.episodes == 1:
-        outcome = "won" if o.won[0] else ("time-out" if o.truncated[0] else "lost")
+        outcome = "won" if o.won[0] else ("lost" if o.lost[0] else ("time-out" if o.truncated[0] else "draw"))
         print(f"{outcome} after {int(o.length[0])} steps; return {o.episode_return[0]:.2f} "
               f"(max 20); dead allies {int(o.dead_allies[0])}/{env.n_agents}, "
               f"dead enemies {int(o.dead_enemies[0])}/{env.n_enemies}")
     else:
-        print(f"{args.episodes} episodes: win rate {o.won.mean():.3f}, mean return "
-              f"{o.episode_return.mean():.2f} (max 20), mean dead allies {o.dead_allies.mean():.2f}/"
+        print(f"{args.episodes} episodes: win rate {rates['win_rate']:.3f}, loss rate "
+              f"{rates['loss_rate']:.3f}, draw rate {rates['draw_rate']:.3f}, mean return "
+              f"{rates['return']:.2f} (max 20), mean dead allies {o.dead_allies.mean():.2f}/"
               f"{env.n_agents}, mean dead enemies {o.dead_enemies.mean():.2f}/{env.n_enemies}, "
-              f"enemy health removed {o.health_removed.mean():.3f}")
+              f"enemy health removed {rates['enemy_health_removed']:.3f}")
     return 0
 
 
@@ -314,15 +327,26 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("play", help="play episodes with scripted agents and print the outcome")
     s.add_argument("map", nargs="?", default="2s3z")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--policy", choices=["focus_fire", "closest", "hold", "random"], default="focus_fire")
+    s.add_argument("--policy", choices=["focus_fire", "closest", "hold", "random", "ai"], default="focus_fire",
+                   help="the agents' script; ai: the built-in AI plays them with its own rule and clock")
     s.add_argument("--episodes", type=int, default=1, help="play this many at once; print win rate and means")
+    s.add_argument("--mirrored-start", action="store_true",
+                   help="the enemies start at the mirror image of the agents' positions (same units both sides)")
+    s.add_argument("--json", action="store_true",
+                   help="print one JSON object: win_rate, loss_rate, draw_rate, return, enemy_health_removed")
     s.add_argument("--opponent", choices=OPPONENTS, help="override the map's built-in AI policy")
     s.add_argument("--opponent-decides", choices=OPPONENT_CLOCKS,
                    help="override the map's clock of the built-in AI (every game loop or every env step)")
-    s.add_argument("--idle-agents-attack", action="store_true",
+    switch = argparse.BooleanOptionalAction
+    s.add_argument("--idle-agents-attack", action=switch,
                    help="idle agents fire at the closest enemy in range, as SC2's units auto-acquire")
-    s.add_argument("--unit-separation", action="store_true",
-                   help="overlapping ground units push apart, as SC2's units collide")
+    s.add_argument("--unit-separation", action=switch,
+                   help="overlapping ground units push apart, as SC2's units collide (maps: on)")
+    s.add_argument("--cooldown-jitter", action=switch,
+                   help="each weapon cooldown varies by -1..+2 game loops, as in SC2 (maps: on)")
+    s.add_argument("--random-unit-order", action=switch,
+                   help="units act in a random order every game loop, as in SC2 (maps: on); off: "
+                        "simultaneous resolution")
     s.set_defaults(func=cmd_play)
 
     s = sub.add_parser("train", help="multi-task training from a TOML config (variant in the config)")
@@ -353,9 +377,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--epsilon", type=_probability, default=0.0,
                    help="act epsilon-greedily, as training collects (default 0: greedy)")
     s.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE",
-                   help="play under this simulator rule instead of the checkpoint's [env] (repeatable; "
-                        "false or \"\" means each map's own value), e.g. unit_separation=false for a run "
-                        "trained with collisions")
+                   help="play under this simulator rule instead of the checkpoint's own (repeatable; "
+                        "\"\" means each map's own value, where SC2's randomness and collisions are on), "
+                        "e.g. unit_separation=true for a run trained without collisions")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_evaluate)
 

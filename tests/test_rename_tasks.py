@@ -76,7 +76,8 @@ def test_the_renamed_run_is_the_same_run_under_the_rule(variant_run, tmp_path):
 def test_renaming_is_refused_where_the_games_differ(variant_run, tmp_path):
     with pytest.raises(ValueError, match=r"5m_sep -> 5m: not the same game under the new rules "
                                          r"\(differs in unit_separation\)"):
-        rename_run_tasks(variant_run, tmp_path / "a", NAMES)
+        # the file's maps set collisions, the maps' default: turning them off makes another game
+        rename_run_tasks(variant_run, tmp_path / "a", NAMES, {"unit_separation": False})
     with pytest.raises(ValueError, match=r"'3m' is not one of its source tasks"):
         rename_run_tasks(variant_run, tmp_path / "b", {"3m": "4m"}, {"unit_separation": True})
     with pytest.raises(ValueError, match=r"env.collide: unknown rule"):

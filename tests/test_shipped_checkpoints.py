@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from mcrr_core.learn.config import config_from_dict
+from mcrr_core.learn.config import SWITCH_FIELDS, read_checkpoint_config
 from mcrr_core.learn.loading import load_trained
 from mcrr_core.replay.runner import replay_checkpoint
 
@@ -30,8 +30,11 @@ def test_every_shipped_checkpoint_is_listed_in_the_readme():
 def test_shipped_checkpoint_loads_matches_config_and_replays(path, tmp_path):
     torch.set_num_threads(1)
     loaded = load_trained(path)
-    cfg = config_from_dict(loaded.checkpoint.config["train_config"])
+    cfg = read_checkpoint_config(loaded.checkpoint.config["train_config"])
     assert cfg.run.source_tasks == loaded.source_tasks
+    # the rules it was trained with are written in, not left to the maps' defaults
+    env = loaded.checkpoint.config["train_config"]["env"]
+    assert all(isinstance(env.get(name), bool) for name in SWITCH_FIELDS), env
     missing = [t for t in loaded.series_tasks if not loaded.has_task_rep(t)]
     assert not missing, f"{path.name}: no fitted representation for {missing} (mcrr transfer --unseen)"
     prov = loaded.checkpoint.provenance

@@ -17,10 +17,14 @@ RULES = Rules()
 
 
 def scenario(allies, enemies, positions, limit=100, opponent="hold_position", opponent_decides="loop",
-             idle_agents_attack=False, unit_separation=False, **fields):
+             idle_agents_attack=False, unit_separation=False, cooldown_jitter=False, random_unit_order=False,
+             **fields):
+    """One copy with units placed by hand. SC2's randomness and collisions are off unless asked for:
+    the hand-computed numbers below follow from exact cooldowns and simultaneous resolution."""
     spec = MapSpec(name="test", series="test", allies=tuple(allies), enemies=tuple(enemies),
                    limit=limit, opponent=opponent, opponent_decides=opponent_decides,
-                   idle_agents_attack=idle_agents_attack, unit_separation=unit_separation)
+                   idle_agents_attack=idle_agents_attack, unit_separation=unit_separation,
+                   cooldown_jitter=cooldown_jitter, random_unit_order=random_unit_order)
     env = CombatEnv(spec, batch_size=1, seed=0, auto_reset=False)
     env.reset()
     env.place(np.array(positions, dtype=float), **fields)
@@ -441,8 +445,11 @@ def test_example_maps_load_with_their_switches():
         paper = get_map(name)
         assert (spec.allies, spec.enemies, spec.limit, spec.opponent, spec.difficulty) == (
             paper.allies, paper.enemies, paper.limit, paper.opponent, paper.difficulty)
-        assert spec.unit_separation and not paper.unit_separation and spec.paper_role is None
-        assert spec.describe_rules() == "unit separation" and paper.describe_rules() == "-"
+        # collisions are the maps' default, so the file's maps play the paper maps' game; the file
+        # sets the switch itself, which a run read under LEGACY_ENV keeps (test_sc2_rules.py)
+        assert spec.unit_separation and paper.unit_separation and spec.paper_role is None
+        assert spec.set_fields == ("unit_separation",) and paper.set_fields == ()
+        assert spec.game() == paper.game() and spec.describe_rules() == paper.describe_rules() == "-"
         assert short_task_name(f"{folder / 'unit_separation.toml'}:{name}_sep") == f"{name}_sep"
         assert short_task_name(name) == name
     smax = get_map(f"{folder / 'smax_opponent.toml'}:5m_vs_6m_smax")

@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mcrr_core import atomic_io  # noqa: E402
 from mcrr_core import checkpoint as ckpt  # noqa: E402
-from mcrr_core.learn.config import RULE_FIELDS, config_from_dict  # noqa: E402
+from mcrr_core.learn.config import RULE_FIELDS, read_checkpoint_config  # noqa: E402
 
 CHECKPOINT_PARTS = ("model", "best", "resume")   # the checkpoints a run directory holds
 
@@ -82,7 +82,7 @@ def renamed_run_config(config: dict, names: dict[str, str], env: dict, run_name:
 
 def check_same_games(old_train_config: dict, new_train_config: dict, names: dict[str, str], where: Path) -> None:
     """Each renamed task, under the new rules, must play its old task's game under the old rules."""
-    old_cfg, new_cfg = config_from_dict(old_train_config), config_from_dict(new_train_config)
+    old_cfg, new_cfg = read_checkpoint_config(old_train_config), read_checkpoint_config(new_train_config)
     tasks = new_cfg.run.source_tasks
     if len(set(tasks)) != len(tasks):
         raise ValueError(f"{where}: the renamed source tasks {', '.join(tasks)} name one task twice")
@@ -91,7 +91,7 @@ def check_same_games(old_train_config: dict, new_train_config: dict, names: dict
             raise ValueError(f"{where}: {old!r} is not one of its source tasks ({', '.join(old_cfg.run.source_tasks)})")
         was, now = old_cfg.task_map(old).game(), new_cfg.task_map(new).game()
         if was != now:
-            differ = [f.name for f in fields(was) if getattr(was, f.name) != getattr(now, f.name)]
+            differ = [f.name for f in fields(was) if f.compare and getattr(was, f.name) != getattr(now, f.name)]
             raise ValueError(f"{old} -> {new}: not the same game under the new rules (differs in "
                              f"{', '.join(differ)}); set them with --env FIELD=VALUE")
 

@@ -17,10 +17,11 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from . import kernels
+from .kernel_args import SimState, StepOutputs, StepRules, UnitTable
 from .layout import (ENTITY_DIM, MOVE_DIM, OWN_DIM, PREV_ACTION_DIM, STATE_ENTITY_DIM,
                      STATE_ENV_DIM)
 from .maps import MapSpec, get_map
-from .spawn import formation_offsets, spawn_positions
+from .spawn import formation_offsets, mirror_enemies, spawn_positions
 from .units import Rules, unit_arrays
 
 
@@ -65,8 +66,14 @@ class StepResult:
 
 
 class CombatEnv:
+    """B copies of one map. mirrored_start: the enemies start at the mirror image of the agents'
+    positions (maps with the same units on both sides). agents_follow_ai: the built-in AI plays
+    the agents' side too, with the map's policy and clock (the actions passed to step() are then
+    only checked and recorded), as `mcrr play --policy ai` does."""
+
     def __init__(self, map_name: str | MapSpec, batch_size: int = 1, seed: int = 0,
-                 auto_reset: bool = True, check_actions: bool = True, rules: Rules = Rules()):
+                 auto_reset: bool = True, check_actions: bool = True, rules: Rules = Rules(),
+                 mirrored_start: bool = False, agents_follow_ai: bool = False):
         self.map = get_map(map_name)
         self.rules = rules
         self.batch_size = B = int(batch_size)
@@ -84,6 +91,11 @@ class CombatEnv:
         self.limit = m.limit
         self.unit_names = m.ally_units + m.enemy_units
         self.units = unit_arrays(self.unit_names, [0] * N + [1] * M)
+        if mirrored_start and m.ally_units != m.enemy_units:
+            raise ValueError(f"mirrored_start: {m.name} has different units on the two sides "
+                             f"({m.describe_side('allies')} vs {m.describe_side('enemies')})")
+        self.mirrored_start = mirrored_start
+        self.agents_follow_ai = bool(agents_follow_ai)
         # entity e of agent i -> unit index (other agents in order, then enemies)
         self.entity_unit = np.array([[k for k in range(N) if k != i] + list(range(N, U))
                                      for i in range(N)], dtype=np.int64).reshape(N, E)
@@ -103,13 +115,6 @@ class CombatEnv:
                     self.slot_entity[i, j] = int(np.nonzero(self.entity_unit[i] == v)[0][0])
         self._ally_offsets = formation_offsets(m.ally_units, +1.0)
         self._enemy_offsets = formation_offsets(m.enemy_units, -1.0)
-        self._destination = np.array([m.width / 4, m.height / 2])   # enemies attack-move here
-        # the map's built-in AI as the kernel's flags (kernels.py)
-        self._hold_position = m.opponent == "hold_position"
-        self._chase_by_moving = m.opponent == "smax_heuristic"
-        self._opponent_period = 1 if m.opponent_decides == "loop" else rules.loops_per_step
-        self._idle_agents_attack = m.idle_agents_attack
-        self._unit_separation = m.unit_separation
         self._max_reward = (M * rules.reward_death_value + rules.reward_win
                             + float((self.units.hp_max[N:] + self.units.shield_max[N:]).sum()))
         self._reward_scale = rules.reward_scale_rate / self._max_reward
@@ -126,12 +131,44 @@ class CombatEnv:
         self.move_point = np.zeros((B, U, 2))
         self.steps = np.zeros(B, dtype=np.int64)
         self.last_action = np.full((B, N), -1, dtype=np.int64)
+        self.rng_state = np.zeros(B, dtype=np.int64)   # each copy's random stream (kernels.py)
         self.episode_return = np.zeros(B)
-        self._scratch = np.zeros((B, U, 2))
-        self._out = dict(reward=np.zeros(B), terminated=np.zeros(B, np.bool_),
-                         truncated=np.zeros(B, np.bool_), won=np.zeros(B, np.bool_),
-                         dead_allies=np.zeros(B, np.int64), dead_enemies=np.zeros(B, np.int64))
+        self._draws_randomness = m.cooldown_jitter or m.random_unit_order
+        u = self.units
+        # the kernels' argument bundles (kernel_args.py); they hold the arrays above, not copies
+        self._unit_table = UnitTable(
+            type_id=u.type_id, hp_max=u.hp_max, shield_max=u.shield_max, armor=u.armor,
+            armored=u.armored, bio=u.bio, air=u.air, hits_air=u.hits_air, damage=u.damage,
+            bonus_vs_armored=u.bonus_vs_armored, hits=u.hits, weapon_cooldown=u.cooldown,
+            weapon_range=u.weapon_range, speed=u.speed, radius=u.radius, healer=u.healer,
+            heal_rate=u.heal_rate, heal_hp_per_energy=u.heal_hp_per_energy,
+            energy_max=u.energy_max, energy_regen=u.energy_regen)
+        self._sim_state = SimState(
+            pos=self.pos, hp=self.hp, shield=self.shield, energy=self.energy,
+            cooldown=self.cooldown, alive=self.alive, since_damage=self.since_damage,
+            order=self.order, target=self.target, move_point=self.move_point, steps=self.steps,
+            last_action=self.last_action, rng=self.rng_state.view(np.uint64))
+        self._step_rules = StepRules(
+            destination=np.array([m.width / 4, m.height / 2]),           # the agents' spawn centre
+            agent_destination=np.array([3 * m.width / 4, m.height / 2]),  # the enemies'
+            hold_position=m.opponent == "hold_position",
+            chase_by_moving=m.opponent == "smax_heuristic",
+            opponent_period=1 if m.opponent_decides == "loop" else rules.loops_per_step,
+            agents_follow_ai=bool(agents_follow_ai), idle_agents_attack=m.idle_agents_attack,
+            unit_separation=m.unit_separation, cooldown_jitter=m.cooldown_jitter,
+            random_unit_order=m.random_unit_order, width=m.width, height=m.height,
+            limit=self.limit, loops_per_step=rules.loops_per_step, dt=rules.loop_seconds,
+            sight=rules.sight_range, move_amount=rules.move_amount,
+            shield_regen_delay=rules.shield_regen_delay, shield_regen_rate=rules.shield_regen_rate,
+            min_damage=rules.min_damage, death_value=rules.reward_death_value,
+            win_value=rules.reward_win, reward_scale=self._reward_scale)
+        self._outputs = StepOutputs(
+            reward=np.zeros(B), terminated=np.zeros(B, np.bool_), truncated=np.zeros(B, np.bool_),
+            won=np.zeros(B, np.bool_), dead_allies=np.zeros(B, np.int64),
+            dead_enemies=np.zeros(B, np.int64), scratch_pos=np.zeros((B, U, 2)),
+            unit_order=np.zeros((B, U), np.int64))
         self._all_rows = np.ones(B, dtype=np.bool_)
+        self._step_code = self._observe_code = None    # the kernels' machine code (kernels.compiled)
         self.seed(seed)
         self._obs: Observation | None = None
 
@@ -142,8 +179,11 @@ class CombatEnv:
     def _reset_rows(self, rows: np.ndarray) -> None:
         n = int(rows.sum())
         u = self.units
-        self.pos[rows] = spawn_positions(self.rng, n, self._ally_offsets, self._enemy_offsets,
-                                         self.map.width, self.map.height)
+        start = spawn_positions(self.rng, n, self._ally_offsets, self._enemy_offsets,
+                                self.map.width, self.map.height)
+        self.pos[rows] = mirror_enemies(start, self.n_agents, self.map.width) if self.mirrored_start else start
+        if self._draws_randomness:   # maps without randomness leave the generator's stream as it was
+            self.rng_state[rows] = self.rng.integers(0, 2**63 - 1, size=n, dtype=np.int64)
         self.hp[rows] = u.hp_max
         self.shield[rows] = u.shield_max
         self.energy[rows] = u.energy_start
@@ -186,16 +226,16 @@ class CombatEnv:
         elif into is not None:
             for arr in obs.arrays().values():
                 arr[rows] = 0
-        u, r = self.units, self.rules
-        kernels.observe_kernel(
-            rows, self.n_agents, self.slot_unit, self.slot_entity, self.entity_unit,
-            self.pos, self.hp, self.shield, self.energy, self.cooldown, self.alive, self.target,
-            self.steps, self.last_action, u.type_id, u.hp_max, u.shield_max, u.air, u.hits_air,
-            u.bio, u.healer, u.cooldown, u.energy_max, self.map.width, self.map.height,
-            self.limit, r.sight_range, r.shoot_range, r.move_amount,
-            obs.obs_move, obs.obs_own, obs.obs_entities, obs.obs_entity_mask, obs.avail_actions,
-            obs.prev_action, obs.state_env, obs.state_ally, obs.state_enemy, obs.ally_alive,
-            obs.enemy_alive)
+        r = self.rules
+        args = (rows, self.n_agents, self.slot_unit, self.slot_entity, self.entity_unit,
+                self._unit_table, self._sim_state, self.map.width, self.map.height,
+                self.limit, r.sight_range, r.shoot_range, r.move_amount,
+                obs.obs_move, obs.obs_own, obs.obs_entities, obs.obs_entity_mask, obs.avail_actions,
+                obs.prev_action, obs.state_env, obs.state_ally, obs.state_enemy, obs.ally_alive,
+                obs.enemy_alive)
+        if self._observe_code is None:
+            self._observe_code = kernels.compiled(kernels.observe_kernel, *args)
+        self._observe_code(*args)
         return obs
 
     @property
@@ -221,25 +261,15 @@ class CombatEnv:
         actions = np.ascontiguousarray(actions, dtype=np.int64)
         if self.check_actions:
             self._check(actions)
-        u, r, o = self.units, self.rules, self._out
-        kernels.step_kernel(
-            actions, self._all_rows, self.n_agents, self.slot_unit,
-            self.pos, self.hp, self.shield, self.energy, self.cooldown, self.alive,
-            self.since_damage, self.order, self.target, self.move_point, self.steps, self.last_action,
-            u.hp_max, u.shield_max, u.armor, u.armored, u.bio, u.air, u.hits_air, u.damage,
-            u.bonus_vs_armored, u.hits, u.cooldown, u.weapon_range, u.speed, u.radius, u.healer,
-            u.heal_rate, u.heal_hp_per_energy, u.energy_max, u.energy_regen,
-            self._destination, self._hold_position, self._chase_by_moving, self._opponent_period,
-            self._idle_agents_attack, self._unit_separation,
-            self.map.width, self.map.height,
-            self.limit, r.loops_per_step, r.loop_seconds, r.sight_range, r.move_amount,
-            r.shield_regen_delay, r.shield_regen_rate, r.min_damage, r.reward_death_value,
-            r.reward_win, self._reward_scale,
-            o["reward"], o["terminated"], o["truncated"], o["won"], o["dead_allies"],
-            o["dead_enemies"], self._scratch)
-        reward = o["reward"].astype(np.float32)
-        self.episode_return += o["reward"]
-        done = o["terminated"] | o["truncated"]
+        o = self._outputs
+        args = (actions, self._all_rows, self.n_agents, self.slot_unit, self._unit_table,
+                self._sim_state, self._step_rules, o)
+        if self._step_code is None:
+            self._step_code = kernels.compiled(kernels.step_kernel, *args)
+        self._step_code(*args)
+        reward = o.reward.astype(np.float32)
+        self.episode_return += o.reward
+        done = o.terminated | o.truncated
         obs = self._observe()
         final_obs = None
         episode_return = self.episode_return.copy()
@@ -249,9 +279,9 @@ class CombatEnv:
             self._reset_rows(done)
             self._observe(done, into=obs)
         self._obs = obs
-        return StepResult(obs=obs, reward=reward, terminated=o["terminated"].copy(),
-                          truncated=o["truncated"].copy(), won=o["won"].copy(),
-                          dead_allies=o["dead_allies"].copy(), dead_enemies=o["dead_enemies"].copy(),
+        return StepResult(obs=obs, reward=reward, terminated=o.terminated.copy(),
+                          truncated=o.truncated.copy(), won=o.won.copy(),
+                          dead_allies=o.dead_allies.copy(), dead_enemies=o.dead_enemies.copy(),
                           episode_return=episode_return, episode_length=episode_length,
                           final_obs=final_obs)
 
@@ -266,14 +296,19 @@ class CombatEnv:
                     type_id=self.units.type_id.copy(), team=self.units.team.copy())
 
     STATE_FIELDS = ("pos", "hp", "shield", "energy", "cooldown", "alive", "since_damage", "order",
-                    "target", "move_point", "steps", "last_action", "episode_return")
+                    "target", "move_point", "steps", "last_action", "rng_state", "episode_return")
 
     def state_arrays(self) -> dict[str, np.ndarray]:
-        """The whole mutable simulation state (with rng_state()) for exact resumption."""
+        """The whole mutable simulation state, the copies' random streams included; with the
+        generator's state (self.rng) it resumes a run exactly."""
         return {k: getattr(self, k).copy() for k in self.STATE_FIELDS}
 
     def load_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Restore state_arrays(). A state without rng_state (a simulator without randomness
+        draws nothing from it) leaves the copies' streams as they are."""
         for k in self.STATE_FIELDS:
+            if k == "rng_state" and k not in arrays:
+                continue
             getattr(self, k)[:] = arrays[k]
         self._obs = self._observe()
 

@@ -21,12 +21,19 @@ TOML file with the same shape in a folder named by the environment variable MCRR
     idle_agents_attack = false         # optional: true lets idle agents (stopped, or whose attack
                                        # target died during the step) fire at the closest enemy
                                        # in weapon range, as SC2's idle units auto-acquire
-    unit_separation = false            # optional: true pushes overlapping ground units apart
-                                       # (SC2's collision; off by default, see docs/simulator.md)
+    unit_separation = true             # optional: false lets ground units overlap (true, the
+                                       # default, pushes them apart as SC2's units collide)
+    cooldown_jitter = true             # optional: false makes every weapon cooldown exact (true,
+                                       # the default: each varies by -1..+2 game loops, as SC2's)
+    random_unit_order = true           # optional: false resolves every game loop simultaneously
+                                       # (true, the default: units act in a random order each
+                                       # loop, as SC2's, and a unit killed earlier does not fire)
+The last three are SC2's behaviour and on by default; docs/simulator.md describes each rule.
 """
 from __future__ import annotations
 
 import os
+import dataclasses
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -37,7 +44,10 @@ from .layout import UNIT_TYPES
 PACKAGE_MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
 SERIES_ORDER = ("SZ", "M", "MMM")
 MAP_FIELDS = {"allies", "enemies", "limit", "difficulty", "paper_role", "width", "height", "series", "opponent",
-              "opponent_decides", "idle_agents_attack", "unit_separation"}
+              "opponent_decides", *("idle_agents_attack", "unit_separation", "cooldown_jitter", "random_unit_order")}
+# The map's true/false rules and their defaults (SC2's behaviour on, docs/simulator.md)
+SWITCH_DEFAULTS = {"idle_agents_attack": False, "unit_separation": True, "cooldown_jitter": True,
+                   "random_unit_order": True}
 OPPONENTS = ("attack_move", "hold_position", "smax_heuristic")  # scripted enemy policies, kernels.py
 OPPONENT_CLOCKS = ("loop", "step")            # how often the scripted enemy chooses its orders
 
@@ -60,8 +70,11 @@ class MapSpec:
     opponent: str = "attack_move"           # the scripted enemy policy is part of the task
     opponent_decides: str = "loop"          # "loop": every game loop (SC2) | "step": every env step
     idle_agents_attack: bool = False        # idle agents fire at enemies in range (SC2's auto-acquire)
-    unit_separation: bool = False           # overlapping ground units push apart (SC2's collision)
+    unit_separation: bool = True            # overlapping ground units push apart (SC2's collision)
+    cooldown_jitter: bool = True            # each weapon cooldown varies by -1..+2 game loops (SC2)
+    random_unit_order: bool = True          # units act in a random order every game loop (SC2)
     source_file: str = ""
+    set_fields: tuple[str, ...] = dataclasses.field(default=(), compare=False)   # the switches the map file sets
 
     @property
     def ally_units(self) -> list[str]:
@@ -98,16 +111,16 @@ class MapSpec:
         return replace(self, name="", source_file="", paper_role=None)
 
     def describe_rules(self) -> str:
-        """The rule switches this map sets away from the SMAC-style defaults, or "-"."""
+        """The rules this map plays away from the defaults (SMAC's AI, SC2's randomness and
+        collisions), e.g. "unit separation off, cooldown jitter off", or "-"."""
         changed = []
         if self.opponent != OPPONENTS[0]:
             changed.append(f"opponent {self.opponent}")
         if self.opponent_decides != OPPONENT_CLOCKS[0]:
             changed.append(f"opponent decides every {self.opponent_decides}")
-        if self.idle_agents_attack:
-            changed.append("idle agents attack")
-        if self.unit_separation:
-            changed.append("unit separation")
+        for name, default in SWITCH_DEFAULTS.items():
+            if getattr(self, name) != default:
+                changed.append(f"{name.replace('_', ' ')} {'on' if getattr(self, name) else 'off'}")
         return ", ".join(changed) or "-"
 
     def describe_side(self, side: str) -> str:
@@ -158,8 +171,8 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
     opponent = _choice(table, "opponent", OPPONENTS, where)
     opponent_decides = _choice(table, "opponent_decides", OPPONENT_CLOCKS, where)
     switches = {}
-    for field in ("idle_agents_attack", "unit_separation"):
-        value = table.get(field, False)
+    for field, default in SWITCH_DEFAULTS.items():
+        value = table.get(field, default)
         if not isinstance(value, bool):
             raise MapError(f"{where}.{field}: expected true or false, got {value!r}")
         switches[field] = value
@@ -175,6 +188,7 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
         enemies=_parse_side(table["enemies"], f"{where}.enemies"),
         limit=limit, difficulty=str(table.get("difficulty", "")), paper_role=role, opponent=opponent,
         opponent_decides=opponent_decides, source_file=source, **switches, **size,
+        set_fields=tuple(name for name in SWITCH_DEFAULTS if name in table),
     )
     if spec.n_agents + spec.n_enemies > 64:
         raise MapError(f"{where}: at most 64 units per map, got {spec.n_agents + spec.n_enemies}")

@@ -2,11 +2,16 @@
 
 `focus_fire`: attack the weakest enemy in shoot range (medivacs: heal the most damaged ally in
 range); with nothing in range, walk east toward the enemy's side.
-`closest`: the agents' mirror of the built-in AI (and of SMAX's heuristic): attack the closest
-enemy in shoot range, else walk toward the closest enemy in sight, else east.
+`closest`: keep attacking last step's target while it lives and stays in shoot range, else attack
+the closest enemy in shoot range, else walk toward the closest enemy in sight, else east (SMAX's
+heuristic, with its target kept). It is not the built-in AI's mirror: it decides on the agents'
+clock, fires only within the agents' shoot range (6) and moves with move actions; `ai` is the
+mirror.
 `hold`: `closest` that stops instead of walking once an enemy is in sight (it lets the enemy come;
 with the map field idle_agents_attack the stopped agents fire on its arrival).
 `random_legal`: uniformly random among the available actions.
+`ai`: the built-in AI itself plays the agents (CombatEnv(..., agents_follow_ai=True)), with the
+map's own policy and clock; the actions it is given (stop) are only recorded.
 
 Every policy maps (observation, env, rng) to [B, N] legal actions; SCRIPTED_POLICIES names them.
 """
@@ -16,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .layout import (ENT_DIST, ENT_DX, ENT_DY, ENT_HEALTH, ENT_IS_ENEMY, MOVE_E, MOVE_N, MOVE_S,
-                     MOVE_W, N_BASIC_ACTIONS, STOP)
+from .layout import (ENT_DIST, ENT_DX, ENT_DY, ENT_HEALTH, ENT_IS_ENEMY, ENT_TARGETED_LAST, MOVE_E,
+                     MOVE_N, MOVE_S, MOVE_W, N_BASIC_ACTIONS, STOP)
 from .combat_env import CombatEnv, Observation
 
 
@@ -49,15 +54,18 @@ def focus_fire(obs: Observation, slot_entity: np.ndarray) -> np.ndarray:
 
 
 def closest(obs: Observation, slot_entity: np.ndarray, hold_in_sight: bool = False) -> np.ndarray:
-    """[B, N] actions of the closest-target script (medivacs: heal the closest ally in range).
+    """[B, N] actions of the closest-target script (medivacs: heal the closest ally in range); the
+    target of last step's attack stays the target while it can be attacked.
     hold_in_sight: stop, instead of walking toward it, when an enemy is in sight but not in range."""
     avail = obs.avail_actions                                    # [B, N, 6+S]
     entities = obs.obs_entities                                  # [B, N, E, F]
     n_agents = slot_entity.shape[0]
     agent_index = np.arange(n_agents)[:, None]
-    slot_dist = entities[:, agent_index, np.maximum(slot_entity, 0), ENT_DIST]   # [B, N, S]
-    slot_dist = np.where(avail[..., N_BASIC_ACTIONS:], slot_dist, np.inf)
-    best_slot = slot_dist.argmin(-1)
+    slot_entities = entities[:, agent_index, np.maximum(slot_entity, 0)]        # [B, N, S, F]
+    slot_avail = avail[..., N_BASIC_ACTIONS:]
+    slot_dist = np.where(slot_avail, slot_entities[..., ENT_DIST], np.inf)      # [B, N, S]
+    kept = slot_avail & (slot_entities[..., ENT_TARGETED_LAST] > 0)             # last step's target
+    best_slot = np.where(kept.any(-1), kept.argmax(-1), slot_dist.argmin(-1))
     has_target = np.isfinite(slot_dist.min(-1))
     enemy_seen = obs.obs_entity_mask & (entities[..., ENT_IS_ENEMY] > 0)          # [B, N, E]
     seen_dist = np.where(enemy_seen, entities[..., ENT_DIST], np.inf)
@@ -78,6 +86,7 @@ SCRIPTED_POLICIES = {
     "closest": lambda obs, env, rng: closest(obs, env.slot_entity),
     "hold": lambda obs, env, rng: closest(obs, env.slot_entity, hold_in_sight=True),
     "random": lambda obs, env, rng: random_legal(obs, rng),
+    "ai": lambda obs, env, rng: np.where(obs.avail_actions[..., STOP], STOP, 0),
 }
 
 
@@ -85,6 +94,7 @@ SCRIPTED_POLICIES = {
 class ScriptedOutcome:
     """One finished episode per simulator copy, all [B]."""
     won: np.ndarray
+    lost: np.ndarray                # the agents defeated while the enemies were not
     truncated: np.ndarray           # ended by the step limit
     episode_return: np.ndarray
     length: np.ndarray
@@ -94,11 +104,16 @@ class ScriptedOutcome:
 
 
 def play_scripted(env: CombatEnv, policy_name: str, rng: np.random.Generator) -> ScriptedOutcome:
-    """Play one episode in every copy of env (built with auto_reset=False) with a named policy."""
+    """Play one episode in every copy of env (built with auto_reset=False) with a named policy
+    ("ai" needs an env built with agents_follow_ai=True). A copy that neither wins nor loses
+    draws: a time-out, or both sides defeated in the same game loop."""
+    if (policy_name == "ai") != env.agents_follow_ai:
+        raise ValueError(f"policy {policy_name!r}: the built-in AI plays the agents exactly when "
+                         f"the env has agents_follow_ai=True (it has {env.agents_follow_ai})")
     policy = SCRIPTED_POLICIES[policy_name]
     B = env.batch_size
     flags, counts = (lambda: np.zeros(B, dtype=bool)), (lambda: np.zeros(B, dtype=np.int64))
-    out = ScriptedOutcome(won=flags(), truncated=flags(), episode_return=np.zeros(B), length=counts(),
+    out = ScriptedOutcome(won=flags(), lost=flags(), truncated=flags(), episode_return=np.zeros(B), length=counts(),
                           dead_allies=counts(), dead_enemies=counts(), health_removed=np.zeros(B))
     enemy_max = (env.units.hp_max + env.units.shield_max)[env.n_agents:].sum()
     obs = env.reset()
@@ -110,6 +125,8 @@ def play_scripted(env: CombatEnv, policy_name: str, rng: np.random.Generator) ->
         obs = res.obs
         ending = res.done & ~done
         out.won[ending] = res.won[ending]
+        enemies_left = (env.alive[:, env.n_agents:] & ~env.units.healer[env.n_agents:]).any(1)
+        out.lost[ending] = (res.terminated & ~res.won & enemies_left)[ending]
         out.truncated[ending] = res.truncated[ending]
         out.episode_return[ending] = res.episode_return[ending]
         out.length[ending] = res.episode_length[ending]

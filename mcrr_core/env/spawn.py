@@ -43,3 +43,12 @@ def spawn_positions(rng: np.random.Generator, n_copies: int, ally_offsets: np.nd
         p[..., 1] += group_dy
         out.append(p)
     return np.concatenate(out, axis=1)
+
+
+def mirror_enemies(positions: np.ndarray, n_agents: int, width: float) -> np.ndarray:
+    """positions [n, N+M, 2] with enemy k placed at the mirror image (x -> width - x) of agent k:
+    an exactly mirrored start, for maps with the same units in the same order on both sides."""
+    out = positions.copy()
+    out[:, n_agents:, 0] = width - positions[:, :n_agents, 0]
+    out[:, n_agents:, 1] = positions[:, :n_agents, 1]
+    return out

@@ -145,27 +145,43 @@ class TaskRepSection:
 
 
 # The map fields a run may set for all of its tasks (and `mcrr play` for one), docs/simulator.md.
-RULE_FIELDS = ("opponent", "opponent_decides", "idle_agents_attack", "unit_separation")
+RULE_FIELDS = ("opponent", "opponent_decides", "idle_agents_attack", "unit_separation", "cooldown_jitter",
+               "random_unit_order")
+SWITCH_FIELDS = RULE_FIELDS[2:]        # the true/false rules
+# How a config.json without the fields cooldown_jitter and random_unit_order is read: its runs
+# played every switch that neither their [env] nor the map file set as off (exact cooldowns,
+# simultaneous resolution, no collisions).
+LEGACY_ENV = {"unset_switches": "off"}
 
 
 @dataclass
 class EnvSection:
     """Simulator rules for every task of the run: its source tasks, its evaluations, and the
     unseen tasks that `mcrr transfer`, `evaluate` and `replay` run with its checkpoint. An empty
-    string or false keeps each map's own value (mcrr_core/maps/*.toml); a value replaces it.
-    Checkpoints from before this section have none, so they keep the maps' values."""
+    string (opponent, opponent_decides) or an absent switch keeps each map's own value
+    (mcrr_core/maps/*.toml, where SC2's randomness and collisions are on); a value replaces it.
+    A checkpoint's config.json is read with read_checkpoint_config (the rules it was trained with)."""
     opponent: str = ""                  # "" | attack_move | hold_position | smax_heuristic
     opponent_decides: str = ""          # "" | loop | step
-    idle_agents_attack: bool = False    # true: idle agents fire at the closest enemy in range
-    unit_separation: bool = False       # true: overlapping ground units push apart (SC2's collision)
+    idle_agents_attack: bool | None = None   # true: idle agents fire at the closest enemy in range
+    unit_separation: bool | None = None      # false: ground units overlap (true: they collide, SC2)
+    cooldown_jitter: bool | None = None      # false: exact weapon cooldowns (true: -1..+2 loops, SC2)
+    random_unit_order: bool | None = None    # false: simultaneous resolution (true: random order, SC2)
+    unset_switches: str = "default"     # a switch set neither here nor in the map file: "default" the
+                                        # maps' default (maps.SWITCH_DEFAULTS); "off" off (LEGACY_ENV)
 
     def apply(self, spec: "MapSpec") -> "MapSpec":
         """The map with this section's rules in place of its own."""
-        changes = {name: getattr(self, name) for name in RULE_FIELDS if getattr(self, name)}
+        changes = {name: getattr(self, name) for name in RULE_FIELDS if getattr(self, name) not in ("", None)}
+        if self.unset_switches == "off":
+            changes.update({name: False for name in SWITCH_FIELDS
+                            if name not in changes and name not in spec.set_fields})
         return replace(spec, **changes) if changes else spec
 
     def validate(self) -> None:
         from ..env.maps import OPPONENT_CLOCKS, OPPONENTS
+        if self.unset_switches not in ("default", "off"):
+            raise ValueError(f"env.unset_switches: expected \"default\" or \"off\", got {self.unset_switches!r}")
         for name, allowed in (("opponent", OPPONENTS), ("opponent_decides", OPPONENT_CLOCKS)):
             value = getattr(self, name)
             if value and value not in allowed:
@@ -253,6 +269,14 @@ def _build(cls, raw: dict, where: str):
             raise ValueError(f"{where}.{key}: unknown field; expected one of {', '.join(known)}")
         f = known[key]
         default = f.default_factory() if f.default_factory is not MISSING else f.default
+        if default is None:                 # a switch that may be absent: true, false, or the map's own
+            if value == "":
+                value = None
+            if value is not None and not isinstance(value, bool):
+                raise ValueError(f"{where}.{key}: expected bool (or \"\" for each map's own value), "
+                                 f"got {value!r}".lstrip("."))
+            kwargs[key] = value
+            continue
         if is_dataclass(default):
             kwargs[key] = _build(type(default), value, f"{where}.{key}" if where else key)
             continue
@@ -274,6 +298,22 @@ def _build(cls, raw: dict, where: str):
 
 def config_from_dict(raw: dict, where: str = "") -> TrainConfig:
     return _build(TrainConfig, raw, where).validate()
+
+
+def read_checkpoint_config(train_config: dict) -> TrainConfig:
+    """A checkpoint's train_config (config.json) with the simulator rules it was trained with.
+
+    A config written before the fields cooldown_jitter and random_unit_order existed played every
+    switch that neither its [env] nor the map file turned on as off: exact cooldowns,
+    simultaneous resolution, no collisions. Its false switches meant "the map's own value"; it is
+    read with unset_switches "off" (LEGACY_ENV), which plays each map as it played then. Newer
+    configs are read as they are."""
+    raw = dict(train_config)
+    env = raw.get("env", {})
+    if not isinstance(env, dict) or "cooldown_jitter" in env or "random_unit_order" in env:
+        return config_from_dict(raw)
+    raw["env"] = {**{k: v for k, v in env.items() if v is not False}, **LEGACY_ENV}
+    return config_from_dict(raw)
 
 
 def merge_tables(base: dict, over: dict) -> dict:

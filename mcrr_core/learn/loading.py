@@ -9,7 +9,7 @@ import torch
 from .. import checkpoint as ckpt
 from ..env.maps import MapError, get_map, maps_of_series
 from ..nets.forward_model import EntityForwardModel
-from .config import TrainConfig, config_from_dict
+from .config import TrainConfig, read_checkpoint_config
 from .model import MCRRModel
 from .transfer import make_explainer
 
@@ -79,7 +79,7 @@ def load_trained(path: str | Path) -> LoadedModel:
     if c.config.get("format") != "mcrr-run-config" or not isinstance(c.config.get("train_config"), dict):
         raise ckpt.CheckpointError(f"{config}: format: expected 'mcrr-run-config' with a train_config table")
     try:
-        cfg = config_from_dict(c.config["train_config"])
+        cfg = read_checkpoint_config(c.config["train_config"])
     except (ValueError, MapError) as e:
         raise ckpt.CheckpointError(f"{config}: train_config.{e}") from None
     series = c.config.get("series", "custom")

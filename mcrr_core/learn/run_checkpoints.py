@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from .. import checkpoint as ckpt
-from .config import config_from_dict
+from .config import read_checkpoint_config
 
 if TYPE_CHECKING:
     from .trainer import Trainer
@@ -125,7 +125,7 @@ def read_resume_config(c: ckpt.Checkpoint):
     if not isinstance(c.config.get("train_config"), dict):
         raise _fail(c.path, ckpt.CONFIG, "train_config", "missing; expected the run's config (a table)")
     try:
-        return config_from_dict(c.config["train_config"])
+        return read_checkpoint_config(c.config["train_config"])
     except ValueError as e:
         raise ckpt.CheckpointError(f"{c.path / ckpt.CONFIG}: train_config.{e}") from None
 

@@ -36,7 +36,7 @@ from ..env.combat_env import CombatEnv
 from ..env.maps import MapSpec
 from ..nets.forward_model import EntityForwardModel, TransitionBatch, encode_actions
 from .collector import EpisodeCollector
-from .config import EnvSection, TrainConfig
+from .config import LEGACY_ENV, EnvSection, TrainConfig
 from .model import own_input
 
 if TYPE_CHECKING:
@@ -219,7 +219,7 @@ def _stage_key(cfg: TrainConfig) -> str:
               "hidden": cfg.model.hidden, "task_rep": {k: v for k, v in asdict(cfg.task_rep).items()
                                                        if k.startswith(("explore", "explainer"))},
               "version": __version__}
-    if cfg.env != EnvSection():                 # rules enter the key only when a run sets them
+    if cfg.env != EnvSection(**LEGACY_ENV):     # rules enter the key only where they differ from the rules of configs without [env]
         fields["env"] = asdict(cfg.env)
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 
