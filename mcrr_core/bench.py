@@ -90,3 +90,83 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> 
     return {"bench": "train", "variant": variant, "map": map_name, "iterations": iterations,
             "env_steps_per_s": round(steps / elapsed, 1), "iterations_per_s": round(iterations / elapsed, 2),
             "s_per_iteration": round(elapsed / iterations, 4), "mean_episode_length": round(lengths / iterations, 1)}
+
+
+def bench_train_config(config: str, iterations: int, seed: int | None = None, overrides: list[str] = (),
+                       epsilon: float = 0.5) -> list[dict]:
+    """Training throughput of a real config: its source tasks, task_repeats, envs_per_task,
+    episodes_per_iteration (the ratio of updates to episodes), batch, widths, variant, TD and
+    role settings, as `mcrr train` runs them. The MATTAR stage is skipped (orthogonal task
+    representations stand in for the trained ones; they change no cost). Buffers are first
+    filled with random-play episodes to one batch, one round is run untimed, then
+    ``iterations`` rounds (a round: each source task's task_repeats iterations) are timed at
+    exploration ``epsilon``. One row per source task (its iterations, env steps/s while its
+    iterations ran, mean seconds per update and per collection) and an "all" row, which also
+    gives env steps per CPU second of this process (on a machine shared with other work, the
+    wall clock counts their time too; the process's CPU time counts its own work)."""
+    import torch
+
+    from .learn.config import load_config
+    from .learn.iteration import run_task_iteration
+    from .learn.learner import Learner
+    from .learn.model import MCRRModel
+    from .learn.task_transfer import orthogonal_task_representations
+    from .learn.trainer import TaskSlot
+    cfg = load_config(config, list(overrides))
+    if seed is not None:
+        cfg.run.seed = seed
+    tc, tasks = cfg.train, cfg.run.source_tasks
+    torch.set_num_threads(cfg.run.threads)
+    torch.manual_seed(cfg.run.seed)
+    model = MCRRModel(cfg.model, cfg.flags)
+    learner = Learner(model, tc, seed=cfg.run.seed, n_tasks=len(tasks))
+    slots = [TaskSlot(k, name, cfg) for k, name in enumerate(tasks)]
+    reps = (orthogonal_task_representations(len(tasks), cfg.model.task_dim, cfg.run.seed)
+            if cfg.flags.task_rep else None)
+    z = [None if reps is None else reps[k] for k in range(len(tasks))]
+    rng = np.random.default_rng(cfg.run.seed + 17)
+    for slot in slots:
+        while slot.buffer.size < tc.batch_episodes:
+            slot.collector.collect(model, z[slot.index], 1.0, tc.episodes_per_iteration, slot.buffer)
+    round_slots = [slot for slot, n in zip(slots, tc.task_repeats or [1] * len(slots)) for _ in range(n)]
+
+    update_s = [0.0] * len(slots)
+    update = learner.update
+
+    def timed_update(*args, task: int = 0, **kwargs):
+        start = time.perf_counter()
+        out = update(*args, task=task, **kwargs)
+        update_s[task] += time.perf_counter() - start
+        return out
+    learner.update = timed_update
+
+    def one_round(record: bool) -> None:
+        for slot in round_slots:
+            start = time.perf_counter()
+            stats, losses = run_task_iteration(slot, model, learner, z[slot.index], epsilon, tc, rng)
+            if record:
+                seconds[slot.index] += time.perf_counter() - start
+                steps[slot.index] += stats["env_steps"]
+                counts[slot.index] += 1
+                updates[slot.index] += losses is not None
+
+    seconds, steps, counts, updates = [0.0] * len(slots), [0] * len(slots), [0] * len(slots), [0] * len(slots)
+    one_round(record=False)
+    update_s[:] = [0.0] * len(slots)
+    start, start_cpu = time.perf_counter(), time.process_time()
+    for _ in range(iterations):
+        one_round(record=True)
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    rows = []
+    for slot in slots:
+        k = slot.index
+        rows.append({"bench": "train", "config": str(config), "variant": cfg.run.variant, "task": slot.name,
+                     "iterations": counts[k], "env_steps_per_s": round(steps[k] / seconds[k], 1),
+                     "s_per_update": round(update_s[k] / max(1, updates[k]), 4),
+                     "s_per_collection": round((seconds[k] - update_s[k]) / counts[k], 4)})
+    rows.append({"bench": "train", "config": str(config), "variant": cfg.run.variant, "task": "all",
+                 "iterations": iterations, "env_steps_per_s": round(sum(steps) / elapsed, 1),
+                 "s_per_update": round(sum(update_s) / max(1, sum(updates)), 4),
+                 "s_per_collection": round((elapsed - sum(update_s)) / sum(counts), 4),
+                 "env_steps_per_cpu_s": round(sum(steps) / cpu, 1), "cpu_s_per_round": round(cpu / iterations, 3)})
+    return rows

@@ -122,8 +122,16 @@ def cmd_bench_env(args) -> list[dict]:
 
 
 def cmd_bench_train(args) -> list[dict]:
-    from .bench import bench_train
-    return [bench_train(v, m, args.iterations, args.seed) for m in (args.map or ["3m"]) for v in args.variant]
+    from .bench import bench_train, bench_train_config
+    if args.config:
+        if args.map or args.variant:
+            raise SystemExit("mcrr bench train --config: the config names the maps and the variant "
+                             "(change them with --set run.variant=...)")
+        return bench_train_config(args.config, args.iterations, args.seed, args.set or [], args.epsilon)
+    if args.set:
+        raise SystemExit("mcrr bench train --set: only with --config")
+    variants = args.variant or ["mcrr", "no_role", "mattar", "qmix"]
+    return [bench_train(v, m, args.iterations, args.seed or 0) for m in (args.map or ["3m"]) for v in variants]
 
 
 def add_bench_env_arguments(s) -> None:
@@ -134,11 +142,15 @@ def add_bench_env_arguments(s) -> None:
 
 
 def add_bench_train_arguments(s) -> None:
+    s.add_argument("--config", help="benchmark this training config (its tasks, task_repeats, ratio of "
+                                    "updates to episodes and settings); --iterations counts rounds")
+    s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="with --config: change a field")
+    s.add_argument("--epsilon", type=_probability, default=0.5, help="with --config: exploration while timed")
     s.add_argument("--map", action="append", help="map name (repeatable); default 3m")
-    s.add_argument("--variant", type=lambda t: t.split(","), default=["mcrr", "no_role", "mattar", "qmix"],
-                   help="comma-separated variants")
+    s.add_argument("--variant", type=lambda t: t.split(","), default=None,
+                   help="comma-separated variants (default mcrr,no_role,mattar,qmix)")
     s.add_argument("--iterations", type=_positive_int, default=20, help="timed iterations")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=None, help="default 0 (--config: the config's run.seed)")
 
 
 def run_benchmark(run):

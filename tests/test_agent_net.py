@@ -5,6 +5,7 @@ import torch
 
 from mcrr_core.env import layout
 from mcrr_core.nets import UNAVAILABLE_Q, AgentNet, EntityAttention, QHead
+from mcrr_core.nets.packed_entities import PackedEntities
 from mcrr_core.nets.transformer_agent import TransformerAgentNet
 
 H, HEADS, ROLE, TASK = 16, 4, 8, 8   # small widths keep the tests fast; nothing depends on them
@@ -36,6 +37,11 @@ def random_inputs(b, t, n, m, seed=0):
     mask[0, 0, 0] = False                      # one observer that sees nothing
     entities = torch.randn(b, t, n, e, layout.ENTITY_DIM, generator=g) * mask.unsqueeze(-1)
     return own_in, entities, mask
+
+
+def dense(entity_embedding):
+    """[..., E, H] of an agent network's entity embeddings (AgentNet's come packed)."""
+    return entity_embedding.dense() if isinstance(entity_embedding, PackedEntities) else entity_embedding
 
 
 AGENT_NETS = {"gru": AgentNet, "transformer": TransformerAgentNet}
@@ -181,7 +187,7 @@ def test_forward_sequence_equals_repeated_step(with_h0, arch):
         h = out.hidden
         torch.testing.assert_close(out.embedding, seq.embedding[:, step_t], atol=1e-6, rtol=1e-6)
         torch.testing.assert_close(out.attention, seq.attention[:, step_t], atol=1e-6, rtol=1e-6)
-        torch.testing.assert_close(out.entity_embedding, seq.entity_embedding[:, step_t])
+        torch.testing.assert_close(dense(out.entity_embedding), dense(seq.entity_embedding)[:, step_t])
     torch.testing.assert_close(h, seq.hidden, atol=1e-6, rtol=1e-6)
     torch.testing.assert_close(seq.hidden, seq.embedding[:, -1])
     # The recurrence matters (a wrong time/agent reshape would still give finite numbers).

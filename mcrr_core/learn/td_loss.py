@@ -42,15 +42,18 @@ def td_lambda_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_targ
     if td_lambda == 0.0:
         return td_targets(reward, terminated, q_tot_target_next, gamma)
     T = reward.shape[1]
-    next_real = next_step_is_real(filled)
-    targets = torch.empty_like(reward)
-    y_next = torch.zeros_like(reward[:, 0])
+    next_real = next_step_is_real(filled).to(reward.dtype)
+    discount = gamma * (1.0 - terminated)
+    # y_t = base_t + carry_t * y_{t+1}: everything but the recursion computed for all t at once
+    # (base: the reward and the (1 - lambda) or full share of Q_next; carry: lambda's share of
+    # y_{t+1}, 0 at an episode's last step), so the time loop is one fused op per step.
+    base = (reward + discount * (1.0 - td_lambda * next_real) * q_tot_target_next).t().contiguous()   # [T, B]
+    carry = (discount * td_lambda * next_real).t().contiguous()                                        # [T, B]
+    targets = torch.empty_like(base)
+    y_next = torch.zeros_like(base[0])
     for t in range(T - 1, -1, -1):
-        blend = (1.0 - td_lambda) * q_tot_target_next[:, t] + td_lambda * y_next
-        ahead = torch.where(next_real[:, t], blend, q_tot_target_next[:, t])
-        targets[:, t] = reward[:, t] + gamma * (1.0 - terminated[:, t]) * ahead
-        y_next = targets[:, t]
-    return targets
+        y_next = torch.addcmul(base[t], carry[t], y_next, out=targets[t])
+    return targets.t()
 
 
 def time_outs_as_terminal(terminated: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:

@@ -11,7 +11,9 @@ N, enemies M or entities E = N-1+M. Per agent and timestep:
 Engineering: the attention reads only the current observation, never the recurrent state, so
 ``forward_sequence`` computes own/entity/relation representations for all T timesteps in one
 batched pass and then runs a single ``nn.GRU`` call over time (batch B*N). ``step`` (acting)
-is the same computation with T = 1, through the same code and the same GRU weights.
+is the same computation with T = 1, through the same code and the same GRU weights. The entity
+MLP and the attention run on the present entity slots only (``packed_entities.py``): the
+same numbers as on all E slots, at a quarter of the work on the M maps.
 """
 from __future__ import annotations
 
@@ -22,6 +24,8 @@ from torch import nn
 
 from mcrr_core.env import layout
 from mcrr_core.nets.entity_attention import EntityAttention
+from mcrr_core.nets.gru_sequence import gru_sequence
+from mcrr_core.nets.packed_entities import PackedEntities, encode_entities
 
 
 def mlp(in_dim: int, hidden_dim: int, out_dim: int, out_activation: bool = False) -> nn.Sequential:
@@ -37,7 +41,8 @@ class AgentNetOutput(NamedTuple):
     """Outputs of :class:`AgentNet`. Shapes for ``forward_sequence``; ``step`` drops the T dim."""
     embedding: torch.Tensor         # e_i^t            [B, T, N, H]
     hidden: torch.Tensor            # last GRU state   [B, N, H]   (== embedding[:, -1])
-    entity_embedding: torch.Tensor  # entity encodings [B, T, N, E, H]  (keys for targeted Q)
+    entity_embedding: torch.Tensor | PackedEntities   # entity encodings [B, T, N, E, H] (keys
+                                                      # for targeted Q; AgentNet's are packed)
     attention: torch.Tensor         # weights          [B, T, N, heads, E]
 
 
@@ -54,8 +59,10 @@ class SequenceAgentNet(nn.Module):
         h [B, N, H] or None. Returns the outputs without the T dim (embedding [B, N, H], ...)."""
         out = self.forward_sequence(own_in.unsqueeze(1), entities.unsqueeze(1),
                                     mask.unsqueeze(1), h)
-        return AgentNetOutput(embedding=out.embedding.squeeze(1), hidden=out.hidden,
-                              entity_embedding=out.entity_embedding.squeeze(1),
+        ent = out.entity_embedding
+        ent = (ent.reshaped(ent.slots[:1] + ent.slots[2:]) if isinstance(ent, PackedEntities)
+               else ent.squeeze(1))
+        return AgentNetOutput(embedding=out.embedding.squeeze(1), hidden=out.hidden, entity_embedding=ent,
                               attention=out.attention.squeeze(1))
 
 
@@ -89,14 +96,14 @@ class AgentNet(SequenceAgentNet):
         """
         b, t, n = own_in.shape[:3]
         own = self.own_mlp(own_in)                              # [B, T, N, H]
-        ent = self.entity_mlp(entities)                         # [B, T, N, E, H]
-        rel, weights = self.attention(own, ent, mask)           # [B, T, N, H], [B, T, N, h, E]
+        ent = encode_entities(self.entity_mlp, entities, mask)  # [B, T, N, E, H] packed
+        rel, weights = self.attention.forward_packed(own, ent, mask)   # [B, T, N, H], [B, T, N, h, E]
         x = torch.cat([own, rel], dim=-1)                       # [B, T, N, 2H]
 
         # One GRU call over time with batch B*N: [B, T, N, 2H] -> [B*N, T, 2H].
         x = x.permute(0, 2, 1, 3).reshape(b * n, t, 2 * self.hidden)
-        h = None if h0 is None else h0.reshape(1, b * n, self.hidden)
-        seq, h_last = self.gru(x, h)                            # [B*N, T, H], [1, B*N, H]
+        h = None if h0 is None else h0.reshape(b * n, self.hidden)
+        seq, h_last = gru_sequence(self.gru, x, h)              # [B*N, T, H], [1, B*N, H]
         emb = seq.reshape(b, n, t, self.hidden).permute(0, 2, 1, 3)   # [B, T, N, H]
         return AgentNetOutput(embedding=emb, hidden=h_last.reshape(b, n, self.hidden),
                               entity_embedding=ent, attention=weights)

@@ -19,9 +19,13 @@ returns
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
+
+if TYPE_CHECKING:
+    from mcrr_core.nets.packed_entities import PackedEntities
 
 
 class EntityAttention(nn.Module):
@@ -79,3 +83,34 @@ class EntityAttention(nn.Module):
         any_valid = mask.any(dim=-1, keepdim=True)                         # [..., 1]
         out = out * any_valid                                              # zero rows w/o keys
         return out, weights.reshape(*lead, h, n_keys)                      # [..., h, K]
+
+    def forward_packed(self, query: torch.Tensor, keys: "PackedEntities", mask: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``forward`` with the keys given packed (``packed_entities.py``): the same outputs, and
+        work in proportion to the present keys. query [..., query_dim], keys: the [..., K,
+        key_dim] set packed, mask [..., K] bool (True only on present keys)."""
+        lead = query.shape[:-1]
+        n_keys = mask.shape[-1]
+        h, dh = self.heads, self.head_dim
+        rows = query[..., 0].numel()
+        q = self.q_proj(query).reshape(rows, h, dh)                        # [R, h, dh]
+        # Projected per present key (one GEMM over P rows) instead of folded into the queries:
+        # the two are the same numbers, and with few keys per row the GEMM is the cheaper.
+        k, v = self.kv_proj(keys.values).view(-1, 2, h, dh).unbind(1)      # [P, h, dh] each
+        logit = (k * q.index_select(0, keys.row)).sum(-1) / math.sqrt(dh)  # [P, h]
+        # The softmax over each row's valid keys, on the packed keys: exp(l - max) / sum. The
+        # max only shifts the exponents (the softmax does not depend on it), so it carries no
+        # gradient; masked keys weigh exactly 0; a row with no valid key gets weights 0.
+        valid = mask.reshape(-1).index_select(0, keys.index).unsqueeze(-1)  # [P, 1]
+        logit = logit.masked_fill(~valid, torch.finfo(logit.dtype).min)
+        with torch.no_grad():
+            row_max = logit.new_full((rows, h), torch.finfo(logit.dtype).min).scatter_reduce_(
+                0, keys.row.unsqueeze(-1).expand(-1, h), logit, "amax")   # [R, h]
+        e = torch.exp(logit - row_max.index_select(0, keys.row)) * valid   # [P, h]
+        total = e.new_zeros(rows, h).index_add(0, keys.row, e)             # [R, h]
+        w = e / total.clamp_min(torch.finfo(e.dtype).tiny).index_select(0, keys.row)   # [P, h]
+        attended = q.new_zeros(rows, h, dh).index_add(0, keys.row, w.unsqueeze(-1) * v)   # [R, h, dh]
+        out = self.out_proj(attended.reshape(*lead, h * dh))               # [..., out_dim]
+        out = out * (total[:, :1] > 0).reshape(*lead, 1)                   # zero rows w/o keys
+        weights = w.new_zeros(rows * n_keys, h).index_copy(0, keys.index, w)   # [R*K, h]
+        return out, weights.view(*lead, n_keys, h).transpose(-1, -2)      # [..., h, K]

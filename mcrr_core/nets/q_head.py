@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from mcrr_core.env import layout
+from mcrr_core.nets.packed_entities import PackedEntities
 
 # Q-value written into target slots that address no entity (slot_entity == -1). Such actions are
 # never available; the large finite value keeps argmax/max well-defined without producing inf.
@@ -68,7 +69,8 @@ class QHead(nn.Module):
         """Q for basic actions [..., N, 6] and for targeting each entity [..., N, E].
 
         Args:
-            e: [..., N, H] agent embeddings; entity_embedding: [..., N, E, H] (from AgentNet);
+            e: [..., N, H] agent embeddings; entity_embedding: [..., N, E, H], dense or
+                packed (``PackedEntities``, from AgentNet);
             z: [..., N, role_dim] or None; z_task: see ``_input`` or None.
         """
         u = self.trunk(self._input(e, z, z_task))                       # [..., N, H]
@@ -78,11 +80,23 @@ class QHead(nn.Module):
         # [..., N, E, H] are never built (that Linear and its backward were a fifth of an update).
         lead, n_ent = entity_embedding.shape[:-2], entity_embedding.shape[-2]
         query_fold = query @ self.target_key.weight                     # [..., N, H_ent]
-        ent = entity_embedding.reshape(-1, n_ent, entity_embedding.shape[-1])   # [R, E, H_ent]
-        scores = torch.bmm(ent, query_fold.reshape(-1, query_fold.shape[-1], 1))  # [R, E, 1]
         bias = query @ self.target_key.bias                             # [..., N]
+        if isinstance(entity_embedding, PackedEntities):
+            scores = self._packed_scores(query_fold.reshape(-1, query_fold.shape[-1]), entity_embedding)
+        else:
+            ent = entity_embedding.reshape(-1, n_ent, entity_embedding.shape[-1])   # [R, E, H_ent]
+            scores = torch.bmm(ent, query_fold.reshape(-1, query_fold.shape[-1], 1))  # [R, E, 1]
         q_entity = (scores.reshape(*lead, n_ent) + bias.unsqueeze(-1)) / math.sqrt(self.hidden)
         return q_basic, q_entity
+
+    @staticmethod
+    def _packed_scores(query_fold: torch.Tensor, ent: PackedEntities) -> torch.Tensor:
+        """query_fold [R, H_ent] . the entity embeddings of each row's E slots -> [R, E]: the
+        present slots from their values, the empty ones from ``fill`` (one number per row)."""
+        present = (ent.values * query_fold.index_select(0, ent.row)).sum(-1)   # [P]
+        empty = query_fold @ ent.fill                                   # [R]
+        n_ent = ent.slots[-1]
+        return empty.unsqueeze(-1).expand(-1, n_ent).reshape(-1).index_copy(0, ent.index, present).view(-1, n_ent)
 
     @staticmethod
     def to_action_layout(q_basic: torch.Tensor, q_entity: torch.Tensor,
