@@ -152,3 +152,96 @@ def test_return_to_go_discounts_the_rewards_that_follow(replay):
                                  rel=1e-5)
     header = {k: v for k, v in trace.header.items() if k != "gamma"}
     assert Trace(header=header, arrays=trace.arrays).return_to_go() is None
+
+
+# ------------------------------------------------------------------ the header validator
+def _crafted(trace, path, extra: bytes = b""):
+    """Write a trace without validation, as a careless or hostile tool would (+ trailing bytes)."""
+    from safetensors.numpy import save
+    path.write_bytes(save({k: np.ascontiguousarray(v) for k, v in trace.arrays.items()},
+                          metadata={HEADER_KEY: json.dumps(trace.header)}) + extra)
+    return path
+
+
+@pytest.mark.parametrize("field,value,expected", [
+    ("n_clusters", 1_000_000_000, "n_clusters"), ("n_clusters", 11, "from 1 to 10"), ("n_clusters", 0, "n_clusters"),
+    ("n_clusters", "3", "n_clusters"), ("n_agents", True, "n_agents"), ("n_agents", 10**9, "n_agents"),
+    ("n_steps", -1, "n_steps"), ("n_steps", 10**9, "n_steps"), ("return", float("nan"), "finite"),
+    ("return", "1.0", "return"), ("gamma", 2.0, "gamma"), ("won", "yes", "won"), ("status", "done", "status"),
+    ("checkpoint", "x" * 10_000, "checkpoint"), ("cluster_on", "colour", "cluster_on"), ("seed", 1.5, "seed"),
+    ("unit_names", ["a"] * 3, "unit_names"), ("mixer_token_names", None, "mixer_token_names"),
+    ("entity_names", [["a"]] * 10, "entity_names"), ("map", {"rules": 7}, "map"),
+])
+def test_every_header_field_a_view_uses_is_type_and_range_checked(tmp_path, field, value, expected):
+    """A 10-agent trace: n_clusters must lie in 1..10, counts within LIMITS, numbers finite,
+    name lists as long as the units; the listing refuses a bad one from its header alone."""
+    from viz_app.synthetic_traces import make_trace
+    trace = make_trace(n_steps=12)
+    trace.header[field] = value
+    path = _crafted(trace, tmp_path / "bad.trace.safetensors")
+    with pytest.raises(TraceError, match=expected) as e:
+        read_header(path)
+    assert str(e.value).startswith(str(path)) and "\n" not in str(e.value) and len(str(e.value)) < 300
+    with pytest.raises(TraceError, match=expected):
+        load_trace(path)
+
+
+@pytest.mark.parametrize("cluster_on", ["embedding", "role", None])
+def test_the_bounds_themselves_are_accepted(tmp_path, cluster_on):
+    from viz_app.synthetic_traces import make_trace
+    trace = make_trace(n_steps=12)
+    trace.header.update(n_clusters=10, gamma=1.0, cluster_on=cluster_on)
+    path = save_trace(trace, tmp_path / "ok.trace.safetensors")
+    assert read_header(path)["n_clusters"] == 10 and load_trace(path).n_steps == 12
+
+
+def test_a_file_larger_than_its_header_is_refused_before_it_is_read(tmp_path):
+    """50 MB of trailing bytes behind a 12-step trace: refused from the first bytes, without
+    the file being loaded (peak Python allocation far below its size)."""
+    import tracemalloc
+    from viz_app.synthetic_traces import make_trace
+    path = _crafted(make_trace(n_steps=12), tmp_path / "big.trace.safetensors", extra=b"\0" * (50 << 20))
+    tracemalloc.start()
+    try:
+        with pytest.raises(TraceError, match="larger than its header describes"):
+            load_trace(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 5 << 20
+    with pytest.raises(TraceError, match="larger than its header describes"):
+        read_header(path)
+
+
+def test_array_sizes_disagreeing_with_the_header_are_refused_from_the_header(tmp_path):
+    """The listing reads headers only: a header saying 12 steps over 40-step arrays is refused there."""
+    from viz_app.synthetic_traces import make_trace
+    trace = make_trace(n_steps=40)
+    trace.header["n_steps"] = 12
+    with pytest.raises(TraceError, match="array 'unit_pos' is float32\\[41, 20, 2\\], expected float32\\[13, 20, 2\\]"):
+        read_header(_crafted(trace, tmp_path / "lie.trace.safetensors"))
+    listed = list_traces(tmp_path)
+    assert listed[0].error and "unit_pos" in listed[0].error
+
+
+@pytest.mark.parametrize("name,value,expected", [
+    ("unit_pos", np.inf, "'unit_pos' holds NaN or infinite"), ("reward", np.nan, "'reward' holds NaN"),
+    ("entity_attention", np.nan, "'entity_attention' holds NaN"), ("cluster_step", 7, "'cluster_step' holds values outside -1..2"),
+    ("unit_target", 99, "'unit_target' holds values outside -1..19"), ("action", -3, "'action' holds values outside"),
+])
+def test_array_values_a_view_draws_are_checked(tmp_path, name, value, expected):
+    from viz_app.synthetic_traces import make_trace
+    trace = make_trace(n_steps=12)
+    trace.arrays[name] = trace.arrays[name].copy()
+    trace.arrays[name].flat[5] = value
+    with pytest.raises(TraceError, match=expected):
+        load_trace(_crafted(trace, tmp_path / "v.trace.safetensors"))
+    with pytest.raises(TraceError, match=expected):
+        save_trace(trace, tmp_path / "w.trace.safetensors")
+
+
+def test_a_real_replay_passes_every_check(replay):
+    trace, out = replay
+    header = read_header(out / "episode_000.trace.safetensors")
+    assert 1 <= header["n_clusters"] <= header["n_agents"] and header["cluster_on"] == "embedding"
+    assert np.isnan(load_trace(out / "episode_000.trace.safetensors").q).any()   # NaN where unavailable, allowed

@@ -26,8 +26,8 @@ def pick_checkpoint(requested: str | None) -> Path | None:
 def add_arguments(p) -> None:
     p.add_argument("--checkpoint", help=f"checkpoint to replay (default {DEFAULT_CHECKPOINT}, else the first shipped)")
     p.add_argument("--recordings", default="recordings")
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=8050)
+    from .plugin import add_server_arguments
+    add_server_arguments(p)
     p.add_argument("--episodes", type=int, default=1)
     p.add_argument("--no-serve", action="store_true", help="write the recordings and stop (no dashboard)")
 
@@ -71,5 +71,5 @@ def run(args) -> int:
     if args.no_serve:
         return 0
     from viz_app.dashboard.app import run_dashboard
-    run_dashboard(args.recordings, host=args.host, port=args.port)
+    run_dashboard(args.recordings, host=args.host, port=args.port, allow_hosts=args.allow_host)
     return 0

@@ -22,15 +22,25 @@ def _run_replay_bench(args) -> list[dict]:
     return run(args)
 
 
+def add_server_arguments(p) -> None:
+    """--host, --port, --allow-host of a command that serves the dashboard."""
+    from .dashboard.server_guard import port_number
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only; "
+                                                       "any other prints a warning)")
+    p.add_argument("--port", type=port_number, default=8050, help="TCP port, 1-65535 (default 8050)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a further name the page may be reached by (Host header), e.g. this machine's "
+                        "DNS name when --host is not loopback (repeatable)")
+
+
 def _add_dashboard_arguments(p) -> None:
     p.add_argument("--recordings", default="recordings", help="root folder of the traces it may read")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
-    p.add_argument("--port", type=int, default=8050)
+    add_server_arguments(p)
 
 
 def _run_dashboard(args) -> int:
     from .dashboard.app import run_dashboard
-    run_dashboard(args.recordings, host=args.host, port=args.port)
+    run_dashboard(args.recordings, host=args.host, port=args.port, allow_hosts=args.allow_host)
     return 0
 
 
@@ -50,9 +60,17 @@ def _add_dashboard_bench_arguments(parser) -> None:
     parser.add_argument("--points", type=int, default=1500, help="points for the UMAP timings")
     parser.add_argument("--no-tsne", action="store_true")
     parser.add_argument("--no-umap", action="store_true")
+    parser.add_argument("--soak", action="store_true",
+                        help="instead: Chromium tabs against one server while a replay grows a trace "
+                             "(errors, p95 callback time, server peak memory)")
+    parser.add_argument("--minutes", type=float, default=10.0, help="soak duration (default 10)")
+    parser.add_argument("--tabs", type=int, default=4, help="soak: Chromium tabs (default 4)")
 
 
 def _run_dashboard_bench(args) -> list[dict]:
+    if args.soak:
+        from .dashboard_soak import run_soak
+        return run_soak(minutes=args.minutes, tabs=args.tabs)
     from .dashboard_bench import main
     argv = ["--steps", str(args.steps), "--repeats", str(args.repeats), "--points", str(args.points)]
     argv += ["--no-tsne"] * args.no_tsne + ["--no-umap"] * args.no_umap

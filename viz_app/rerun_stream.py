@@ -13,6 +13,7 @@ docs/replay.md has the full table.
 """
 from __future__ import annotations
 
+import glob
 import os
 import re
 import shutil
@@ -207,6 +208,34 @@ def merge_rrd(parts: list[Path], out: Path) -> None:
     tmp.replace(out)
 
 
+def remove_abandoned_parts(rrd: Path) -> list[Path]:
+    """Delete the episode part folders `.<rrd name>.<pid>.*` of writers that are no longer
+    running (a replay killed before close()), and those of the pid-less form
+    `.<rrd name>.<random>` untouched for an hour. Returns the folders removed."""
+    removed = []
+    for d in rrd.parent.glob(f".{glob.escape(rrd.name)}.*"):
+        if not d.is_dir() or d.is_symlink():
+            continue
+        pid = d.name[len(rrd.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and "." in d.name[len(rrd.name) + 2:]:
+            try:
+                os.kill(int(pid), 0)
+                continue          # its writer is alive
+            except ProcessLookupError:
+                pass
+            except PermissionError:
+                continue          # alive, another user's
+        else:
+            try:
+                if time.time() - d.stat().st_mtime < 3600:
+                    continue
+            except OSError:
+                continue
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(d)
+    return removed
+
+
 class RerunSink:
     """Callable sink: each finished trace becomes one Rerun recording, sent to a file and/or a
     viewer. With several episodes and a file, each episode is written to a part file as it
@@ -235,7 +264,9 @@ class RerunSink:
         self.closed = False
         if self.rrd is not None:
             self.rrd.parent.mkdir(parents=True, exist_ok=True)
-            self._parts_dir = Path(tempfile.mkdtemp(prefix=f".{self.rrd.name}.", dir=self.rrd.parent))
+            remove_abandoned_parts(self.rrd)
+            # the writer's pid in the name: a folder whose writer is gone is an abandoned one
+            self._parts_dir = Path(tempfile.mkdtemp(prefix=f".{self.rrd.name}.{os.getpid()}.", dir=self.rrd.parent))
 
     def __call__(self, trace: Trace) -> None:
         if self.closed:

@@ -22,11 +22,20 @@ the last; U = N agents then M enemies; A = 6 + S actions; E = N-1+M entities per
                               where undefined)
 
 Optional header field "gamma" (the checkpoint's discount): with it, return_to_go() gives the
-discounted return from each step on, the quantity Q_tot estimates.
+discounted return from each step on, the quantity Q_tot estimates. Optional "cluster_on":
+what the clusters were computed on, "embedding" (e_i) or "role" (z_i).
+
+Every file is checked before its arrays are read: `validate_header` type- and range-checks each
+header field a reader uses (counts against LIMITS, `n_clusters` at most the agent count, finite
+numbers, name lists as long as the units they name) and `validate_layout` checks the array
+table against those sizes and the file size against the table, so a file larger than its
+header describes is refused unread. `validate` adds the array values (finite where a view
+draws them, indices in range).
 """
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -72,6 +81,19 @@ ARRAY_SPECS: dict[str, tuple[str, tuple[str, ...]]] = {
     "cluster_episode": ("int32", ("T", "N")),
     "cluster_quality": ("float32", ("T",)),
 }
+
+
+# Bounds of what a trace may declare (the largest built-in map has 27 units a side; an
+# episode limit is a few hundred steps). A header beyond them is refused before any array is read.
+LIMITS = {"units_per_side": 256, "steps": 100_000, "embedding": 4096, "heads": 64, "actions": 1024,
+          "text": 256, "table_bytes": 16 * 2**20, "file_bytes": 4 * 2**30}
+STATUSES = ("running", "complete")
+CLUSTER_ON = ("embedding", "role")
+# arrays a view draws: every value finite (q is NaN where an action is unavailable, and
+# cluster_quality where a silhouette is undefined, by design)
+FINITE_ARRAYS = ("unit_pos", "unit_hp", "unit_shield", "unit_hp_max", "unit_shield_max", "embedding", "role",
+                 "entity_attention", "mixer_attention", "reward", "q_tot")
+SAFETENSORS_DTYPES = {"float32": "F32", "uint8": "U8", "int32": "I32"}
 
 
 class TraceError(ValueError):
@@ -120,18 +142,45 @@ def discounted_return_to_go(reward: np.ndarray, gamma: float) -> np.ndarray:
     return out.astype(np.float32)
 
 
-def _dims(header: dict, arrays: dict[str, np.ndarray]) -> dict[str, int]:
+def _dims(header: dict, shapes: dict[str, tuple]) -> dict[str, int]:
+    """Sizes by spec letter, from a validated header and the arrays' shapes (name -> shape)."""
     T = int(header["n_steps"])
     N, M = int(header["n_agents"]), int(header["n_enemies"])
+
+    def last(name, ndim, axis=-1):
+        shape = shapes.get(name)
+        return int(shape[axis]) if shape is not None and len(shape) == ndim else -1
     return {"T": T, "T1": T + 1, "U": N + M, "N": N, "E": N - 1 + M, "X": 1 + N + M, "2": 2,
-            "A": arrays["avail"].shape[-1] if "avail" in arrays else -1,
-            "H": arrays["embedding"].shape[-1] if "embedding" in arrays else -1,
-            "R": arrays["role"].shape[-1] if "role" in arrays else -1,
-            "h": arrays["entity_attention"].shape[2] if "entity_attention" in arrays and
-            arrays["entity_attention"].ndim == 4 else -1}
+            "A": last("avail", 3), "H": last("embedding", 3), "R": last("role", 3), "h": last("entity_attention", 4, 2)}
 
 
-def validate(header: dict, arrays: dict[str, np.ndarray], where: str) -> None:
+def _fail(where: str, key: str, expected: str, got) -> TraceError:
+    shown = repr(got)
+    shown = shown if len(shown) <= 60 else shown[:57] + "..."
+    return TraceError(f"{where}: header field {key!r} is {shown}, expected {expected}")
+
+
+def _int(header: dict, key: str, lo: int, hi: int, where: str) -> int:
+    v = header.get(key)
+    if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+        raise _fail(where, key, f"an integer from {lo} to {hi}", v)
+    return v
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def _names(header: dict, key: str, n: int, where: str) -> None:
+    v = header.get(key)
+    if not isinstance(v, list) or len(v) != n or not all(isinstance(x, str) and len(x) <= LIMITS["text"] for x in v):
+        raise _fail(where, key, f"a list of {n} names", v)
+
+
+def validate_header(header, where: str) -> None:
+    """Type and range of every header field a reader uses; TraceError (one line) otherwise."""
+    if not isinstance(header, dict):
+        raise TraceError(f"{where}: not an mcrr trace (its header is not a JSON object)")
     if header.get("format") != TRACE_FORMAT:
         raise TraceError(f"{where}: not an mcrr trace (format {header.get('format')!r}, expected {TRACE_FORMAT!r})")
     if header.get("version") != TRACE_VERSION:
@@ -140,16 +189,118 @@ def validate(header: dict, arrays: dict[str, np.ndarray], where: str) -> None:
     for key in REQUIRED_HEADER:
         if key not in header:
             raise TraceError(f"{where}: header field {key!r} missing")
-    dims = _dims(header, arrays)
+    if header["status"] not in STATUSES:
+        raise _fail(where, "status", " or ".join(map(repr, STATUSES)), header["status"])
+    for key in ("checkpoint", "variant", "series", "task", "task_kind"):
+        v = header[key]
+        if not isinstance(v, str) or len(v) > LIMITS["text"]:
+            raise _fail(where, key, f"a name of at most {LIMITS['text']} characters", v)
+    _int(header, "seed", -2**63, 2**63 - 1, where)
+    _int(header, "episode", 0, 10**9, where)
+    side = LIMITS["units_per_side"]
+    N = _int(header, "n_agents", 1, side, where)
+    M = _int(header, "n_enemies", 0, side, where)
+    _int(header, "n_steps", 0, LIMITS["steps"], where)
+    _int(header, "n_clusters", 1, N, where)        # k-means over N agents finds at most N roles
+    if "length" in header:
+        _int(header, "length", 0, LIMITS["steps"], where)
+    if header["won"] is not None and not isinstance(header["won"], bool):
+        raise _fail(where, "won", "true, false or null", header["won"])
+    if header["return"] is not None and not _number(header["return"]):
+        raise _fail(where, "return", "a finite number", header["return"])
+    if header.get("gamma") is not None and not (_number(header["gamma"]) and 0.0 <= header["gamma"] <= 1.0):
+        raise _fail(where, "gamma", "a number from 0 to 1", header["gamma"])
+    if header.get("cluster_on") is not None and header["cluster_on"] not in CLUSTER_ON:
+        raise _fail(where, "cluster_on", " or ".join(map(repr, CLUSTER_ON)), header["cluster_on"])
+    if header.get("map") is not None:
+        m = header["map"]
+        if not isinstance(m, dict) or not isinstance(m.get("rules", "-"), str):
+            raise _fail(where, "map", "an object with a text 'rules'", m)
+    if header.get("unit_type_names") is not None:
+        v = header["unit_type_names"]
+        if not isinstance(v, list) or len(v) > side or not all(isinstance(x, str) and len(x) <= LIMITS["text"] for x in v):
+            raise _fail(where, "unit_type_names", "a list of unit type names", v)
+    _names(header, "unit_names", N + M, where)
+    _names(header, "mixer_token_names", 1 + N + M, where)
+    ent = header["entity_names"]
+    if not isinstance(ent, list) or len(ent) != N:
+        raise TraceError(f"{where}: header entity_names must list {N - 1 + M} names for each of {N} agents")
+    for i in range(N):
+        if not isinstance(ent[i], list) or len(ent[i]) != N - 1 + M or \
+                not all(isinstance(x, str) and len(x) <= LIMITS["text"] for x in ent[i]):
+            raise TraceError(f"{where}: header entity_names must list {N - 1 + M} names for each of {N} agents")
+
+
+def _check_shapes(header: dict, shapes: dict[str, tuple], dtypes: dict[str, str], where: str) -> None:
+    dims = _dims(header, shapes)
+    bounds = {"A": (1, LIMITS["actions"]), "H": (0, LIMITS["embedding"]), "R": (0, LIMITS["embedding"]),
+              "h": (1, LIMITS["heads"])}
     for name, (dtype, spec) in ARRAY_SPECS.items():
-        if name not in arrays:
+        if name not in shapes:
             raise TraceError(f"{where}: array {name!r} missing")
-        arr = arrays[name]
         expected = tuple(dims[s] for s in spec)
-        if str(arr.dtype) != dtype or arr.shape != expected:
-            raise TraceError(f"{where}: array {name!r} is {arr.dtype}{list(arr.shape)}, expected {dtype}{list(expected)}")
-    if len(header["entity_names"]) != dims["N"] or any(len(n) != dims["E"] for n in header["entity_names"]):
-        raise TraceError(f"{where}: header entity_names must list {dims['E']} names for each of {dims['N']} agents")
+        if dtypes[name] != dtype or tuple(shapes[name]) != expected:
+            raise TraceError(f"{where}: array {name!r} is {dtypes[name]}{list(shapes[name])}, "
+                             f"expected {dtype}{list(expected)}")
+    for letter, (lo, hi) in bounds.items():
+        if not lo <= dims[letter] <= hi:
+            raise TraceError(f"{where}: {ARRAY_LETTER_NAMES[letter]} size {dims[letter]} outside {lo}..{hi}")
+
+
+ARRAY_LETTER_NAMES = {"A": "action", "H": "embedding", "R": "role", "h": "attention head"}
+
+
+def validate_layout(header: dict, table: dict, table_bytes: int, file_size: int, where: str) -> None:
+    """The safetensors array table (name -> dtype, shape, data_offsets; table_bytes long in the
+    file) against the validated header's sizes, and the file size against the table: checked
+    before any array is read."""
+    shapes, dtypes, spans = {}, {}, []
+    code_to_dtype = {v: k for k, v in SAFETENSORS_DTYPES.items()}
+    for name, entry in table.items():
+        if name == "__metadata__":
+            continue
+        try:
+            shape = tuple(int(d) for d in entry["shape"])
+            lo, hi = (int(o) for o in entry["data_offsets"])
+            dtype = code_to_dtype.get(entry["dtype"], str(entry["dtype"]))
+        except (KeyError, TypeError, ValueError):
+            raise TraceError(f"{where}: damaged array table (entry {name[:60]!r})") from None
+        shapes[name], dtypes[name] = shape, dtype
+        spans.append((lo, hi, name))
+    _check_shapes(header, shapes, dtypes, where)
+    body = 0
+    for lo, hi, name in sorted(spans):
+        if lo != body or hi < lo:
+            raise TraceError(f"{where}: damaged array table (array {name[:60]!r} at bytes {lo}..{hi})")
+        if name in ARRAY_SPECS:
+            need = int(np.prod(shapes[name], dtype=np.int64)) * np.dtype(dtypes[name]).itemsize
+            if hi - lo != need:
+                raise TraceError(f"{where}: array {name!r} holds {hi - lo} bytes, its shape needs {need}")
+        body = hi
+    expected = 8 + table_bytes + body
+    if file_size != expected:
+        what = "larger than" if file_size > expected else "truncated: smaller than"
+        raise TraceError(f"{where}: {what} its header describes ({file_size} bytes, expected {expected})")
+
+
+def validate(header: dict, arrays: dict[str, np.ndarray], where: str) -> None:
+    """A whole trace: header fields, array dtypes and shapes, and the values the views use."""
+    validate_header(header, where)
+    _check_shapes(header, {k: v.shape for k, v in arrays.items()},
+                  {k: str(v.dtype) for k, v in arrays.items()}, where)
+    N, M = int(header["n_agents"]), int(header["n_enemies"])
+    A = arrays["avail"].shape[-1]
+    for name in FINITE_ARRAYS:
+        if not np.isfinite(arrays[name]).all():
+            raise TraceError(f"{where}: array {name!r} holds NaN or infinite values")
+    ranges = {"unit_alive": (0, 1), "avail": (0, 1), "unit_team": (0, 1), "unit_target": (-1, N + M - 1),
+              "action": (0, A - 1), "cluster_step": (-1, int(header["n_clusters"]) - 1),
+              "cluster_episode": (-1, int(header["n_clusters"]) - 1), "unit_type": (0, 2**31 - 1)}
+    for name, (lo, hi) in ranges.items():
+        a = arrays[name]
+        if a.size and (int(a.min()) < lo or int(a.max()) > hi):
+            raise TraceError(f"{where}: array {name!r} holds values outside {lo}..{hi} "
+                             f"(from {int(a.min())} to {int(a.max())})")
 
 
 def encode(trace: Trace) -> bytes:
@@ -166,10 +317,14 @@ def save_trace(trace: Trace, path: str | Path) -> Path:
     return path
 
 
-def _read_header_bytes(data: bytes, where: str, file_size: int | None = None) -> dict:
+def _read_header_bytes(data: bytes, where: str, file_size: int) -> dict:
+    """data: the file's first bytes (at least its safetensors header). The header, validated
+    with its array table against file_size; TraceError otherwise."""
     if len(data) < 8:
         raise TraceError(f"{where}: truncated (only {len(data)} bytes)")
     n = int.from_bytes(data[:8], "little")
+    if n > LIMITS["table_bytes"]:
+        raise TraceError(f"{where}: not an mcrr trace (a header of {n} bytes, at most {LIMITS['table_bytes']})")
     if n <= 0 or 8 + n > len(data):
         raise TraceError(f"{where}: truncated or not a safetensors file (header of {n} bytes, file {len(data)})")
     try:
@@ -178,38 +333,56 @@ def _read_header_bytes(data: bytes, where: str, file_size: int | None = None) ->
         header = json.loads(meta[HEADER_KEY])
     except (ValueError, KeyError, TypeError, AttributeError):
         raise TraceError(f"{where}: not an mcrr trace (no {HEADER_KEY!r} header)") from None
-    body = max((v["data_offsets"][1] for k, v in table.items() if k != "__metadata__"), default=0)
-    if file_size is not None and file_size < 8 + n + body:
-        raise TraceError(f"{where}: truncated ({file_size} bytes, expected {8 + n + body})")
+    if not isinstance(table, dict):
+        raise TraceError(f"{where}: not an mcrr trace (no {HEADER_KEY!r} header)")
+    validate_header(header, where)
+    validate_layout(header, table, n, file_size, where)
     return header
+
+
+def _read_head(f, path: Path) -> tuple[bytes, int]:
+    """From an open file: its first 8 bytes and safetensors header (at most
+    LIMITS['table_bytes']), and its size."""
+    try:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(8)
+        n = int.from_bytes(head, "little") if len(head) == 8 else 0
+        return head + f.read(min(n, LIMITS["table_bytes"])), size
+    except OSError as e:
+        raise TraceError(f"{path}: cannot read ({e.strerror})") from None
+
+
+def _open(path: Path):
+    try:
+        return open(path, "rb")
+    except OSError as e:
+        raise TraceError(f"{path}: cannot read ({e.strerror})") from None
 
 
 def read_header(path: str | Path) -> dict:
-    """Header only (cheap: reads the first bytes), validated for format and version."""
+    """Header only (cheap: reads the first bytes), validated field by field and against the
+    array table and the file size (validate_header, validate_layout)."""
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            head = f.read(8)
-            n = int.from_bytes(head, "little") if len(head) == 8 else 0
-            data = head + f.read(min(n, 50_000_000))
-    except OSError as e:
-        raise TraceError(f"{path}: cannot read ({e.strerror})") from None
-    header = _read_header_bytes(data, str(path), path.stat().st_size)
-    if header.get("format") != TRACE_FORMAT:
-        raise TraceError(f"{path}: not an mcrr trace (format {header.get('format')!r})")
-    if header.get("version") != TRACE_VERSION:
-        raise TraceError(f"{path}: trace format version {header.get('version')!r} is not supported "
-                         f"(this mcrr reads version {TRACE_VERSION}); replay the checkpoint again")
-    return header
+    with _open(path) as f:
+        data, size = _read_head(f, path)
+    return _read_header_bytes(data, str(path), size)
 
 
 def load_trace(path: str | Path) -> Trace:
+    """The whole trace; its header and layout are checked before the arrays are read, so a
+    file larger than its header describes (or beyond LIMITS['file_bytes']) is never loaded.
+    One open file throughout: a live trace replaced meanwhile is read as one version."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise TraceError(f"{path}: cannot read ({e.strerror})") from None
-    header = _read_header_bytes(data, str(path), len(data))
+    with _open(path) as f:
+        head, size = _read_head(f, path)
+        if size > LIMITS["file_bytes"]:
+            raise TraceError(f"{path}: {size} bytes, more than a trace may hold ({LIMITS['file_bytes']})")
+        header = _read_header_bytes(head, str(path), size)
+        try:
+            f.seek(0)
+            data = f.read()
+        except OSError as e:
+            raise TraceError(f"{path}: cannot read ({e.strerror})") from None
     try:
         arrays = st_load(data)
     except (SafetensorError, ValueError) as e:

@@ -29,6 +29,7 @@ from . import roles_tab
 from . import theme as th
 from .data import RecordingRow, UnsafePath, file_stamp, load_view, resolve_id, scan_recordings
 from .projections import METHODS, ProjectionService
+from . import server_guard as guard
 
 ASSETS = Path(__file__).parent / "assets"
 POLL_MS = 2000
@@ -230,6 +231,8 @@ def toggle_recording(root, clicked, selected):
     except UnsafePath:
         return no_update
     sel = list(selected or [])
+    if clicked not in sel and len(sel) >= guard.LIMITS.ids_per_request:
+        return no_update   # at most LIMITS.ids_per_request at once (selection_version says so)
     return [s for s in sel if s != clicked] if clicked in sel else sel + [clicked]
 
 
@@ -242,7 +245,12 @@ def mark_rows(selected, row_ids):
 def selection_version(root, selected, sig, prev):
     """The selected ids with their files' (mtime, size): changes when a selected trace is re-written."""
     ids, stamps, errors = [], [], []
-    for rid in selected or []:
+    cap = guard.LIMITS.ids_per_request
+    selected = selected if isinstance(selected, list) else []
+    if len(selected) > cap:
+        errors.append(f"{len(selected)} recordings selected; the first {cap} are shown (at most {cap} at once)")
+        selected = selected[:cap]
+    for rid in selected:
         try:
             stamps.append("%d:%d" % file_stamp(resolve_id(root, rid)))   # a string survives JSON exactly
             ids.append(rid)
@@ -361,6 +369,7 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
         return msg, msg, msg, msg, "step —", ""
     s = min(max(step, 0), view.T - 1)
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
+    head = guard.head_choice(head, view.n_heads)
     got = _projected(service, root, proj, focus)
     plane_q = None
     if isinstance(got, str):
@@ -403,6 +412,7 @@ def episode_views(root, focus, agent, head, version):
         msg = th.message_figure(NO_STEPS)
         return msg, msg, msg
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
+    head = guard.head_choice(head, view.n_heads)
     return fg.timeline_figure(view), fg.attention_heatmap(view, agent, head or "mean"), fg.mixer_heatmap(view, agent)
 
 
@@ -512,8 +522,11 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
        State("step", "max"), prevent_initial_call=True)(advance_step)
 
 
-def create_app(recordings_root, service: ProjectionService | None = None) -> dash.Dash:
-    """The Dash app serving the traces under `recordings_root` (and nothing else)."""
+def create_app(recordings_root, service: ProjectionService | None = None, host: str = "127.0.0.1",
+               allow_hosts=()) -> dash.Dash:
+    """The Dash app serving the traces under `recordings_root` (and nothing else), answering
+    requests whose Host names `host` (the address it is bound to) or one of allow_hosts;
+    requests pass server_guard's checks."""
     root = Path(recordings_root).expanduser().resolve()
     app = dash.Dash(__name__, assets_folder=str(ASSETS), title="mcrr · role studio", update_title=None,
                     suppress_callback_exceptions=False)
@@ -522,16 +535,22 @@ def create_app(recordings_root, service: ProjectionService | None = None) -> das
     app._mcrr_root = root
     register_callbacks(app, root, app._mcrr_service)
     roles_tab.register(app, root, app._mcrr_service)
+    guard.install_request_guard(app, bind_host=host, extra_hosts=allow_hosts)
     return app
 
 
-def run_dashboard(recordings: str, host: str = "127.0.0.1", port: int = 8050, debug: bool = False) -> None:
-    """Serve the dashboard (127.0.0.1 unless a host is given) until interrupted."""
+def run_dashboard(recordings: str, host: str = "127.0.0.1", port: int = 8050, debug: bool = False,
+                  allow_hosts=()) -> None:
+    """Serve the dashboard (127.0.0.1 unless a host is given) until interrupted or sent SIGTERM."""
     root = Path(recordings).expanduser()
     if not root.is_dir():
         raise SystemExit(f"mcrr dashboard: recordings folder {root} does not exist "
                          f"(make one with `mcrr replay CKPT --task T --out {root}`)")
-    app = create_app(root)
+    if not isinstance(port, int) or not 1 <= port <= 65535:
+        raise SystemExit(f"mcrr dashboard: port {port!r} is not a TCP port (1-65535)")
+    guard.warn_if_exposed(host, root.resolve())
+    app = create_app(root, host=host, allow_hosts=allow_hosts)
+    guard.install_stop_handlers("mcrr dashboard")
     print(f"mcrr dashboard: serving {root.resolve()} at http://{host}:{port}/  (Ctrl+C to stop)", flush=True)
     app.run(host=host, port=int(port), debug=bool(debug), use_reloader=False)
 

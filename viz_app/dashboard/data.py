@@ -3,7 +3,8 @@
 A recording is addressed in the page by its *id*: the trace's path relative to the recordings
 root, in POSIX form (`mcrr-mmm-MMM-s0/episode_000.trace.safetensors`). Every id that comes back
 from the browser goes through `resolve_id`, which refuses anything that is not a trace file
-inside the root (absolute paths, `..`, symlinks leading out).
+inside the root (absolute paths, `..`, symlinks leading out) and any id that is not the
+canonical one of a trace the current listing holds (server_guard.check_id).
 
 `load_view(path)` returns a `RecordingView`: the trace plus the per-step arrays the figures
 need (points to project, mean-over-heads attention, hover texts), computed once and kept in a
@@ -26,28 +27,23 @@ from mcrr_core.roles.features import step_features
 from mcrr_core.roles.space import SPACE_SYMBOL, cluster_on_of
 from mcrr_core.roles.space import caption as space_caption
 
+from .server_guard import UnsafePath, check_id, short
+
 __all__ = ["UnsafePath", "resolve_id", "file_stamp", "RecordingRow", "scan_recordings",
            "RecordingView", "load_view", "clear_cache"]
 
 
-class UnsafePath(ValueError):
-    """A recording id that does not name a trace inside the recordings root."""
-
-
 def resolve_id(root: str | Path, rid) -> Path:
     """The trace file `rid` names, or UnsafePath. Only files under `root` are ever returned."""
-    if not isinstance(rid, str) or not rid or "\x00" in rid:
-        raise UnsafePath(f"refused recording id {rid!r}: not a relative trace path")
-    if os.path.isabs(rid) or rid.startswith(("/", "\\")) or ".." in Path(rid).parts:
-        raise UnsafePath(f"refused recording id {rid!r}: outside the recordings root")
+    check_id(root, rid)
     base = Path(root).resolve()
     path = (base / rid).resolve()
     if not path.is_relative_to(base):
-        raise UnsafePath(f"refused recording id {rid!r}: outside the recordings root")
+        raise UnsafePath(f"refused recording id {short(rid)}: outside the recordings root")
     if not path.name.endswith(TRACE_SUFFIX):
-        raise UnsafePath(f"refused recording id {rid!r}: not a {TRACE_SUFFIX} file")
+        raise UnsafePath(f"refused recording id {short(rid)}: not a {TRACE_SUFFIX} file")
     if not path.is_file():
-        raise UnsafePath(f"recording {rid!r} no longer exists")
+        raise UnsafePath(f"recording {short(rid)} no longer exists")
     return path
 
 

@@ -35,6 +35,7 @@ from mcrr_core.replay.trace import TraceError
 
 from ..projection import pca_2d
 from .data import UnsafePath, file_stamp, load_view, resolve_id
+from .server_guard import LIMITS, prune_projection_cache
 
 METHODS = {"pca": "PCA", "tsne": "t-SNE", "umap": "UMAP"}
 PARAMS = {"pca": {}, "tsne": {"perplexity": 30.0, "max_iter": 1000, "init": "pca", "random_state": 0},
@@ -209,6 +210,9 @@ class ProjectionService:
         ids = tuple(dict.fromkeys(i for i in (ids or []) if i))
         if not ids:
             return Status(state="empty", method=method)
+        if len(ids) > LIMITS.ids_per_request:
+            return Status(state="error", method=method, error=f"{len(ids)} recordings in one projection, "
+                                                                f"at most {LIMITS.ids_per_request}")
         try:
             paths = [resolve_id(root, rid) for rid in ids]
             stamps = [file_stamp(p) for p in paths]
@@ -307,6 +311,7 @@ class ProjectionService:
                 job.phase = "saving cache"
                 try:
                     save_cache(cache_path(paths[0], method, job.key), proj)
+                    prune_projection_cache(root)   # the oldest cache files go past LIMITS.projection_cache_bytes
                 except OSError:
                     pass  # read-only recordings: memory only
             self._remember(proj, job.family)
