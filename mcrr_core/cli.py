@@ -282,6 +282,14 @@ def cmd_replay(args) -> int:
         sink, close = factories["rerun"](args)
         sinks.append(sink)
         closers.append(close)
+    if args.projections:   # 2-D projections fitted now, into the cache files the dashboard reads
+        factories = collect("REPLAY_SINKS")
+        if "projections" not in factories:
+            raise SystemExit("mcrr replay --projections: needs viz_app (pip install -e .)")
+        args.out = args.out or str(default_out_dir(loaded, args.task, args.seed))
+        sink, close = factories["projections"](args)
+        sinks.append(sink)
+        closers.append(close)
     try:
         replay_checkpoint(loaded, args.task, episodes=args.episodes, seed=args.seed, epsilon=args.epsilon,
                           out_dir=args.out, sinks=sinks, cluster_on=args.cluster_on)
@@ -418,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cluster-on", choices=["role", "embedding"],
                    help="vector the per-step k-means clusters: role (z, the vector the views project; the "
                         "default) or embedding (e; the default without a role encoder)")
+    s.add_argument("--projections", help="fit these 2-D projections of each episode now (comma list of pca, tsne, "
+                                         "umap) and write the cache files the dashboard reads")
     s.set_defaults(func=cmd_replay)
 
     from .roles.command import add_roles_command

@@ -5,16 +5,11 @@ synthetic traces (and one damaged file); Playwright drives the page like a resea
 recording, move the slider, switch projection, play, inspect an agent's attention, open the
 Figure 3 and comparison tabs. Screenshots land in test-artifacts/dashboard/.
 """
-import os
-import socket
-import subprocess
-import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import pytest
 
+from viz_app.dashboard_browser_bench import free_port, start_server, stop_server
 from viz_app.synthetic_traces import make_trace, write_recording
 from mcrr_core.replay.trace import save_trace
 
@@ -29,12 +24,6 @@ pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(),
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     root = tmp_path_factory.mktemp("recordings")
@@ -44,42 +33,37 @@ def server(tmp_path_factory):
     bad = root / "broken-run" / "episode_000.trace.safetensors"
     bad.parent.mkdir()
     bad.write_bytes(b"\x20\x00\x00\x00\x00\x00\x00\x00{this is not a trace header")
-    port = _free_port()
-    env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1", PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-c", "import sys; from viz_app.dashboard.app import run_dashboard; "
-                             "run_dashboard(sys.argv[1], port=int(sys.argv[2]))", str(root), str(port)],
-                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    port = free_port()
+    proc = start_server(root, port)            # its log goes to a file, never to a pipe nobody reads
     url = f"http://127.0.0.1:{port}/"
-    deadline = time.monotonic() + 30
-    while True:
-        try:
-            urllib.request.urlopen(url, timeout=1).read()
-            break
-        except OSError:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                proc.kill()
-                pytest.fail(f"dashboard did not start: {proc.stdout.read().decode(errors='replace')[-2000:]}")
-            time.sleep(0.2)
     yield url, root
-    proc.terminate()
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+    stop_server(proc)
 
 
 @pytest.fixture(scope="module")
-def page(server):
+def browser():
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        pg = browser.new_page(viewport={"width": 1500, "height": 1000})
-        errors = []
-        pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.goto(server[0])
-        pg.errors = errors
-        yield pg
-        browser.close()
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def _new_page(browser, url, width=1500, height=1000):
+    ctx = browser.new_context(viewport={"width": width, "height": height}, accept_downloads=True)
+    pg = ctx.new_page()
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(url)
+    pg.errors = errors
+    return pg
+
+
+@pytest.fixture()
+def page(browser, server):
+    pg = _new_page(browser, server[0])
+    yield pg
+    pg.context.close()
 
 
 def shot(page, name):
@@ -90,7 +74,7 @@ def shot(page, name):
 # machine; a 2-core machine that is also training needs them (a t-SNE refit takes over 30 s
 # with two training runs on both cores).
 UI_TIMEOUT = 40_000            # a callback's redraw
-FIT_TIMEOUT = 120_000          # a projection fitted in the background (t-SNE, UMAP)
+FIT_TIMEOUT = 300_000          # a projection fitted in the background (t-SNE, UMAP), on a loaded machine
 
 
 def expect_text(page, selector, text, timeout=UI_TIMEOUT):
@@ -159,13 +143,13 @@ def test_dashboard_in_chromium(page, server):
 
     # the attention inspector follows the chosen agent
     page.locator("#agent").click()
-    page.get_by_role("option", name="agent 3 (marine)").click()
-    sync_api.expect(title_of(page, "attn-heat")).to_contain_text("agent 3 (marine)", timeout=UI_TIMEOUT)
-    sync_api.expect(title_of(page, "attn-bars")).to_contain_text("At step 41 · agent 3 (marine)")
-    sync_api.expect(title_of(page, "mixer-heat")).to_contain_text("agent 3 (marine)")
+    page.get_by_role("option", name="ally 3 (marine)").click()
+    sync_api.expect(title_of(page, "attn-heat")).to_contain_text("ally 3 (marine)", timeout=UI_TIMEOUT)
+    page.locator("#attn-heat").scroll_into_view_if_needed()     # the bars are drawn while on screen
+    sync_api.expect(title_of(page, "attn-bars")).to_contain_text("At step 41 · ally 3 (marine)", timeout=UI_TIMEOUT)
+    sync_api.expect(title_of(page, "mixer-heat")).to_contain_text("ally 3 (marine)")
     ticks = {t.text_content() for t in page.locator("#attn-heat .ytick text").all()}
     assert "ally 0 (marauder)" in ticks and "enemy 0 (marauder)" in ticks and "ally 3 (marine)" not in ticks
-    page.locator("#attn-heat").scroll_into_view_if_needed()
     shot(page, "04-attention-agent-3")
 
     # play advances the step; pause stops it
@@ -200,3 +184,175 @@ def test_dashboard_in_chromium(page, server):
     expect_text(page, "#step-info", "live")
     shot(page, "07-live")
     assert page.errors == [], page.errors
+
+
+def _rid(root, directory):
+    return f"{directory}/episode_000.trace.safetensors"
+
+
+def _query(page):
+    from urllib.parse import parse_qs, urlsplit
+    return parse_qs(urlsplit(page.url).query)
+
+
+def test_a_url_restores_the_view_and_follows_the_user(browser, server):
+    url, root = server
+    rid = _rid(root, "mcrr-mmm-MMM1-s1")
+    pg = _new_page(browser, f"{url}?rec={rid}&step=12&projection=pca&colour=type&agent=3&heads=1&tab=episode&window=3")
+    expect_text(pg, "#step-label", "step 12 / 59")
+    sync_api.expect(title_of(pg, "attn-heat")).to_contain_text("ally 3 (marine) · head 1", timeout=UI_TIMEOUT)
+    sync_api.expect(pg.locator("#colour input[value=type]")).to_be_checked()
+    assert pg.locator("#rec-list .rec-btn.selected").count() == 1
+    assert pg.locator(f'#rec-list .rec-btn.selected[title="{rid}"]').count() == 1
+    # the URL follows what the user does, and a reload restores it
+    pg.locator("body").click(position={"x": 3, "y": 3})
+    pg.keyboard.press("ArrowRight")
+    expect_text(pg, "#step-label", "step 13 / 59")
+    pg.locator("#colour label", has_text="agent").click()
+    pg.wait_for_function("() => /step=13/.test(location.search) && /colour=agent/.test(location.search)",
+                         timeout=UI_TIMEOUT)
+    q = _query(pg)
+    assert q["rec"] == [rid] and q["agent"] == ["3"] and q["heads"] == ["1"] and q["window"] == ["3"]
+    pg.reload()
+    expect_text(pg, "#step-label", "step 13 / 59")
+    sync_api.expect(pg.locator("#colour input[value=agent]")).to_be_checked()
+    shot(pg, "10-restored-from-url")
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
+def test_a_click_on_the_map_selects_the_agent_in_the_inspector(browser, server):
+    url, root = server
+    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=5&agent=0")
+    sync_api.expect(title_of(pg, "attn-heat")).to_contain_text("ally 0 (marauder)", timeout=UI_TIMEOUT)
+    agents = pg.locator("#map-graph .scatterlayer .trace").filter(has=pg.locator(".textpoint"))
+    labels = agents.locator(".textpoint text")
+    k = [t.text_content() for t in labels.all()].index("5")
+    box = agents.locator(".points path.point").nth(k).bounding_box()
+    pg.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    pg.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    sync_api.expect(title_of(pg, "attn-heat")).to_contain_text("ally 5 (marine)", timeout=UI_TIMEOUT)
+    sync_api.expect(pg.locator("#agent")).to_contain_text("ally 5 (marine)")
+    # ... and the ring in the role plot and the timeline's row marker follow
+    sync_api.expect(pg.locator("#timeline-graph .ytick text", has_text="▶ ally 5 (marine)")).to_have_count(1)
+    pg.wait_for_function("() => /agent=5/.test(location.search)", timeout=UI_TIMEOUT)
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
+def test_export_parses_as_csv_with_the_expected_columns(browser, server):
+    import csv
+    import io
+    from viz_app.dashboard.selection import CSV_COLUMNS
+    url, root = server
+    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=20")
+    expect_text(pg, "#step-label", "step 20 / 59")
+    # box-select a region of the role plot: the agent-steps are listed, outlined and exported
+    plot = pg.locator("#role-graph .nsewdrag").first.bounding_box()
+    pg.mouse.move(plot["x"] + 2, plot["y"] + 2)
+    pg.mouse.down()
+    pg.mouse.move(plot["x"] + plot["width"] - 2, plot["y"] + plot["height"] - 2, steps=8)
+    pg.mouse.up()
+    expect_text(pg, "#selection-list", "agent-steps selected")
+    sync_api.expect(title_of(pg, "timeline-graph")).to_contain_text("selected agent-steps outlined", timeout=UI_TIMEOUT)
+    n = int(pg.locator("#selection-list").inner_text().split(" ")[0])
+    with pg.expect_download(timeout=UI_TIMEOUT) as dl:
+        pg.locator("#export-csv").click()
+    text = Path(dl.value.path()).read_text()
+    rows = list(csv.DictReader(io.StringIO(text)))
+    assert list(rows[0]) == CSV_COLUMNS and len(rows) == n
+    assert all(r["projection"] == "pca" and r["x"] and r["y"] for r in rows)
+    assert {r["unit"] for r in rows} <= {f"ally {i} ({k})" for i, k in enumerate(["marauder", "marauder"] + ["marine"] * 7
+                                                                               + ["medivac"])}
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
+def test_a_projection_switch_keeps_the_old_plot_while_fitting(browser, server):
+    url, root = server
+    write_recording(root, checkpoint="mcrr-fresh", task="MMM", seed=11, n_steps=120)
+    rid = _rid(root, "mcrr-fresh-MMM-s11")
+    pg = _new_page(browser, f"{url}?rec={rid}&step=30")
+    expect_text(pg, "#progress", "PCA ready")
+    labels = pg.locator("#role-graph .scatterlayer .textpoint")
+    sync_api.expect(labels).to_have_count(10, timeout=UI_TIMEOUT)
+    pg.locator("#method label", has_text="t-SNE").click()
+    expect_text(pg, "#progress", "showing the PCA fit meanwhile")
+    expect_text(pg, "#progress", "iteration")
+    # while t-SNE fits, the PCA plot stays drawn (not blanked) and says what is shown
+    assert labels.count() == 10
+    sync_api.expect(title_of(pg, "role-graph")).to_contain_text("PCA of role", timeout=UI_TIMEOUT)
+    sync_api.expect(pg.locator("#role-graph .annotation-text").first).to_contain_text("t-SNE fitting; PCA shown")
+    shot(pg, "11-tsne-fitting-pca-shown")
+    pg.locator("body").click(position={"x": 3, "y": 3})
+    pg.keyboard.press("ArrowRight")                     # the views keep working meanwhile
+    expect_text(pg, "#step-label", "step 31 / 119")
+    expect_text(pg, "#progress", "t-SNE ready", timeout=FIT_TIMEOUT)
+    sync_api.expect(title_of(pg, "role-graph")).to_contain_text("t-SNE of role · step 31", timeout=UI_TIMEOUT)
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
+def test_page_wide_keys(browser, server):
+    url, root = server
+    first = _rid(root, "mcrr-mmm-MMM-s0")
+    pg = _new_page(browser, f"{url}?rec={first}&step=10", width=1280, height=800)
+    expect_text(pg, "#step-label", "step 10 / 59")
+    # focus on a button: arrows step, space plays instead of pressing the button
+    pg.locator("#export-csv").focus()
+    pg.keyboard.press("ArrowRight")
+    expect_text(pg, "#step-label", "step 11 / 59")
+    pg.keyboard.press("ArrowLeft")
+    pg.keyboard.press("ArrowLeft")
+    expect_text(pg, "#step-label", "step 9 / 59")
+    downloads = []
+    pg.on("download", lambda d: downloads.append(d))
+    pg.locator("#export-csv").focus()
+    pg.keyboard.press(" ")
+    sync_api.expect(pg.locator("#play")).to_have_class("play-btn playing", timeout=UI_TIMEOUT)
+    pg.wait_for_timeout(1200)
+    pg.keyboard.press(" ")
+    assert downloads == []                   # the focused export button was not pressed
+    sync_api.expect(pg.locator("#play")).to_have_class("play-btn", timeout=UI_TIMEOUT)
+    assert int(pg.locator("#step-label").inner_text().split()[1]) > 9      # it played
+    # a text field keeps its keys: typing in the step box does not step or play
+    stopped, settled = None, pg.locator("#step-label").inner_text()
+    while stopped != settled:                # steps asked for before the pause may still be drawn
+        stopped = settled
+        pg.wait_for_timeout(800)
+        settled = pg.locator("#step-label").inner_text()
+    box = pg.locator("#step input[type=number]")
+    box.focus()
+    pg.keyboard.press("ArrowRight")
+    pg.keyboard.press(" ")
+    pg.wait_for_timeout(800)
+    assert pg.locator("#step-label").inner_text() == stopped
+    sync_api.expect(pg.locator("#play")).to_have_class("play-btn")
+    # ] and [: next / previous recording
+    pg.locator("body").click(position={"x": 3, "y": 3})
+    ids = [b.get_attribute("title") for b in pg.locator("#rec-list .rec-btn:not([disabled])").all()]
+    k = ids.index(first)
+    pg.keyboard.press("]")
+    sync_api.expect(pg.locator(f'#rec-list .rec-btn.selected[title="{ids[(k + 1) % len(ids)]}"]')).to_have_count(
+        1, timeout=UI_TIMEOUT)
+    pg.keyboard.press("[")
+    sync_api.expect(pg.locator(f'#rec-list .rec-btn.selected[title="{first}"]')).to_have_count(1, timeout=UI_TIMEOUT)
+    assert pg.locator("#rec-list .rec-btn.selected").count() == 1
+    shot(pg, "12-keys-1280x800")
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
+def test_browser_benchmark_short_mode_prints_its_figures():
+    import json
+    import subprocess
+    import sys
+    # in its own process: Playwright's sync API cannot nest inside this module's browser
+    run = subprocess.run([sys.executable, "-m", "viz_app.dashboard_browser_bench", "--quick", "--json"],
+                         cwd=REPO, capture_output=True, text=True, timeout=900)
+    print(run.stdout)
+    assert run.returncode == 0, run.stderr[-2000:]
+    recs = {r["metric"]: r for r in map(json.loads, (x for x in run.stdout.splitlines() if x.startswith("{")))}
+    for name in ("first_plot_ms", "step_change_p50_ms", "step_change_p95_ms", "agent_change_ms",
+                 "held_key_lag_steps", "play_steps_per_s"):
+        assert name in recs and recs[name]["value"] >= 0 and "ok" in recs[name]   # printed, not judged

@@ -1,6 +1,7 @@
 """Benchmark the dashboard's server side: step change, first render, t-SNE / UMAP fits.
 
     mcrr bench dashboard [--steps 150] [--repeats 60] [--points 1500] [--no-tsne] [--no-umap]
+    mcrr bench dashboard --browser [--json] [--quick]     # in Chromium: viz_app/dashboard_browser_bench.py
     python -m viz_app.dashboard_bench ...
 
 Input: the synthetic recordings of viz_app/synthetic_traces.py (a 10-agent MMM battle, 150 steps,
@@ -103,7 +104,7 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
                                        "version.data": version}, None),
             ("fig3-graph.figure", {"proj.data": proj, "focus.value": focus, "colour.value": "cluster"}, None),
             ("compare-graph.figure", {"proj.data": proj, "compare-colour.value": "task", "compare-alive.value": []}, None),
-            ("play-tick.disabled", {"play.n_clicks": 0}, {"play-tick.disabled": True})):
+            ("paused.data", {"play.n_clicks": 0}, {"paused.data": True})):
         _, dt = c.call(first, inputs, state)
         t_total += dt
     return t_total, {"focus": focus, "proj": proj, "version": version}
@@ -144,7 +145,16 @@ def main(argv=None) -> int:
                                                              "timed on the recording's steps x 10 agents)")
     ap.add_argument("--no-tsne", action="store_true", help="skip the t-SNE timing")
     ap.add_argument("--no-umap", action="store_true", help="skip the UMAP timings")
+    ap.add_argument("--browser", action="store_true", help="measure in headless Chromium instead (what the user "
+                                                           "sees; viz_app/dashboard_browser_bench.py)")
+    ap.add_argument("--json", action="store_true", help="with --browser: one JSON line per measurement")
+    ap.add_argument("--quick", action="store_true", help="with --browser: the short CI mode")
+    ap.add_argument("--plotly-js", help="with --browser: serve this plotly.js bundle (MCRR_PLOTLY_JS)")
     args = ap.parse_args(argv)
+    if args.browser:
+        from viz_app import dashboard_browser_bench
+        return dashboard_browser_bench.main((["--json"] if args.json else []) + (["--quick"] if args.quick else [])
+                                            + (["--plotly-js", args.plotly_js] if args.plotly_js else []))
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     from viz_app.dashboard.app import create_app

@@ -36,11 +36,14 @@ def add_server_arguments(p) -> None:
 def _add_dashboard_arguments(p) -> None:
     p.add_argument("--recordings", default="recordings", help="root folder of the traces it may read")
     add_server_arguments(p)
+    p.add_argument("--plotly-js", help="serve this plotly.js bundle instead of Dash's full one (e.g. the 1.5 MB "
+                                       "cartesian partial bundle; also $MCRR_PLOTLY_JS; docs/dashboard.md)")
 
 
 def _run_dashboard(args) -> int:
     from .dashboard.app import run_dashboard
-    run_dashboard(args.recordings, host=args.host, port=args.port, allow_hosts=args.allow_host)
+    run_dashboard(args.recordings, host=args.host, port=args.port, allow_hosts=args.allow_host,
+                  plotly_js=getattr(args, "plotly_js", None))
     return 0
 
 
@@ -65,6 +68,9 @@ def _add_dashboard_bench_arguments(parser) -> None:
                              "(errors, p95 callback time, server peak memory)")
     parser.add_argument("--minutes", type=float, default=10.0, help="soak duration (default 10)")
     parser.add_argument("--tabs", type=int, default=4, help="soak: Chromium tabs (default 4)")
+    parser.add_argument("--browser", action="store_true", help="measure in headless Chromium (Playwright)")
+    parser.add_argument("--quick", action="store_true", help="with --browser: the short CI mode")
+    parser.add_argument("--plotly-js", help="with --browser: serve this plotly.js bundle")
 
 
 def _run_dashboard_bench(args) -> list[dict]:
@@ -74,6 +80,8 @@ def _run_dashboard_bench(args) -> list[dict]:
     from .dashboard_bench import main
     argv = ["--steps", str(args.steps), "--repeats", str(args.repeats), "--points", str(args.points)]
     argv += ["--no-tsne"] * args.no_tsne + ["--no-umap"] * args.no_umap
+    argv += ["--browser"] * args.browser + ["--json"] * bool(getattr(args, "json", False)) + ["--quick"] * args.quick
+    argv += ["--plotly-js", args.plotly_js] if args.plotly_js else []
     main(argv)                  # prints its own table and JSON lines
     return []
 
@@ -107,4 +115,27 @@ COMMANDS = {
 BENCHMARKS = {"replay": (_add_replay_bench_arguments, _run_replay_bench),
               "dashboard": (_add_dashboard_bench_arguments, _run_dashboard_bench),
               "roles": (_add_roles_bench_arguments, _run_roles_bench)}
-REPLAY_SINKS = {"rerun": rerun_sink_factory}
+
+
+def projections_sink_factory(args):
+    """REPLAY_SINKS["projections"]: after each episode is saved, fit args.projections ("pca,tsne")
+    over it and write the dashboard's cache files next to the trace."""
+    from pathlib import Path
+
+    from mcrr_core.replay.trace import TRACE_SUFFIX
+
+    from .dashboard.projections import METHODS, precompute
+    methods = [m.strip() for m in str(args.projections).split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise SystemExit(f"mcrr replay --projections: unknown method {', '.join(bad)}; expected a comma list of "
+                         f"{', '.join(METHODS)}")
+    out = Path(args.out)
+
+    def sink(trace):
+        precompute([out / f"episode_{int(trace.header['episode']):03d}{TRACE_SUFFIX}"], methods)
+
+    return sink, (lambda: None)
+
+
+REPLAY_SINKS = {"rerun": rerun_sink_factory, "projections": projections_sink_factory}

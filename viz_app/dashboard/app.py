@@ -12,13 +12,20 @@ The flow: a 2 s poll lists the traces (headers only) -> the selection's version 
 -> focus recording and step range, and the projection request (background fit with progress)
 -> the step-dependent views (role scatter, map, attention at the step), which only index arrays
 precomputed once per (path, mtime); the step markers of the time plots move in the browser
-(assets/step_marker.js).
+(assets/step_marker.js). Every control starts at its value from the page's URL (url_state);
+assets/page.js writes the URL back as the user acts, and owns the page-wide keys, Play (one step
+per drawn frame, so a slow machine plays slower instead of queueing) and the figure downloads.
+Clicks on an agent in the map, the role plot, the timeline or the attention heatmap select it
+everywhere; box / lasso in the role plot or the cross-task plot selects agent-steps, which the
+timeline outlines, the page lists and "export CSV" writes (selection.py).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import dash
+import flask
 import numpy as np
 from dash import ALL, ClientsideFunction, Input, Output, State, dcc, html, no_update
 
@@ -30,30 +37,41 @@ from . import theme as th
 from .data import RecordingRow, UnsafePath, file_stamp, load_view, resolve_id, scan_recordings
 from .projections import METHODS, ProjectionService
 from . import server_guard as guard
+from .selection import describe_selection, parse_selected_points, selection_csv
+from .url_state import parse_query
 
 ASSETS = Path(__file__).parent / "assets"
 POLL_MS = 2000
-PLAY_MS = 160
+PLAY_MS = 120          # Play asks for a step this often (8 a second; assets/page.js)
 PROGRESS_MS = 300
+TAB_VALUES = ("episode", "fig3", "compare")
+# downloads of each figure (assets/page.js, Plotly.downloadImage): (width, height) of the layout in
+# px, and the PNG's scale. Figure 3 is laid out at publication size: 700 x 260 px drawn at scale 3 is
+# 2100 x 780 px, 7 x 2.6 inches at 300 dpi (a two-column figure), on a white background.
+EXPORT_SIZE = {"role-graph": (900, 700, 2), "map-graph": (900, 700, 2), "timeline-graph": (1400, 500, 2),
+               "attn-heat": (1200, 600, 2), "attn-bars": (700, 600, 2), "mixer-heat": (1200, 600, 2),
+               "mixer-bars": (700, 600, 2), "fig3-graph": (700, 260, 3), "compare-graph": (1200, 800, 2)}
+PUBLICATION = ("fig3-graph",)   # exported on a light background
 NO_STEPS = "no steps recorded yet: the replay has just started (this view follows it)"
 
 
 # ================================================================== layout
-def _controls() -> html.Div:
+def _controls(q: dict) -> html.Div:
     return html.Div(className="controls card", children=[
         html.Div("Projection", className="control-label"),
-        dcc.RadioItems(id="method", value="pca", inline=True, className="pills",
+        dcc.RadioItems(id="method", value=q["projection"], inline=True, className="pills",
                        options=[{"label": v, "value": k} for k, v in METHODS.items()]),
         html.Div(id="progress", className="progress"),
         html.Div("Colour by", className="control-label"),
-        dcc.RadioItems(id="colour", value="cluster", inline=True, className="pills",
+        dcc.RadioItems(id="colour", value=q["colour"], inline=True, className="pills",
                        options=[{"label": v, "value": k} for k, v in fg.COLOUR_MODES.items()]),
         html.Div("Trail (last k steps)", className="control-label"),
-        dcc.Slider(id="trail", min=0, max=30, step=1, value=8, marks={0: "0", 10: "10", 20: "20", 30: "30"},
+        dcc.Slider(id="trail", min=0, max=30, step=1, value=q["window"], marks={0: "0", 10: "10", 20: "20", 30: "30"},
                    className="trail-slider"),
         html.Div("Focus recording", className="control-label"),
-        dcc.Dropdown(id="focus", options=[], value=None, clearable=False, className="dropdown",
+        dcc.Dropdown(id="focus", options=[], value=q["focus"], clearable=False, className="dropdown",
                      placeholder="select a recording"),
+        html.Div("keys: ← → step · space play · [ ] previous / next recording", className="muted keys-hint"),
     ])
 
 
@@ -68,17 +86,97 @@ def _browser() -> html.Div:
     ])
 
 
-def _graph(gid: str, height: int, cls: str = "") -> dcc.Graph:
-    return dcc.Graph(id=gid, config=th.GRAPH_CONFIG, className=f"graph {cls}".strip(), style={"height": f"{height}px"},
-                     figure=th.message_figure("select a recording", height=height))
+SELECTABLE = ("role-graph", "compare-graph")   # box / lasso select agent-steps in these
+# step-dependent figures below the fold: drawn only while on screen (half the browser's work per step)
+DEFERRED = ("attn-bars", "mixer-bars")
 
 
-def build_layout(root: Path) -> html.Div:
+def _graph(gid: str, height: int, cls: str = "") -> html.Div:
+    """A graph with its SVG / PNG download buttons (fixed size, EXPORT_SIZE)."""
+    config = dict(th.GRAPH_CONFIG)
+    if gid in SELECTABLE:
+        config["modeBarButtonsToRemove"] = [b for b in config["modeBarButtonsToRemove"] if b not in ("lasso2d", "select2d")]
+    w, h, scale = EXPORT_SIZE.get(gid, (1200, 700, 2))
+    config["toImageButtonOptions"] = {"format": "png", "width": w, "height": h, "scale": scale, "filename": gid}
+    theme = "light" if gid in PUBLICATION else "dark"
+    buttons = [html.Button(fmt.upper(), className="dl-btn",
+                           title=f"download as {fmt.upper()}, " + (f"{w} x {h} px" if fmt == "svg" else
+                                                                   f"{w * scale} x {h * scale} px"),
+                           **{"data-graph": gid, "data-format": fmt, "data-width": str(w), "data-height": str(h),
+                              "data-scale": str(scale), "data-theme": theme})
+               for fmt in ("svg", "png")]
+    return html.Div(className="graph-wrap", children=[
+        html.Div(className="dl", children=buttons),
+        dcc.Graph(id=gid, config=config, className=f"graph {cls}".strip(), style={"height": f"{height}px"},
+                  figure=th.message_figure("select a recording", height=height))])
+
+
+def _page_query() -> str | None:
+    """The page's URL, as the browser sends it with the layout request (its Referer)."""
+    if not flask.has_request_context():
+        return None
+    return flask.request.referrer
+
+
+def build_layout(root: Path, query: str | None = None, service: ProjectionService | None = None) -> html.Div:
+    """The page, every control at its value from the URL `query`. With a projection service the
+    layout also carries what the first callbacks would compute (listing, selection, focus, step
+    range, projection, the episode views): the first plot then needs no callback round trip."""
+    q = parse_query(query, methods=tuple(METHODS), colours=tuple(fg.COLOUR_MODES), tabs=TAB_VALUES)
+    page = _page(root, q)
+    if service is not None:
+        _apply_props(page, initial_props(root, service, q))
+    return page
+
+
+def _apply_props(component, props: dict) -> None:
+    """Set {component id: {prop: value}} on the components of a layout tree."""
+    cid = getattr(component, "id", None)
+    if isinstance(cid, str) and cid in props:
+        for k, v in props[cid].items():
+            setattr(component, k, v)
+    kids = getattr(component, "children", None)
+    for k in (kids if isinstance(kids, (list, tuple)) else [kids]):
+        if hasattr(k, "to_plotly_json"):
+            _apply_props(k, props)
+
+
+def initial_props(root, service: ProjectionService, q: dict) -> dict:
+    """What the load-time callback chain would produce, computed by the same functions."""
+    rows, sig, errors, summary, badge, selected = refresh_recordings(root, 0, q["rec"], None)
+    selected = q["rec"] if selected is no_update else selected
+    version = selection_version(root, selected, sig, None)
+    opts, focus = focus_options(root, version, q["focus"])
+    out = {"rec-list": {"children": rows}, "listing-sig": {"data": sig}, "alerts": {"children": errors},
+           "rec-summary": {"children": summary}, "live-badge": {"children": badge}, "selected": {"data": selected},
+           "version": {"data": version}, "focus": {"options": opts, "value": focus}}
+    if not focus:
+        return out
+    last, marks, step, agents, agent, heads, head, alerts = focus_meta(
+        root, focus, version, q["step"], ["follow"], q["agent"], q["heads"])
+    out.update({"step": {"max": last, "marks": marks, "value": step}, "agent": {"options": agents, "value": agent},
+                "head": {"options": heads, "value": head}, "focus-alerts": {"children": alerts}})
+    proj, progress, tick_off = projection_status(service, root, version, q["projection"], 0, None)
+    out.update({"proj": {"data": proj}, "progress": {"children": progress},
+                "progress-tick": {"disabled": tick_off}})
+    role, map_fig, bars, mbars, label, info = step_views(service, root, step, proj, focus, q["colour"], q["window"],
+                                                         agent, head, ["attention"])
+    timeline, heat, mixer = episode_views(root, focus, agent, head, version)
+    for gid, fig in (("role-graph", role), ("map-graph", map_fig), ("attn-bars", bars), ("mixer-bars", mbars),
+                     ("timeline-graph", timeline), ("attn-heat", heat), ("mixer-heat", mixer)):
+        out[gid] = {"figure": fig}
+    out["map-legend"] = {"children": map_legend(root, focus)}
+    out["step-label"] = {"children": label}
+    out["step-info"] = {"children": info}
+    return out
+
+
+def _page(root: Path, q: dict) -> html.Div:
     transport = html.Div(className="transport card", children=[
         html.Button("▶ Play", id="play", n_clicks=0, className="play-btn"),
         html.Div(className="step-slider", children=[
-            dcc.Slider(id="step", min=0, max=1, step=1, value=0, marks=None, updatemode="drag",
-                       tooltip={"placement": "top", "always_visible": False})]),
+            dcc.Slider(id="step", min=0, max=max(1, q["step"] or 0), step=1, value=q["step"] or 0, marks=None,
+                       updatemode="drag", tooltip={"placement": "top", "always_visible": False})]),
         html.Div(className="step-readout", children=[
             html.Div(id="step-label", className="step-label", children="step 0 / 0"),
             html.Div(id="step-info", className="step-info muted")]),
@@ -87,9 +185,18 @@ def build_layout(root: Path) -> html.Div:
     ])
     episode = html.Div(className="tab-body", children=[
         html.Div(className="grid-2", children=[
-            html.Div(className="card", children=[_graph("role-graph", 470)]),
+            html.Div(className="card", children=[
+                _graph("role-graph", 470),
+                html.Div(className="selection-bar", children=[
+                    html.Div(id="selection-list", className="selection-list muted",
+                             children="box or lasso points (toolbar) to select agent-steps"),
+                    html.Button("export CSV", id="export-csv", n_clicks=0, className="small-btn",
+                                title="the selected agent-steps (or, with none selected, every step of the focus "
+                                      "recording): 2-D coordinates, cluster, role name and profile fields"),
+                    dcc.Download(id="download-csv")])]),
             html.Div(className="card", children=[
                 _graph("map-graph", 470),
+                html.Div(id="map-legend", className="map-legend"),
                 dcc.Checklist(id="map-opts", value=["attention"], inline=True, className="map-opts",
                               inputClassName="rec-input",
                               options=[{"label": " attention of the inspected agent", "value": "attention"},
@@ -101,9 +208,12 @@ def build_layout(root: Path) -> html.Div:
                 html.Span("Attention inspector"),
                 html.Div(className="inspector-controls", children=[
                     html.Span("agent", className="muted"),
-                    dcc.Dropdown(id="agent", options=[], value=0, clearable=False, className="dropdown small"),
+                    dcc.Dropdown(id="agent", value=q["agent"], clearable=False, className="dropdown small",
+                                 options=[] if q["agent"] is None else [{"label": f"agent {q['agent']}",
+                                                                          "value": q["agent"]}]),
                     html.Span("heads", className="muted"),
-                    dcc.Dropdown(id="head", options=[{"label": "mean", "value": "mean"}], value="mean",
+                    dcc.Dropdown(id="head", options=[{"label": "mean", "value": "mean"}] + (
+                        [{"label": q["heads"], "value": q["heads"]}] if q["heads"] != "mean" else []), value=q["heads"],
                                  clearable=False, className="dropdown small")])]),
             html.Div(className="grid-attn", children=[
                 _graph("attn-heat", 380), _graph("attn-bars", 380),
@@ -122,7 +232,7 @@ def build_layout(root: Path) -> html.Div:
             html.Div(className="card-title", children=[
                 html.Span("One projection over every selected recording"),
                 html.Div(className="inspector-controls", children=[
-                    dcc.RadioItems(id="compare-colour", value="task", inline=True, className="pills",
+                    dcc.RadioItems(id="compare-colour", value=q["compare"], inline=True, className="pills",
                                    options=[{"label": "task", "value": "task"},
                                             {"label": "checkpoint", "value": "checkpoint"},
                                             {"label": "recording", "value": "recording"},
@@ -140,9 +250,9 @@ def build_layout(root: Path) -> html.Div:
         ]),
         html.Div(id="alerts", className="alerts"),         # files the listing cannot read
         html.Div(id="focus-alerts", className="alerts"),   # the selection / focus recording
-        html.Div(className="top-grid", children=[_browser(), _controls()]),
+        html.Div(className="top-grid", children=[_browser(), _controls(q)]),
         transport,
-        dcc.Tabs(id="tabs", value="episode", className="tabs", parent_className="tabs-parent", children=[
+        dcc.Tabs(id="tabs", value=q["tab"], className="tabs", parent_className="tabs-parent", children=[
             dcc.Tab(label="Episode", value="episode", className="tab", selected_className="tab--selected",
                     children=episode),
             dcc.Tab(label="Figure 3 · early / middle / late", value="fig3", className="tab",
@@ -153,10 +263,12 @@ def build_layout(root: Path) -> html.Div:
                     children=roles_tab.roles_layout()),
         ]),
         dcc.Interval(id="poll", interval=POLL_MS, n_intervals=0),
-        dcc.Interval(id="play-tick", interval=PLAY_MS, disabled=True),
         dcc.Interval(id="progress-tick", interval=PROGRESS_MS, disabled=True),
-        dcc.Store(id="listing-sig"), dcc.Store(id="selected", data=[]), dcc.Store(id="version"),
-        dcc.Store(id="proj"), dcc.Store(id="marker-sink"),
+        dcc.Store(id="listing-sig"), dcc.Store(id="selected", data=q["rec"]), dcc.Store(id="version"),
+        dcc.Store(id="proj"), dcc.Store(id="marker-sink"), dcc.Store(id="url-sink"),
+        dcc.Store(id="paused", data=True), dcc.Store(id="selection", data={"points": []}),
+        *[dcc.Store(id=f"{gid}-data") for gid in DEFERRED],
+        html.Div(id="play-config", style={"display": "none"}, **{"data-play-ms": str(PLAY_MS)}),
     ])
 
 
@@ -192,7 +304,7 @@ def _row(r: RecordingRow, selected: bool) -> html.Button:
             html.Span(r.checkpoint, className="rec-ckpt"),
             html.Span([html.Span(r.task, className="rec-task"), html.Span(kind, className=f"badge badge-{kind}")]
                       + ([html.Span("rules", className="badge badge-rules", title=f"simulator rules: {r.rules}")]
-                         if r.rules != "-" else [])),
+                         if r.rules != "-" else []), className="rec-task-cell"),
             html.Span(r.series), html.Span(str(r.seed)), html.Span(str(r.episode)),
             html.Span(_fmt_won(None if r.status == "running" else r.won),
                       className="" if r.status == "running" else ("won-yes" if r.won else ("won-no" if r.won is False else ""))),
@@ -217,7 +329,8 @@ def refresh_recordings(root, n_intervals, selected, prev_sig):
     n_run = sum(1 for r in rows if r.status == "running" and not r.error)
     summary = f"{len(good)} recording{'s' if len(good) != 1 else ''}" + (f" · {len(rows) - len(good)} unreadable" if len(rows) > len(good) else "")
     if not rows:
-        summary = "no traces yet — run `mcrr replay CKPT --task T` (this list refreshes by itself)"
+        summary = (f"no traces yet — run `mcrr replay CKPT --task T --out {Path(root) / 'NAME'}` "
+                   "(this list refreshes by itself)")
     badge = [html.Span(className="pulse"), f"{n_run} live"] if n_run else []
     return children, sig, errors, summary, badge, (no_update if sel == (selected or []) and prev_sig is not None else sel)
 
@@ -266,7 +379,7 @@ def focus_options(root, version, focus_prev):
     for rid in ids:
         try:
             label = load_view(resolve_id(root, rid)).label
-        except (TraceError, UnsafePath) as e:
+        except (TraceError, UnsafePath):
             label = f"{rid} (unreadable)"
         opts.append({"label": label, "value": rid})
     value = focus_prev if focus_prev in ids else (ids[0] if ids else None)
@@ -284,19 +397,28 @@ def focus_meta(root, focus, version, step, follow, agent_prev, head_prev):
         alerts.append(html.Div(className="alert", children=_short(root, e)))
         return 1, None, 0, [], 0, [{"label": "mean", "value": "mean"}], "mean", alerts
     last = max(view.T - 1, 0)
-    every = max(10, int(round(last / 6 / 10.0)) * 10) if last else 1
-    marks = {k: str(k) for k in range(0, last + 1, every)}
-    marks[last] = str(last)
+    marks = slider_marks(last)
     step = 0 if step is None else int(step)
     if view.running and follow and "follow" in follow:
         step = last
     step = min(max(step, 0), last)
-    agents = [{"label": view.agent_label(i), "value": i} for i in range(view.N)]
-    agent = agent_prev if isinstance(agent_prev, int) and 0 <= agent_prev < view.N else 0
+    agents = [{"label": view.agent_label(i) + ("" if view.death_step(i) is None else f" · † step {view.death_step(i)}"),
+               "value": i} for i in range(view.N)]
+    agent = agent_prev if isinstance(agent_prev, int) and 0 <= agent_prev < view.N else view.first_alive_agent(step)
     heads = [{"label": "mean", "value": "mean"}] + [{"label": f"head {h}", "value": str(h)} for h in range(view.n_heads)] \
         + [{"label": "all heads", "value": "all"}]
     head = head_prev if head_prev in [h["value"] for h in heads] else "mean"
     return last, marks, step, agents, agent, heads, head, alerts
+
+
+def slider_marks(last: int) -> dict:
+    """Marks every 10 (or more) steps and at the last step, none closer than half a spacing."""
+    if last <= 0:
+        return {0: "0"}
+    every = max(10, int(round(last / 6 / 10.0)) * 10)
+    marks = {k: str(k) for k in range(0, last + 1, every) if last - k >= every / 2 or k == 0}
+    marks[last] = str(last)
+    return marks
 
 
 # ================================================================== projection (with progress)
@@ -309,13 +431,18 @@ def _progress_children(st) -> list:
     if st.state == "ready":
         p = st.projection
         how = "loaded from the cache file" if p.source == "disk cache" else f"fitted in {p.seconds:.2f} s"
+        sub = (f" · fitted on {p.fitted_points:,}, the rest placed by transform"
+               if 0 < p.fitted_points < p.n_points else "")
         return [html.Div(className="bar done", children=html.Div(className="fill", style={"width": "100%"})),
-                html.Span(f"{name} ready · {p.n_points:,} points · {how}", className="muted")]
+                html.Span(f"{name} ready · {p.n_points:,} points · {how}{sub}", className="muted")]
     width = f"{100 * st.fraction:.0f}%" if st.fraction is not None else None
     fill = html.Div(className="fill", style={"width": width}) if width else html.Div(className="fill indeterminate")
-    extra = " · showing the previous fit meanwhile" if st.state == "stale" else ""
+    extra = ""
+    if st.state == "stale" and st.projection is not None:
+        extra = f" · showing the {METHODS.get(st.projection.method, st.projection.method)} fit meanwhile"
+    left = f" · about {st.eta:.0f} s left" if st.eta is not None else ""
     return [html.Div(className="bar", children=fill),
-            html.Span(f"{name}: {st.phase} · {st.elapsed:.1f} s{extra}", className="progress-text")]
+            html.Span(f"{name}: {st.phase} · {st.elapsed:.1f} s{left}{extra}", className="progress-text")]
 
 
 def projection_status(service: ProjectionService, root, version, method, tick, prev):
@@ -350,6 +477,9 @@ def _projected(service, root, proj, focus):
     note = ""
     if coords.shape[0] < view.T:
         note = f"projection covers steps 0–{coords.shape[0] - 1}; refitting"
+    wanted = (proj or {}).get("method")
+    if wanted and wanted != p.method:
+        note = (note + " · " if note else "") + f"{METHODS.get(wanted, wanted)} fitting; {METHODS.get(p.method)} shown"
     return view, coords, p, note
 
 
@@ -368,7 +498,7 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
         msg = th.message_figure("select a recording" if view is None else NO_STEPS)
         return msg, msg, msg, msg, "step —", ""
     s = min(max(step, 0), view.T - 1)
-    agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
+    agent = agent if isinstance(agent, int) and 0 <= agent < view.N else view.first_alive_agent(s)
     head = guard.head_choice(head, view.n_heads)
     got = _projected(service, root, proj, focus)
     plane_q = None
@@ -378,7 +508,8 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
         _, coords, p, note = got
         plane_q = roles_tab.step_plane_silhouette(coords, view.cluster, s)
         role = fg.role_figure(view, coords, s, colour or "cluster", int(trail or 0), extent=p.extent,
-                              highlight=agent, method=METHODS.get(p.method, p.method), note=note)
+                              highlight=agent, method=METHODS.get(p.method, p.method), note=note,
+                              explained=p.explained)
     opts = map_opts or []
     att = fg.head_weights(view.ent_att[s, agent], view.ent_att_mean[s, agent], head if head != "all" else "mean")
     map_fig = fg.map_figure(view, s, attention=att if "attention" in opts else None, agent=agent,
@@ -397,9 +528,9 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
     return role, map_fig, bars, mbars, label, info
 
 
-def episode_views(root, focus, agent, head, version):
-    """The whole-episode time plots of the focus recording: cluster timeline, entity and mixer
-    attention heatmaps of the inspected agent."""
+def episode_views(root, focus, agent, head, version, selection=None):
+    """The whole-episode time plots of the focus recording: cluster timeline (with the selected
+    agent-steps outlined), entity and mixer attention heatmaps of the inspected agent."""
     if not focus:
         msg = th.message_figure("select a recording")
         return msg, msg, msg
@@ -411,9 +542,23 @@ def episode_views(root, focus, agent, head, version):
     if view.T == 0:
         msg = th.message_figure(NO_STEPS)
         return msg, msg, msg
-    agent = agent if isinstance(agent, int) and 0 <= agent < view.N else 0
+    agent = agent if isinstance(agent, int) and 0 <= agent < view.N else view.first_alive_agent(0)
     head = guard.head_choice(head, view.n_heads)
-    return fg.timeline_figure(view), fg.attention_heatmap(view, agent, head or "mean"), fg.mixer_heatmap(view, agent)
+    picked = [(t, i) for rid, t, i in parse_selected_points(selection) if rid == focus]
+    return (fg.timeline_figure(view, selected=picked, agent=agent), fg.attention_heatmap(view, agent, head or "mean"),
+            fg.mixer_heatmap(view, agent))
+
+
+def map_legend(root, focus):
+    """The map's legend (HTML, drawn once per recording)."""
+    try:
+        view = load_view(resolve_id(root, focus)) if focus else None
+    except (TraceError, UnsafePath):
+        return []
+    if view is None:
+        return []
+    return [html.Span(className="legend-item", children=[html.Span(g, style={"color": c}, className="legend-glyph"),
+                                                          label]) for g, c, label in fg.map_legend_items(view)]
 
 
 def figure3_view(service, root, proj, focus, colour):
@@ -421,7 +566,8 @@ def figure3_view(service, root, proj, focus, colour):
     if isinstance(got, str):
         return th.message_figure(got, title="Figure 3", height=430)
     view, coords, p, _ = got
-    return fg.figure3(view, coords, colour or "cluster", extent=p.extent, method=METHODS.get(p.method, p.method))
+    return fg.figure3(view, coords, colour or "cluster", extent=p.extent, method=METHODS.get(p.method, p.method),
+                      explained=p.explained)
 
 
 def compare_view(service, root, proj, mode, alive_only):
@@ -429,8 +575,8 @@ def compare_view(service, root, proj, mode, alive_only):
     if p is None:
         return th.message_figure("select two or more recordings (a source and an unseen task, or two checkpoints)",
                                  title="Cross-task comparison", height=560)
-    views, coords = [], []
-    for rid, c in zip(p.ids, p.coords):
+    views, coords, index = [], [], []
+    for r, (rid, c) in enumerate(zip(p.ids, p.coords)):
         try:
             v = load_view(resolve_id(root, rid))
         except (TraceError, UnsafePath):
@@ -439,6 +585,7 @@ def compare_view(service, root, proj, mode, alive_only):
         if T > 0:
             views.append(v)
             coords.append(c[:T])
+            index.append(r)
     if not views:
         return th.message_figure("no readable recording selected", height=560, error=True)
     caption = None
@@ -446,21 +593,101 @@ def compare_view(service, root, proj, mode, alive_only):
         views, caption = roles_tab.with_matched_roles(views, METHODS.get(p.method, p.method))
         mode = "cluster"
     return fg.compare_figure(views, coords, mode or "task", METHODS.get(p.method, p.method), extent=p.extent,
-                             alive_only="alive" in (alive_only or []), caption=caption)
+                             alive_only="alive" in (alive_only or []), caption=caption, explained=p.explained,
+                             rec_index=index)
 
 
 # ================================================================== play
-def toggle_play(n_clicks, tick_disabled):
-    """Play/pause: a click flips whether the play interval ticks."""
+def toggle_play(n_clicks, paused):
+    """Play/pause: a click flips `paused`; assets/page.js steps while the button says playing."""
     if not n_clicks:
         return True, "▶ Play", "play-btn"
-    start = bool(tick_disabled)  # it was paused: start playing
+    start = bool(paused)  # it was paused: start playing
     return (not start), ("❚❚ Pause" if start else "▶ Play"), ("play-btn playing" if start else "play-btn")
 
 
-def advance_step(n_intervals, step, max_step):
-    step, max_step = int(step or 0), int(max_step or 0)
-    return 0 if step >= max_step else step + 1
+# ================================================================== linked views
+def _click_agent(click, n_agents: int, kind: str):
+    """The agent a click names, or None. role: customdata [step, agent]; map: unit index;
+    timeline: agent index (and the step: x)."""
+    pts = (click or {}).get("points") or []
+    if not pts:
+        return None, None
+    pt = pts[0]
+    cd = pt.get("customdata")
+    if kind == "role":
+        if isinstance(cd, list) and len(cd) >= 2:
+            return int(cd[1]), None
+        return None, None
+    if kind == "timeline":
+        if isinstance(cd, (int, float)):
+            return int(cd), (int(pt["x"]) if isinstance(pt.get("x"), (int, float)) else None)
+        return None, None
+    if isinstance(cd, (int, float)) and 0 <= int(cd) < n_agents:   # map: allies are units 0..N-1
+        return int(cd), None
+    return None, None
+
+
+def select_agent(root, focus, role_click, map_click, timeline_click, attn_click, agent_prev, trigger: str):
+    """A click on an agent in any view selects it in all of them (and a timeline click moves the
+    step there). Outputs: agent, step."""
+    try:
+        view = load_view(resolve_id(root, focus)) if focus else None
+    except (TraceError, UnsafePath):
+        return no_update, no_update
+    if view is None:
+        return no_update, no_update
+    step = None
+    if trigger == "role-graph":
+        agent, _ = _click_agent(role_click, view.N, "role")
+    elif trigger == "map-graph":
+        agent, _ = _click_agent(map_click, view.N, "map")
+    elif trigger == "timeline-graph":
+        agent, step = _click_agent(timeline_click, view.N, "timeline")
+    elif trigger == "attn-heat":   # an entity row of the inspected agent: select that unit if it is an agent
+        pts = (attn_click or {}).get("points") or []
+        name = pts[0].get("y") if pts else None
+        a = agent_prev if isinstance(agent_prev, int) and 0 <= agent_prev < view.N else 0
+        names = view.entity_names[a]
+        unit = int(view.ent_unit[a, names.index(name)]) if name in names else -1
+        agent = unit if 0 <= unit < view.N else None
+    else:
+        agent = None
+    if agent is None or not 0 <= agent < view.N:
+        return no_update, no_update
+    return (agent if agent != agent_prev else no_update), (step if step is not None else no_update)
+
+
+def update_selection(service, root, proj, focus, role_sel, compare_sel, trigger: str):
+    """Box / lasso in the role plot (focus recording) or the cross-task plot (every recording of
+    the projection) -> the selected agent-steps as [[recording id, step, agent], ...]."""
+    sel = role_sel if trigger == "role-graph" else compare_sel
+    pts = (sel or {}).get("points") or []
+    out = []
+    p = service.get((proj or {}).get("shown"))
+    for pt in pts:
+        cd = pt.get("customdata")
+        if not isinstance(cd, list):
+            continue
+        if trigger == "role-graph" and len(cd) >= 2 and focus:
+            out.append([focus, int(cd[0]), int(cd[1])])
+        elif trigger == "compare-graph" and len(cd) >= 3 and p is not None and 0 <= int(cd[0]) < len(p.ids):
+            out.append([p.ids[int(cd[0])], int(cd[1]), int(cd[2])])
+    out = [list(x) for x in dict.fromkeys(tuple(x) for x in out)]
+    return {"points": out, "source": trigger}
+
+
+def selection_summary(root, selection):
+    return describe_selection(root, selection)
+
+
+def export_csv(service, root, n_clicks, selection, proj, focus):
+    if not n_clicks:
+        return no_update
+    text, name = selection_csv(service, root, selection, proj, focus)
+    if text is None:
+        return no_update
+    return {"content": text, "filename": name, "type": "text/csv"}
 
 
 # ================================================================== app
@@ -486,53 +713,110 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
        State("selected", "data"), prevent_initial_call=True)(on_row_click)
     cb(Output({"type": ROW, "rid": ALL}, "className"), Input("selected", "data"),
        State({"type": ROW, "rid": ALL}, "id"))(mark_rows)
-    cb(Output("version", "data"), Input("selected", "data"), Input("listing-sig", "data"), State("version", "data"))(
+    cb(Output("version", "data"), Input("selected", "data"), Input("listing-sig", "data"), State("version", "data"),
+       prevent_initial_call=True)(
         lambda sel, sig, prev: selection_version(root, sel, sig, prev))
-    cb(Output("focus", "options"), Output("focus", "value"), Input("version", "data"), State("focus", "value"))(
+    cb(Output("focus", "options"), Output("focus", "value"), Input("version", "data"), State("focus", "value"),
+       prevent_initial_call=True)(
         lambda v, f: focus_options(root, v, f))
-    cb(Output("step", "max"), Output("step", "marks"), Output("step", "value"), Output("agent", "options"),
+    cb(Output("step", "max"), Output("step", "marks"), Output("step", "value", allow_duplicate=True),
+       Output("agent", "options"),
        Output("agent", "value"), Output("head", "options"), Output("head", "value"),
        Output("focus-alerts", "children"),
        Input("focus", "value"), Input("version", "data"), State("step", "value"), State("follow", "value"),
        State("agent", "value"), State("head", "value"), prevent_initial_call=True)(
         lambda f, v, s, fo, a, h: focus_meta(root, f, v, s, fo, a, h))
+    # linked views: a click on an agent anywhere selects it; box / lasso selects agent-steps
+    cb(Output("agent", "value", allow_duplicate=True), Output("step", "value", allow_duplicate=True),
+       Input("role-graph", "clickData"), Input("map-graph", "clickData"), Input("timeline-graph", "clickData"),
+       Input("attn-heat", "clickData"), State("focus", "value"), State("agent", "value"), prevent_initial_call=True)(
+        lambda rc, mc, tc, ac, f, a: select_agent(root, f, rc, mc, tc, ac, a, dash.ctx.triggered_id))
+    cb(Output("selection", "data"), Input("role-graph", "selectedData"), Input("compare-graph", "selectedData"),
+       State("proj", "data"), State("focus", "value"), prevent_initial_call=True)(
+        lambda rs, cs, p, f: update_selection(service, root, p, f, rs, cs, dash.ctx.triggered_id))
+    cb(Output("selection-list", "children"), Input("selection", "data"), prevent_initial_call=True)(
+        lambda sel: selection_summary(root, sel))
+    cb(Output("download-csv", "data"), Input("export-csv", "n_clicks"), State("selection", "data"),
+       State("proj", "data"), State("focus", "value"), prevent_initial_call=True)(
+        lambda n, sel, p, f: export_csv(service, root, n, sel, p, f))
+    app.clientside_callback(ClientsideFunction(namespace="mcrr", function_name="syncUrl"), Output("url-sink", "data"),
+                            Input("selected", "data"), Input("focus", "value"), Input("step", "value"),
+                            Input("method", "value"), Input("colour", "value"), Input("agent", "value"),
+                            Input("head", "value"), Input("tabs", "value"), Input("trail", "value"),
+                            Input("compare-colour", "value"))
     cb(Output("proj", "data"), Output("progress", "children"), Output("progress-tick", "disabled"),
        Input("version", "data"), Input("method", "value"), Input("progress-tick", "n_intervals"),
-       State("proj", "data"))(
+       State("proj", "data"), prevent_initial_call=True)(
         lambda v, m, t, prev: projection_status(service, root, v, m, t, prev))
-    cb(Output("role-graph", "figure"), Output("map-graph", "figure"), Output("attn-bars", "figure"),
-       Output("mixer-bars", "figure"), Output("step-label", "children"), Output("step-info", "children"),
+    # the bars go through a store: page.js draws them only while they are on screen (DEFERRED)
+    cb(Output("role-graph", "figure"), Output("map-graph", "figure"), Output("attn-bars-data", "data"),
+       Output("mixer-bars-data", "data"), Output("step-label", "children"), Output("step-info", "children"),
        Input("step", "value"), Input("proj", "data"), Input("focus", "value"), Input("colour", "value"),
        Input("trail", "value"), Input("agent", "value"), Input("head", "value"), Input("map-opts", "value"),
        prevent_initial_call=True)(
         lambda *a: step_views(service, root, *a))
+    for gid in DEFERRED:
+        app.clientside_callback(ClientsideFunction(namespace="mcrr", function_name="deferFigure"),
+                                Output(gid, "figure"), Input(f"{gid}-data", "data"), State(gid, "id"))
     app.clientside_callback(ClientsideFunction(namespace="mcrr", function_name="markStep"),
                             Output("marker-sink", "data"), Input("step", "value"))
     cb(Output("timeline-graph", "figure"), Output("attn-heat", "figure"), Output("mixer-heat", "figure"),
-       Input("focus", "value"), Input("agent", "value"), Input("head", "value"), Input("version", "data"))(
+       Input("focus", "value"), Input("agent", "value"), Input("head", "value"), Input("version", "data"),
+       Input("selection", "data"), prevent_initial_call=True)(
         lambda *a: episode_views(root, *a))
+    cb(Output("map-legend", "children"), Input("focus", "value"), prevent_initial_call=True)(
+        lambda f: map_legend(root, f))
     cb(Output("fig3-graph", "figure"), Input("proj", "data"), Input("focus", "value"), Input("colour", "value"))(
         lambda *a: figure3_view(service, root, *a))
     cb(Output("compare-graph", "figure"), Input("proj", "data"), Input("compare-colour", "value"),
        Input("compare-alive", "value"))(
         lambda *a: compare_view(service, root, *a))
-    cb(Output("play-tick", "disabled"), Output("play", "children"), Output("play", "className"),
-       Input("play", "n_clicks"), State("play-tick", "disabled"))(toggle_play)
-    cb(Output("step", "value", allow_duplicate=True), Input("play-tick", "n_intervals"), State("step", "value"),
-       State("step", "max"), prevent_initial_call=True)(advance_step)
+    cb(Output("paused", "data"), Output("play", "children"), Output("play", "className"),
+       Input("play", "n_clicks"), State("paused", "data"), prevent_initial_call=True)(toggle_play)
+
+
+PLOTLY_ROUTE = "/_mcrr/plotly.js"
+
+
+def _use_plotly_bundle(app: dash.Dash, path: Path) -> None:
+    """Serve `path` (a plotly.js bundle, e.g. the 1.5 MB cartesian partial bundle of plotly.js
+    with scatter, bar and heatmap, all this dashboard draws) instead of Dash's full 4.8 MB one:
+    the browser parses a third of the script before the first plot. dcc.Graph uses
+    `window.Plotly` when a script has defined it, so Dash's own bundle is dropped from the page."""
+    from dash import dcc as _dcc
+    _dcc._js_dist[:] = [d for d in _dcc._js_dist if d.get("namespace") != "plotly"]
+    data = path.read_bytes()
+    app.server.add_url_rule(PLOTLY_ROUTE, "mcrr_plotly_js", lambda: flask.Response(
+        data, mimetype="application/javascript", headers={"Cache-Control": "public, max-age=86400"}))
+
+
+def plotly_bundle_path(plotly_js=None) -> Path | None:
+    """The plotly.js bundle to serve: the argument, else $MCRR_PLOTLY_JS, else None (Dash's)."""
+    value = plotly_js or os.environ.get("MCRR_PLOTLY_JS")
+    if not value:
+        return None
+    path = Path(value).expanduser()
+    if not path.is_file():
+        raise SystemExit(f"mcrr dashboard: plotly.js bundle {path} not found (MCRR_PLOTLY_JS / --plotly-js "
+                         "expected a .js file, e.g. plotly-cartesian.min.js from `npm pack plotly.js-cartesian-dist-min`)")
+    return path
 
 
 def create_app(recordings_root, service: ProjectionService | None = None, host: str = "127.0.0.1",
-               allow_hosts=()) -> dash.Dash:
+               allow_hosts=(), plotly_js=None) -> dash.Dash:
     """The Dash app serving the traces under `recordings_root` (and nothing else), answering
     requests whose Host names `host` (the address it is bound to) or one of allow_hosts;
     requests pass server_guard's checks."""
     root = Path(recordings_root).expanduser().resolve()
+    bundle = plotly_bundle_path(plotly_js)
     app = dash.Dash(__name__, assets_folder=str(ASSETS), title="mcrr · role studio", update_title=None,
-                    suppress_callback_exceptions=False)
-    app.layout = build_layout(root)
-    app._mcrr_service = service or ProjectionService()
+                    suppress_callback_exceptions=False, external_scripts=[PLOTLY_ROUTE] if bundle else [])
+    if bundle:
+        _use_plotly_bundle(app, bundle)
+    service = service or ProjectionService()
+    app._mcrr_service = service
     app._mcrr_root = root
+    app.layout = lambda: build_layout(root, _page_query(), service)
     register_callbacks(app, root, app._mcrr_service)
     roles_tab.register(app, root, app._mcrr_service)
     guard.install_request_guard(app, bind_host=host, extra_hosts=allow_hosts)
@@ -540,7 +824,7 @@ def create_app(recordings_root, service: ProjectionService | None = None, host: 
 
 
 def run_dashboard(recordings: str, host: str = "127.0.0.1", port: int = 8050, debug: bool = False,
-                  allow_hosts=()) -> None:
+                  allow_hosts=(), plotly_js=None) -> None:
     """Serve the dashboard (127.0.0.1 unless a host is given) until interrupted or sent SIGTERM."""
     root = Path(recordings).expanduser()
     if not root.is_dir():
@@ -549,7 +833,7 @@ def run_dashboard(recordings: str, host: str = "127.0.0.1", port: int = 8050, de
     if not isinstance(port, int) or not 1 <= port <= 65535:
         raise SystemExit(f"mcrr dashboard: port {port!r} is not a TCP port (1-65535)")
     guard.warn_if_exposed(host, root.resolve())
-    app = create_app(root, host=host, allow_hosts=allow_hosts)
+    app = create_app(root, host=host, allow_hosts=allow_hosts, plotly_js=plotly_js)
     guard.install_stop_handlers("mcrr dashboard")
     print(f"mcrr dashboard: serving {root.resolve()} at http://{host}:{port}/  (Ctrl+C to stop)", flush=True)
     app.run(host=host, port=int(port), debug=bool(debug), use_reloader=False)

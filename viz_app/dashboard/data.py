@@ -182,7 +182,17 @@ class RecordingView:
         return f"{h.get('checkpoint')} · {h.get('task')} · s{h.get('seed')} · ep{h.get('episode')}"
 
     def agent_label(self, i: int) -> str:
-        return f"agent {i} ({self.type_names[i]})"
+        """The one name of a unit in every view: the runner's "ally 3 (marine)"."""
+        return self.unit_labels[i]
+
+    def death_step(self, i: int) -> int | None:
+        """First step at which agent i is dead (None: alive to the end)."""
+        dead = np.nonzero(~self.agent_alive[:, i])[0]
+        return int(dead[0]) if len(dead) else None
+
+    def first_alive_agent(self, step: int) -> int:
+        alive = np.nonzero(self.agent_alive[min(max(int(step), 0), max(self.T - 1, 0))])[0] if self.T else []
+        return int(alive[0]) if len(alive) else 0
 
     @property
     def cluster_symbol(self) -> str:
@@ -230,15 +240,17 @@ def _build_view(path: Path, stamp) -> RecordingView:
     for i in range(N):
         for t in range(T):
             c = int(cluster[t, i])
-            hover[t, i] = (f"<b>agent {i}</b> · {type_names[i]}<br>step {t}<br>"
+            hover[t, i] = (f"<b>{labels[i]}</b><br>step {t}<br>"
                            f"role cluster {c if c >= 0 else '—'}<br>"
                            + (acts[t, i] if agent_alive[t, i] else "dead"))
     ent_unit = np.array([[k for k in range(N) if k != i] + list(range(N, U)) for i in range(N)],
                         dtype=np.int64).reshape(N, N - 1 + M)
     del steps
-    xy = a["unit_pos"].reshape(-1, 2)
+    xy = a["unit_pos"][alive]            # where living units were over the episode: the map's zoom
+    if len(xy) == 0:
+        xy = a["unit_pos"].reshape(-1, 2)
     lo, hi = np.nanmin(xy, axis=0), np.nanmax(xy, axis=0)
-    pad = 0.08 * max(float((hi - lo).max()), 1.0) + 1.0
+    pad = 0.06 * max(float((hi - lo).max()), 1.0) + 1.5
     map_extent = (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
     n_clusters = max(int(h.get("n_clusters") or 0), int(cluster.max(initial=-1)) + 1, 1)
     return RecordingView(

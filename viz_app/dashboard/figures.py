@@ -25,9 +25,10 @@ def categories(view: RecordingView, t: np.ndarray, i: np.ndarray, mode: str):
         order = [n for n in th.UNIT_TYPE_COLOUR if n in set(names)] + sorted(set(names) - set(th.UNIT_TYPE_COLOUR))
         colours = {n: th.UNIT_TYPE_COLOUR.get(n, th.MUTED) for n in order}
     elif mode == "agent":
-        names = np.array([f"agent {k}" for k in range(view.N)], dtype=object)[i]
-        order = [f"agent {k}" for k in range(view.N)]
-        colours = {f"agent {k}": th.AGENTS[k % len(th.AGENTS)] for k in range(view.N)}
+        labels = [view.agent_label(k) for k in range(view.N)]
+        names = np.array(labels, dtype=object)[i]
+        order = labels
+        colours = {labels[k]: th.AGENTS[k % len(th.AGENTS)] for k in range(view.N)}
     elif mode == "alive":
         alive = view.agent_alive[t, i]
         names = np.where(alive, "alive", "dead").astype(object)
@@ -59,11 +60,20 @@ def _axis_range(extent, which):
     return [extent[0], extent[1]] if which == "x" else [extent[2], extent[3]]
 
 
+def axis_titles(method: str, explained=()) -> tuple[str, str]:
+    """Axis titles of a 2-D projection; PCA's say how much of the variance each axis explains."""
+    if method == "PCA" and len(explained) >= 2:
+        return f"PC1 · {100 * explained[0]:.0f}% of variance", f"PC2 · {100 * explained[1]:.0f}%"
+    return f"{method} 1", f"{method} 2"
+
+
 # ------------------------------------------------------------------ role evolution
 def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = "cluster", trail: int = 0,
                 extent=None, highlight: int | None = None, method: str = "PCA", note: str = "",
-                height: int = 470) -> dict:
-    """Agents' role embeddings at `step` in the fitted 2-D space, with trails of the last k steps."""
+                height: int = 470, explained=()) -> dict:
+    """Agents' role embeddings at `step` in the fitted 2-D space, with trails of the last k steps.
+    Every point carries customdata [step, agent] (clicks select the agent, box / lasso select
+    agent-steps)."""
     covered = coords.shape[0]
     s = int(min(max(step, 0), covered - 1))
     N = view.N
@@ -85,10 +95,11 @@ def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = 
         age = (s - tt) / max(1, s - t0)
         data.append({"type": "scatter", "mode": "markers", "x": coords[tt, ii, 0], "y": coords[tt, ii, 1],
                      "marker": {"size": 5, "color": [colours[n] for n in names], "opacity": (0.75 - 0.6 * age)},
+                     "customdata": np.stack([tt, ii], axis=1),
                      "hovertext": view.hover[tt, ii], "hoverinfo": "text", "showlegend": False, "name": "trail"})
     tt = np.full(N, s)
     names, colours, order = categories(view, tt, agents, mode)
-    sizes = np.array([th.UNIT_TYPE_SIZE.get(view.type_names[i], 12) for i in range(N)]) + 2
+    sizes = np.array([th.UNIT_TYPE_SIZE.get(view.type_names[i], 12) for i in range(N)]) + 5
     for cat in order:
         m = names == cat
         if not m.any():
@@ -97,7 +108,8 @@ def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = 
         dead = ~view.agent_alive[s, idx]
         data.append({"type": "scatter", "mode": "markers+text", "name": cat,
                      "x": coords[s, idx, 0], "y": coords[s, idx, 1], "text": [str(k) for k in idx],
-                     "textposition": "middle center", "textfont": {"size": 9, "color": "#0d1117"},
+                     "customdata": np.stack([np.full(len(idx), s), idx], axis=1),
+                     "textposition": "middle center", "textfont": {"size": 11, "color": "#0d1117"},
                      "marker": {"size": sizes[idx], "color": colours[cat], "opacity": np.where(dead, 0.45, 1.0),
                                 "line": {"width": 1, "color": "#0d1117"}},
                      "hovertext": view.hover[s, idx], "hoverinfo": "text"})
@@ -109,12 +121,13 @@ def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = 
     extent = extent or (float(coords[..., 0].min()), float(coords[..., 0].max()),
                         float(coords[..., 1].min()), float(coords[..., 1].max()))
     title = f"Role evolution · {method} of {view.points_kind} · step {s}"
-    lay = th.layout(title, height=height, uirevision=f"role-{view.path}-{method}",
-                    xaxis=th.axis(range=_axis_range(extent, "x"), showticklabels=False, title={"text": ""}),
-                    yaxis=th.axis(range=_axis_range(extent, "y"), showticklabels=False),
-                    legend={"orientation": "h", "y": -0.02, "x": 0, "yanchor": "top",
+    xt, yt = axis_titles(method, explained)
+    lay = th.layout(title, height=height, uirevision=f"role-{view.path}-{method}", dragmode="select",
+                    xaxis=th.axis(range=_axis_range(extent, "x"), showticklabels=False, title={"text": xt}),
+                    yaxis=th.axis(range=_axis_range(extent, "y"), showticklabels=False, title={"text": yt}),
+                    legend={"orientation": "h", "y": -0.09, "x": 0, "yanchor": "top",
                             "font": {"color": th.MUTED, "size": 11}, "bgcolor": "rgba(0,0,0,0)"},
-                    margin={"l": 16, "r": 16, "t": 40, "b": 40})
+                    margin={"l": 30, "r": 16, "t": 40, "b": 70})
     add_caption(lay, _caption(view, method, mode))
     if note:
         lay.setdefault("annotations", []).append({"text": note, "showarrow": False, "xref": "paper", "yref": "paper",
@@ -123,8 +136,11 @@ def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = 
     return {"data": data, "layout": lay}
 
 
-def stage_steps(T: int) -> list[tuple[str, int, int, int]]:
-    """Figure 3's early / middle / late stages: (name, first step, last step, shown step)."""
+def stage_steps(T: int, n_alive=None) -> list[tuple[str, int, int, int]]:
+    """Figure 3's early / middle / late stages: (name, first step, last step, shown step).
+
+    The late stage shows its last step at which as many agents live as at any step of that third
+    (`n_alive` [T]), so panel (c) shows the team's roles, not mostly dead agents."""
     if T <= 0:
         return []
     b = [0, T // 3, (2 * T) // 3, T]
@@ -132,12 +148,26 @@ def stage_steps(T: int) -> list[tuple[str, int, int, int]]:
     for k, name in enumerate(("early", "middle", "late")):
         lo, hi = b[k], max(b[k], b[k + 1] - 1)
         shown = {0: lo + (hi - lo) // 5, 1: (lo + hi) // 2, 2: hi}[k]
+        if k == 2 and n_alive is not None:
+            seg = np.asarray(n_alive)[lo:hi + 1]
+            if len(seg):
+                shown = lo + int(np.nonzero(seg == seg.max())[0][-1])
         out.append((name, lo, hi, min(shown, T - 1)))
     return out
 
 
+def _label_positions(pts: np.ndarray, min_gap: float) -> list[str]:
+    """Text positions for point labels that would overlap: alternate above / below / right / left."""
+    cycle = ["top center", "bottom center", "middle right", "middle left"]
+    out = []
+    for k in range(len(pts)):
+        near = sum(1 for j in range(k) if np.hypot(*(pts[k] - pts[j])) < min_gap)
+        out.append(cycle[near % len(cycle)])
+    return out
+
+
 def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", extent=None, method: str = "t-SNE",
-            height: int = 430) -> dict:
+            height: int = 430, explained=()) -> dict:
     """The paper's Figure 3: role embeddings at the start, middle and end of the episode.
 
     Each panel shows the stage's points faintly and the agents' numbers at one step of it,
@@ -150,16 +180,19 @@ def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", exte
     gap = 0.03
     w = (1 - 2 * gap) / 3
     lay = th.layout(f"Role evolution in three stages · {method} · {view.label}", height=height,
-                    margin={"l": 16, "r": 16, "t": 64, "b": 36},
-                    legend={"orientation": "h", "y": -0.02, "x": 0, "yanchor": "top",
+                    margin={"l": 30, "r": 16, "t": 64, "b": 64},
+                    legend={"orientation": "h", "y": -0.1, "x": 0, "yanchor": "top",
                             "font": {"color": th.MUTED, "size": 11}})
     seen = set()
     agents = np.arange(view.N)
-    for k, (name, lo, hi, shown) in enumerate(stage_steps(T)):
+    span = min(extent[1] - extent[0], extent[3] - extent[2])
+    xt, yt = axis_titles(method, explained)
+    for k, (name, lo, hi, shown) in enumerate(stage_steps(T, view.agent_alive[:T].sum(axis=1))):
         ax = "" if k == 0 else str(k + 1)
         lay[f"xaxis{ax}"] = th.axis(domain=[k * (w + gap), k * (w + gap) + w], range=_axis_range(extent, "x"),
-                                    showticklabels=False, anchor=f"y{ax}")
-        lay[f"yaxis{ax}"] = th.axis(range=_axis_range(extent, "y"), showticklabels=False, anchor=f"x{ax}")
+                                    showticklabels=False, anchor=f"y{ax}", title={"text": xt})
+        lay[f"yaxis{ax}"] = th.axis(range=_axis_range(extent, "y"), showticklabels=False, anchor=f"x{ax}",
+                                    title={"text": yt if k == 0 else ""})
         tt = np.repeat(np.arange(lo, hi + 1), view.N)
         ii = np.tile(agents, hi - lo + 1)
         names, colours, order = categories(view, tt, ii, mode)
@@ -171,15 +204,18 @@ def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", exte
                              "legendgroup": cat, "showlegend": False, "hovertext": view.hover[tt[m], ii[m]],
                              "hoverinfo": "text", "marker": {"size": 4, "color": colours[cat], "opacity": 0.22}})
         sn, _, _ = categories(view, np.full(view.N, shown), agents, mode)
+        living = view.agent_alive[shown]
+        positions = dict(zip(agents[living], _label_positions(coords[shown, living], 0.06 * span)))
         for cat in order:
-            m = sn == cat
+            m = (sn == cat) & living                  # dead agents keep only their faint points
             if not m.any():
                 continue
             idx = agents[m]
             data.append({"type": "scatter", "mode": "markers+text", "xaxis": f"x{ax}", "yaxis": f"y{ax}",
                          "x": coords[shown, idx, 0], "y": coords[shown, idx, 1], "name": cat, "legendgroup": cat,
                          "showlegend": cat not in seen, "text": [str(i) for i in idx],
-                         "textposition": "top center", "textfont": {"size": 12, "color": colours[cat]},
+                         "customdata": np.stack([np.full(len(idx), shown), idx], axis=1),
+                         "textposition": [positions[i] for i in idx], "textfont": {"size": 12, "color": colours[cat]},
                          "hovertext": view.hover[shown, idx], "hoverinfo": "text",
                          "marker": {"size": 9, "color": colours[cat], "line": {"width": 1, "color": "#0d1117"}}})
             seen.add(cat)
@@ -189,7 +225,9 @@ def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", exte
                 continue
             pts = coords[shown, m]
             ctr = pts.mean(axis=0)
-            r = float(np.linalg.norm(pts - ctr, axis=1).max()) * 1.15 + 0.02 * (extent[1] - extent[0])
+            r = float(np.linalg.norm(pts - ctr, axis=1).max()) * 1.15 + 0.02 * span
+            if r > 0.3 * span:   # a spread-out cluster: a circle would cover the panel and say nothing
+                continue
             shapes.append({"type": "circle", "xref": f"x{ax}", "yref": f"y{ax}", "x0": ctr[0] - r, "x1": ctr[0] + r,
                            "y0": ctr[1] - r, "y1": ctr[1] + r, "layer": "below",
                            "line": {"dash": "dash", "width": 1.2, "color": th.CLUSTER[c % len(th.CLUSTER)]}})
@@ -246,10 +284,11 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
                          "name": "attention", "line": {"color": "rgba(240,180,41,0.75)", "width": 1 + 14 * float(w[e])}})
             mx.append((pos[agent, 0] + pos[v, 0]) / 2)
             my.append((pos[agent, 1] + pos[v, 1]) / 2)
-            mt.append(f"agent {agent} → {view.entity_names[agent][e]}<br>attention {w[e]:.3f}")
+            mt.append(f"{view.agent_label(agent)} → {view.entity_names[agent][e]}<br>attention {w[e]:.3f}")
         if mx:
             data.append({"type": "scatter", "mode": "markers", "x": mx, "y": my, "hovertext": mt, "hoverinfo": "text",
-                         "name": f"attention of agent {agent}", "marker": {"size": 6, "color": th.ACCENT, "symbol": "circle"}})
+                         "name": f"attention of {view.agent_label(agent)}",
+                         "marker": {"size": 6, "color": th.ACCENT, "symbol": "circle"}})
     # health bars
     idx = np.nonzero(show)[0]
     bx, by, fx, fy = [], [], [], []
@@ -281,10 +320,10 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
         colours = [th.CLUSTER[int(view.cluster[tc, u]) % len(th.CLUSTER)] if alive[u] and view.cluster[tc, u] >= 0
                    else th.DEAD for u in ally]
         data.append({"type": "scatter", "mode": "markers+text", "name": "agents", "x": pos[ally, 0], "y": pos[ally, 1],
-                     "text": [str(u) for u in ally], "textfont": {"size": 9, "color": "#0d1117"},
-                     "textposition": "middle center",
+                     "text": [str(u) for u in ally], "textfont": {"size": 11, "color": "#0d1117"},
+                     "textposition": "middle center", "customdata": ally, "showlegend": False,
                      "hovertext": [hover(u) for u in ally], "hoverinfo": "text",
-                     "marker": {"size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) for u in ally],
+                     "marker": {"size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in ally],
                                 "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in ally],
                                 "color": colours, "opacity": [1.0 if alive[u] else 0.35 for u in ally],
                                 "line": {"width": [2.5 if u == agent else 1 for u in ally],
@@ -292,8 +331,9 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
     enemy = idx[idx >= N]
     if len(enemy):
         data.append({"type": "scatter", "mode": "markers", "name": "enemies", "x": pos[enemy, 0], "y": pos[enemy, 1],
-                     "hovertext": [hover(u) for u in enemy], "hoverinfo": "text",
-                     "marker": {"size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) for u in enemy],
+                     "hovertext": [hover(u) for u in enemy], "hoverinfo": "text", "showlegend": False,
+                     "customdata": enemy,
+                     "marker": {"size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in enemy],
                                 "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in enemy],
                                 "color": th.ENEMY, "opacity": [0.9 if alive[u] else 0.3 for u in enemy],
                                 "line": {"width": 1.5, "color": th.ENEMY_EDGE}}})
@@ -304,15 +344,31 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
                     xaxis=th.axis(range=[ex[0], ex[1]], showticklabels=False, showgrid=False, zeroline=False),
                     yaxis=th.axis(range=[ex[2], ex[3]], showticklabels=False, showgrid=False, zeroline=False,
                                   scaleanchor="x", scaleratio=1),
-                    legend={"orientation": "h", "y": -0.02, "x": 0, "yanchor": "top",
-                            "font": {"color": th.MUTED, "size": 11}},
-                    margin={"l": 16, "r": 16, "t": 40, "b": 40}, plot_bgcolor="#10151c")
+                    showlegend=False, margin={"l": 16, "r": 16, "t": 40, "b": 16}, plot_bgcolor="#10151c")
     return {"data": data, "layout": lay}
 
 
+SHAPE_GLYPH = {"circle": "●", "square": "■", "diamond": "◆", "hexagon": "⬢", "triangle-up": "▲"}
+
+
+def map_legend_items(view: RecordingView) -> list[tuple[str, str, str]]:
+    """The map's legend as (glyph, colour, label): unit shapes, enemies, role colours, lines. The page
+    draws it as HTML under the map: a Plotly legend is redrawn with every step."""
+    out = [(SHAPE_GLYPH.get(th.UNIT_TYPE_SYMBOL[n], "●"), th.MUTED, n)
+           for n in th.UNIT_TYPE_SYMBOL if n in set(view.type_names)]
+    out.append(("●", th.ENEMY_EDGE, "enemy (grey, red edge)"))
+    out += [("●", th.CLUSTER[k % len(th.CLUSTER)], f"role {k}") for k in range(view.n_clusters)]
+    out += [("—", "#4cc9f0", "ally attacks"), ("—", th.ENEMY_EDGE, "enemy attacks"), ("┄", th.HEAL, "heals"),
+            ("—", th.ACCENT, "attention of the inspected agent")]
+    return out
+
+
 # ------------------------------------------------------------------ cluster timeline
-def timeline_figure(view: RecordingView, height: int = 330) -> dict:
-    """Agents x steps heatmap of the per-step role cluster, and the cluster quality per step."""
+def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: int | None = None) -> dict:
+    """Agents x steps heatmap of the per-step role cluster, and the cluster quality per step.
+
+    `selected`: (step, agent) pairs picked by box / lasso in a projection, outlined; `agent`:
+    the inspected agent, whose row label is marked. Cells carry customdata = agent index."""
     K = view.n_clusters
     z = view.cluster.T + 1.5                            # [N, T]; band 0 = dead, band k+1 = role k
     n = K + 1
@@ -320,7 +376,7 @@ def timeline_figure(view: RecordingView, height: int = 330) -> dict:
     for v in range(n):
         colour = th.DEAD if v == 0 else th.CLUSTER[(v - 1) % len(th.CLUSTER)]
         scale += [[v / n, colour], [(v + 1) / n, colour]]
-    labels = [view.agent_label(i) for i in range(view.N)]
+    labels = [("▶ " if i == agent else "") + view.agent_label(i) for i in range(view.N)]
     hover = np.array([[f"{labels[i]}<br>step {t}<br>" + (f"role cluster {int(view.cluster[t, i])}<br>"
                                                           f"{view.action_text[t, i]}"
                                                           if view.cluster[t, i] >= 0 else "dead")
@@ -331,6 +387,7 @@ def timeline_figure(view: RecordingView, height: int = 330) -> dict:
     data = [
         {"type": "heatmap", "z": z, "x": np.arange(view.T), "y": labels, "colorscale": scale, "zmin": 0,
          "zmax": n, "hovertext": hover, "hoverinfo": "text", "xgap": 0, "ygap": 1, "name": "clusters",
+         "customdata": np.repeat(np.arange(view.N)[:, None], view.T, axis=1),
          "colorbar": {"tickvals": [v + 0.5 for v in range(n)], "ticktext": ["dead"] + [f"role {k}" for k in range(K)],
                       "len": 0.72, "y": 1, "yanchor": "top", "thickness": 12, "outlinewidth": 0,
                       "tickfont": {"color": th.MUTED, "size": 11}}},
@@ -338,7 +395,13 @@ def timeline_figure(view: RecordingView, height: int = 330) -> dict:
          "line": {"color": th.ACCENT, "width": 1.6}, "connectgaps": False,
          "hovertemplate": "step %{x}<br>silhouette %{y:.3f}<extra></extra>"},
     ]
-    lay = th.layout("Cluster timeline · role cluster of each agent per step", height=height,
+    sel = [(int(t), int(i)) for t, i in selected if 0 <= int(t) < view.T and 0 <= int(i) < view.N]
+    if sel:
+        data.append({"type": "scatter", "mode": "markers", "x": [t for t, _ in sel], "y": [labels[i] for _, i in sel],
+                     "name": "selected", "hoverinfo": "skip",
+                     "marker": {"symbol": "square-open", "size": 7, "color": "#ffffff", "line": {"width": 1.5}}})
+    lay = th.layout("Cluster timeline · role cluster of each agent per step"
+                    + (f" · {len(sel)} selected agent-steps outlined" if sel else ""), height=height,
                     margin={"l": 120, "r": 16, "t": 40, "b": 36}, showlegend=False,
                     xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False, anchor="y2"),
                     yaxis=th.axis(domain=[0.34, 1.0], autorange="reversed", showgrid=False,
@@ -369,28 +432,67 @@ def _head_label(view, head) -> str:
 
 
 def attention_heatmap(view: RecordingView, agent: int, head="mean", height: int = 380) -> dict:
-    """Entity attention of one agent through the episode: entities x steps."""
+    """Entity attention of one agent through the episode: entities x steps ("all": one panel per
+    head, side by side). The steps after the agent's death are shaded."""
+    if head == "all":
+        H = view.n_heads
+        fig = None
+        for h in range(H):
+            part = _time_heatmap(view, view.ent_att[:, agent, h], view.entity_names[agent], f"head {h}", f"head {h}",
+                                 "", height, axis_index=h, n_panels=H, death=view.death_step(agent))
+            if fig is None:
+                fig = part
+            else:
+                fig["data"] += part["data"]
+                fig["layout"]["shapes"] += part["layout"]["shapes"]
+                fig["layout"]["annotations"] += part["layout"]["annotations"]
+                fig["layout"].update({k: v for k, v in part["layout"].items() if k.startswith(("xaxis", "yaxis"))})
+        fig["layout"]["title"]["text"] = f"Entity attention · {view.agent_label(agent)} · each of {H} heads"
+        return fig
     w = head_weights(view.ent_att[:, agent], view.ent_att_mean[:, agent], head)   # [T, E]
     return _time_heatmap(view, w, view.entity_names[agent], "attention", "attention",
-                         f"Entity attention · {view.agent_label(agent)} · {_head_label(view, head)}", height)
+                         f"Entity attention · {view.agent_label(agent)} · {_head_label(view, head)}", height,
+                         death=view.death_step(agent))
 
 
 def mixer_heatmap(view: RecordingView, agent: int, height: int = 380) -> dict:
     w = view.mixer_att[:, agent]                                                # [T, X]
     return _time_heatmap(view, w, view.mixer_names, "mixer", "mixer attention",
-                         f"Mixer attention · query {view.agent_label(agent)} over state tokens", height)
+                         f"Mixer attention · query {view.agent_label(agent)} over state tokens", height,
+                         death=view.death_step(agent))
 
 
 def _time_heatmap(view: RecordingView, w: np.ndarray, names: list[str], name: str, value_label: str,
-                  title: str, height: int) -> dict:
-    """Steps x named rows heatmap of attention weights w [T, rows]."""
+                  title: str, height: int, axis_index: int = 0, n_panels: int = 1, death: int | None = None) -> dict:
+    """Steps x named rows heatmap of attention weights w [T, rows]; panel `axis_index` of
+    `n_panels` side by side (sharing the row names); steps from `death` on shaded."""
+    ax = "" if axis_index == 0 else str(axis_index + 1)
+    gap = 0.02
+    wdt = (1 - gap * (n_panels - 1)) / n_panels
+    dom = [axis_index * (wdt + gap), axis_index * (wdt + gap) + wdt]
     data = [{"type": "heatmap", "z": w.T, "x": np.arange(view.T), "y": names, "colorscale": th.ATTENTION_SCALE,
              "zmin": 0, "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1, "name": name,
+             "xaxis": f"x{ax}", "yaxis": f"y{ax}", "showscale": axis_index == n_panels - 1,
              "hovertemplate": f"step %{{x}}<br>%{{y}}<br>{value_label} %{{z:.3f}}<extra></extra>",
              "colorbar": {"thickness": 12, "outlinewidth": 0, "tickfont": {"color": th.MUTED, "size": 11}}}]
-    lay = th.layout(title, height=height, margin={"l": 130, "r": 16, "t": 40, "b": 36},
-                    xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False),
-                    yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}))
+    shapes, notes = [], []
+    if death is not None:
+        shapes.append({"type": "rect", "xref": f"x{ax}", "yref": f"y{ax} domain", "x0": death - 0.5, "x1": view.T - 0.5,
+                       "y0": 0, "y1": 1, "fillcolor": "rgba(13,17,23,0.72)", "line": {"width": 0}, "layer": "above"})
+        if axis_index == 0:
+            notes.append({"text": f"† dies at step {death}", "xref": "x", "yref": "paper", "x": death, "y": 1.0,
+                          "xanchor": "left", "yanchor": "bottom", "showarrow": False,
+                          "font": {"size": 11, "color": th.ENEMY_EDGE}})
+    if n_panels > 1:
+        notes.append({"text": name, "xref": f"x{ax} domain", "yref": "paper", "x": 0.5, "y": -0.02, "xanchor": "center",
+                      "yanchor": "top", "showarrow": False, "font": {"size": 11, "color": th.MUTED}})
+    lay = th.layout(title, height=height, margin={"l": 130, "r": 16, "t": 40, "b": 36}, shapes=shapes,
+                    annotations=notes)
+    lay[f"xaxis{ax}"] = th.axis(range=[-0.5, view.T - 0.5], title={"text": "step" if n_panels == 1 else ""},
+                                showgrid=False, domain=dom, anchor=f"y{ax}")
+    lay[f"yaxis{ax}"] = th.axis(autorange="reversed", showgrid=False, anchor=f"x{ax}",
+                                showticklabels=axis_index == 0, tickfont={"size": 10, "color": th.MUTED},
+                                **({"matches": "y"} if axis_index else {}))
     return {"data": data, "layout": lay}
 
 
@@ -402,15 +504,29 @@ def _bars(names, series, title, height, alive_mask=None, xmax=None):
                      "marker": {"color": colour, "opacity": op},
                      "hovertemplate": "%{y}<br>" + label + ": %{x:.3f}<extra></extra>"})
     lay = th.layout(title, height=height, barmode="group", bargap=0.25,
-                    margin={"l": 130, "r": 16, "t": 40, "b": 36}, showlegend=len(series) > 1,
+                    margin={"l": 130, "r": 16, "t": 64 if len(series) > 1 else 40, "b": 40},
+                    showlegend=len(series) > 1,
                     xaxis=th.axis(range=[0, xmax] if xmax else None, title={"text": "weight"}),
                     yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
-                    legend={"orientation": "h", "y": -0.12, "font": {"color": th.MUTED, "size": 10}})
+                    legend={"orientation": "h", "x": 0, "y": 1.0, "xanchor": "left", "yanchor": "bottom",
+                            "font": {"color": th.MUTED, "size": 10}})
     return {"data": data, "layout": lay}
+
+
+def _dead_note(view: RecordingView, agent: int, s: int, title: str, height: int) -> dict | None:
+    """A dead agent attends to nothing: say so instead of drawing empty bars."""
+    if view.agent_alive[s, agent]:
+        return None
+    d = view.death_step(agent)
+    return th.message_figure(f"† {view.agent_label(agent)} is dead at step {s} (died at step {d})", title=title,
+                             height=height)
 
 
 def attention_bars(view: RecordingView, agent: int, head="mean", step: int = 0, height: int = 380) -> dict:
     s = int(min(max(step, 0), view.T - 1))
+    dead = _dead_note(view, agent, s, f"At step {s} · {view.agent_label(agent)}", height)
+    if dead:
+        return dead
     names = view.entity_names[agent]
     alive = view.alive[min(s, view.alive.shape[0] - 1), view.ent_unit[agent]]
     if head == "all":
@@ -427,6 +543,9 @@ def attention_bars(view: RecordingView, agent: int, head="mean", step: int = 0, 
 
 def mixer_bars(view: RecordingView, agent: int, step: int = 0, height: int = 380) -> dict:
     s = int(min(max(step, 0), view.T - 1))
+    dead = _dead_note(view, agent, s, f"Mixer at step {s} · query {view.agent_label(agent)}", height)
+    if dead:
+        return dead
     alive = np.concatenate([[True], view.alive[s]])
     return _bars(view.mixer_names, [("mixer attention", view.mixer_att[s, agent], "#4cc9f0")],
                  f"Mixer at step {s} · query {view.agent_label(agent)}", height, alive_mask=alive)
@@ -434,9 +553,12 @@ def mixer_bars(view: RecordingView, agent: int, step: int = 0, height: int = 380
 
 # ------------------------------------------------------------------ cross-task comparison
 def compare_figure(views: list[RecordingView], coords: list[np.ndarray], mode: str = "task", method: str = "PCA",
-                   extent=None, alive_only: bool = False, height: int = 560, caption: str | None = None) -> dict:
-    """Several recordings in one joint projection, every step, coloured by task, checkpoint or cluster."""
+                   extent=None, alive_only: bool = False, height: int = 560, caption: str | None = None,
+                   explained=(), rec_index: list[int] | None = None) -> dict:
+    """Several recordings in one joint projection, every step, coloured by task, checkpoint or cluster.
+    Points carry customdata [recording index in the projection, step, agent] for box / lasso."""
     data = []
+    rec_index = list(range(len(views))) if rec_index is None else rec_index
     keys = {"task": lambda v: v.task, "checkpoint": lambda v: v.checkpoint, "recording": lambda v: v.label}
     groups: dict[str, str] = {}
     for r, (v, c) in enumerate(zip(views, coords)):
@@ -445,6 +567,7 @@ def compare_figure(views: list[RecordingView], coords: list[np.ndarray], mode: s
         ii = np.tile(np.arange(N), T)
         keep = v.agent_alive[tt, ii] if alive_only else np.ones(len(tt), bool)
         tt, ii = tt[keep], ii[keep]
+        cd = np.stack([np.full(len(tt), rec_index[r]), tt, ii], axis=1)
         symbol = th.RECORDING_SYMBOLS[r % len(th.RECORDING_SYMBOLS)]
         hover = np.array([v.label + "<br>" + h for h in v.hover[tt, ii]], dtype=object)
         kind = v.header.get("task_kind", "")
@@ -455,20 +578,33 @@ def compare_figure(views: list[RecordingView], coords: list[np.ndarray], mode: s
                 if m.any():
                     data.append({"type": "scatter", "mode": "markers", "name": f"{cat} · {v.task}",
                                  "legendgroup": v.label, "x": c[tt[m], ii[m], 0], "y": c[tt[m], ii[m], 1],
-                                 "hovertext": hover[m], "hoverinfo": "text",
+                                 "hovertext": hover[m], "hoverinfo": "text", "customdata": cd[m],
                                  "marker": {"size": 5, "symbol": symbol, "color": colours[cat], "opacity": 0.6}})
         else:
             g = keys.get(mode, keys["task"])(v)
             colour = groups.setdefault(g, th.TASKS[len(groups) % len(th.TASKS)])
             data.append({"type": "scatter", "mode": "markers", "name": f"{v.task} ({kind}) · {v.checkpoint} · s{v.header.get('seed')}",
-                         "x": c[tt, ii, 0], "y": c[tt, ii, 1], "hovertext": hover, "hoverinfo": "text",
+                         "x": c[tt, ii, 0], "y": c[tt, ii, 1], "hovertext": hover, "hoverinfo": "text", "customdata": cd,
                          "marker": {"size": 5, "symbol": symbol, "color": colour, "opacity": 0.55}})
     xr = [extent[0], extent[1]] if extent else None
     yr = [extent[2], extent[3]] if extent else None
-    lay = th.layout(f"Cross-task comparison · one {method} fit over {len(views)} recordings", height=height,
-                    xaxis=th.axis(range=xr, showticklabels=False), yaxis=th.axis(range=yr, showticklabels=False),
+    xt, yt = axis_titles(method, explained)
+    n = len(views)
+    lay = th.layout(f"Cross-task comparison · one {method} fit over {n} recording{'s' if n != 1 else ''}",
+                    height=height, dragmode="select",
+                    xaxis=th.axis(range=xr, showticklabels=False, title={"text": xt}),
+                    yaxis=th.axis(range=yr, showticklabels=False, title={"text": yt}),
                     legend={"orientation": "v", "x": 1.0, "xanchor": "right", "y": 1, "bgcolor": "rgba(21,27,35,0.8)",
                             "font": {"color": th.TEXT, "size": 11}},
-                    margin={"l": 16, "r": 16, "t": 40, "b": 16}, uirevision="compare")
+                    margin={"l": 30, "r": 16, "t": 40, "b": 40}, uirevision="compare")
     add_caption(lay, caption if caption is not None else (_caption(views[0], method, mode) if views else ""))
+    ckpts = sorted({v.checkpoint for v in views})
+    if len(ckpts) > 1:
+        lay.setdefault("annotations", []).append(
+            {"text": "⚠ different checkpoints (" + ", ".join(ckpts) + "): each has its own role space, "
+             "so positions compare within a checkpoint only", "showarrow": False, "xref": "paper", "yref": "paper",
+             "x": 0, "y": 1.0, "yshift": 18, "xanchor": "left", "yanchor": "bottom",
+             "font": {"color": th.ACCENT, "size": 12}})
+        lay["margin"]["t"] = 78
+        lay["title"]["y"] = 0.99
     return {"data": data, "layout": lay}

@@ -1,26 +1,33 @@
 """2-D projections of role embeddings: one fit over every step of the chosen recordings.
 
 Fitting all steps (and all chosen recordings) at once keeps positions comparable over time and
-across tasks. Methods: "pca" (SVD, milliseconds), "tsne" (scikit-learn, seconds), "umap"
-(umap-learn, n_neighbors 15, fixed random_state; its first call in a process compiles with
-numba).
+across tasks. Methods: "pca" (SVD, milliseconds), "tsne" (scikit-learn: chosen over openTSNE by
+measurement, see docs/dashboard.md; its iterations are counted, so the page shows progress and
+the time left), "umap" (umap-learn, n_neighbors 15, fixed
+random_state; numba compiles it once per machine into a cache folder, `NUMBA_CACHE_DIR`).
+More than MAX_FIT_POINTS points: the fit runs on an even subsample and the other points are
+placed into that map (UMAP's `transform`; for t-SNE, the mean of the 5 nearest fitted points),
+and the page says so.
 
 A result is cached in memory and, once every trace in it is complete, on disk next to the first
 trace of the set: `<trace>.proj-<method>-<key>.npz` (np.savez, read back with
 allow_pickle=False). The key hashes the method, its parameters and each trace's id, mtime and
 size, so a re-written trace gets a new projection and an old cache file is never mistaken for
-a current one.
+a current one. A trace is named in the key by its file name (with its mtime and size), not by its
+path under the dashboard's root, so `mcrr replay --projections pca,tsne` can write the files a
+dashboard opened on any folder above the traces finds (`precompute`).
 
 `ProjectionService.request()` is what the page polls: it answers at once with "ready", or
 starts the fit on a background thread and reports its phase, progress and elapsed time. While a
-refit of a growing (live) recording runs, the previous projection of the same recordings and
-method is returned as "stale" so the views keep drawing.
+new fit runs (another method, or a refit of a growing live recording), the newest projection of
+the same recordings is returned as "stale" so the views keep drawing it.
 """
 from __future__ import annotations
 
 import hashlib
 import io
 import json
+import os
 import threading
 import time
 from collections import OrderedDict
@@ -40,37 +47,136 @@ from .server_guard import LIMITS, prune_projection_cache
 METHODS = {"pca": "PCA", "tsne": "t-SNE", "umap": "UMAP"}
 PARAMS = {"pca": {}, "tsne": {"perplexity": 30.0, "max_iter": 1000, "init": "pca", "random_state": 0},
           "umap": {"n_neighbors": 15, "min_dist": 0.1, "random_state": 0}}
-CACHE_VERSION = 1
+CACHE_VERSION = 2
+MAX_FIT_POINTS = 20_000        # t-SNE / UMAP fit at most this many points; the rest are placed by transform
 SYNC_PCA_MAX_POINTS = 50_000   # PCA below this size is fitted inside the request (milliseconds)
 ABANDONED_S = 2.0              # a queued fit nobody polled for this long is dropped (the page polls every 0.3 s)
 
 
 # ------------------------------------------------------------------ fitting
-def fit_2d(x: np.ndarray, method: str) -> np.ndarray:
-    """[P, D] -> [P, 2] float32 by PCA, t-SNE or UMAP (deterministic for a given input)."""
+Progress = "callable[[int, int], None] | None"   # (iterations done, iterations in all)
+
+
+def fit_2d(x: np.ndarray, method: str, progress=None) -> np.ndarray:
+    """[P, D] -> [P, 2] float32 by PCA, t-SNE or UMAP (deterministic for a given input).
+
+    `progress(done, total)` is called as the optimiser runs (t-SNE: every 10 iterations)."""
+    return fit_2d_info(x, method, progress)[0]
+
+
+def fit_2d_info(x: np.ndarray, method: str, progress=None, max_fit: int = MAX_FIT_POINTS):
+    """fit_2d and how many points the fit itself saw (the others were placed by transform)."""
     if method not in METHODS:
         raise ValueError(f"unknown projection method {method!r}; expected one of {', '.join(METHODS)}")
     x = np.asarray(x, dtype=np.float64)
     P = x.shape[0]
     if P == 0:
-        return np.zeros((0, 2), np.float32)
+        return np.zeros((0, 2), np.float32), 0
     x = np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
     if method == "pca" or P < 8:
-        return pca_2d(x)[0]
+        return pca_2d(x)[0], P
+    fit_idx = np.arange(P) if P <= max_fit else np.linspace(0, P - 1, max_fit).round().astype(np.int64)
+    rest = np.setdiff1d(np.arange(P), fit_idx)
+    out = np.zeros((P, 2), np.float32)
     if method == "tsne":
-        from sklearn.manifold import TSNE
-        p = PARAMS["tsne"]
+        out[fit_idx], rest_y = _tsne(x[fit_idx], x[rest], progress)
+    else:
+        out[fit_idx], rest_y = _umap(x[fit_idx], x[rest])
+    if len(rest):
+        out[rest] = rest_y
+    return out, len(fit_idx)
+
+
+_TSNE_PROGRESS = threading.local()   # the progress callback of the t-SNE running on this thread
+
+
+def _install_tsne_progress() -> bool:
+    """Count scikit-learn's t-SNE iterations: its optimiser (`_t_sne._gradient_descent`, a private
+    function) evaluates the objective once per iteration, so wrapping the objective counts them.
+    The wrapper reports only on a thread whose fit asked for it; False if sklearn lacks the hook."""
+    from sklearn.manifold import _t_sne
+    orig = getattr(_t_sne, "_gradient_descent", None)
+    if orig is None:
+        return False
+    if getattr(orig, "_mcrr_counting", False):
+        return True
+
+    def gradient_descent(objective, p0, it, max_iter, *args, **kwargs):
+        cb = getattr(_TSNE_PROGRESS, "callback", None)
+        if cb is None:
+            return orig(objective, p0, it, max_iter, *args, **kwargs)
+        done = [it]
+
+        def counted(p, *a, **kw):
+            done[0] += 1
+            if done[0] % 10 == 0:
+                cb(done[0])
+            return objective(p, *a, **kw)
+
+        return orig(counted, p0, it, max_iter, *args, **kwargs)
+
+    gradient_descent._mcrr_counting = True
+    _t_sne._gradient_descent = gradient_descent
+    return True
+
+
+def _tsne(x: np.ndarray, rest: np.ndarray, progress=None):
+    """scikit-learn's Barnes-Hut t-SNE (measured faster on this machine than openTSNE's
+    FFT t-SNE, with the same trustworthiness: docs/dashboard.md). Points beyond the fit are
+    placed at the mean of their 5 nearest fitted neighbours' positions (t-SNE has no transform)."""
+    from sklearn.manifold import TSNE
+    p = PARAMS["tsne"]
+    P = x.shape[0]
+    total = p["max_iter"]
+    hooked = progress is not None and _install_tsne_progress()
+    if hooked:
+        _TSNE_PROGRESS.callback = lambda done: progress(min(done, total), total)
+    try:
         tsne = TSNE(n_components=2, perplexity=min(p["perplexity"], (P - 1) / 3.0), max_iter=p["max_iter"],
                     init=p["init"], learning_rate="auto", random_state=p["random_state"], n_jobs=1)
-        return tsne.fit_transform(x).astype(np.float32)
+        y = tsne.fit_transform(x).astype(np.float32)
+    finally:
+        _TSNE_PROGRESS.callback = None
+    if progress is not None:
+        progress(total, total)
+    rest_y = None
+    if len(rest):
+        from sklearn.neighbors import NearestNeighbors
+        nn = NearestNeighbors(n_neighbors=min(5, P)).fit(x)
+        idx = nn.kneighbors(rest, return_distance=False)
+        rest_y = y[idx].mean(axis=1).astype(np.float32)
+    return y, rest_y
+
+
+def numba_cache_dir() -> str:
+    """Where numba keeps UMAP's compiled functions: compiled once per machine, not per process."""
+    d = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "mcrr", "numba")
+    os.environ["NUMBA_CACHE_DIR"] = d
+    return d
+
+
+def _umap(x: np.ndarray, rest: np.ndarray):
     import warnings
+    numba_cache_dir()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "n_jobs overridden by random_state" and numba notes
         import umap
         p = PARAMS["umap"]
-        reducer = umap.UMAP(n_components=2, n_neighbors=min(p["n_neighbors"], P - 1), min_dist=p["min_dist"],
+        reducer = umap.UMAP(n_components=2, n_neighbors=min(p["n_neighbors"], x.shape[0] - 1), min_dist=p["min_dist"],
                             random_state=p["random_state"])
-        return reducer.fit_transform(x).astype(np.float32)
+        y = reducer.fit_transform(x).astype(np.float32)
+        rest_y = reducer.transform(rest).astype(np.float32) if len(rest) else None
+    return y, rest_y
+
+
+def explained_variance(x: np.ndarray) -> tuple[float, float]:
+    """Fraction of the total variance along PCA's first two axes (for the axis titles)."""
+    x = np.nan_to_num(np.asarray(x, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    if x.ndim != 2 or x.size == 0:
+        return (0.0, 0.0)
+    ratio = pca_2d(x)[1]
+    return (float(ratio[0]), float(ratio[1]))
 
 
 # ------------------------------------------------------------------ results and cache files
@@ -83,6 +189,8 @@ class Projection:
     seconds: float = 0.0              # time the fit took
     source: str = "fitted"            # "fitted" or "disk cache"
     extent: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 1.0)
+    fitted_points: int = -1           # points the fit itself saw (< n_points: the rest placed by transform)
+    explained: tuple[float, ...] = () # PCA: fraction of the variance along each axis
 
     def __post_init__(self):
         allc = np.concatenate([c.reshape(-1, 2) for c in self.coords]) if self.coords else np.zeros((0, 2))
@@ -103,9 +211,15 @@ class Projection:
             return None
 
 
+def trace_token(rid: str) -> str:
+    """How a trace is named in a projection key and cache file: its file name, not its path under
+    the dashboard's root (with mtime and size it still tells every file version apart)."""
+    return str(rid).replace("\\", "/").rsplit("/", 1)[-1]
+
+
 def projection_key(entries: list[tuple[str, int, int]], method: str) -> str:
     blob = json.dumps({"v": CACHE_VERSION, "method": method, "params": PARAMS.get(method, {}),
-                       "traces": [list(e) for e in entries]}, sort_keys=True)
+                       "traces": [[trace_token(e[0]), *e[1:]] for e in entries]}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -118,7 +232,8 @@ def save_cache(path: Path, proj: Projection) -> None:
     shapes = np.array([c.shape[:2] for c in proj.coords], dtype=np.int64).reshape(-1, 2)
     np.savez(buf, coords=np.concatenate([c.reshape(-1, 2) for c in proj.coords]).astype(np.float32),
              shapes=shapes, key=np.array(proj.key), method=np.array(proj.method),
-             ids=np.array(list(proj.ids)), seconds=np.array(proj.seconds))
+             ids=np.array([trace_token(i) for i in proj.ids]), seconds=np.array(proj.seconds),
+             fitted_points=np.array(proj.fitted_points), explained=np.array(proj.explained, dtype=np.float64))
     write_bytes_atomic(path, buf.getvalue())
 
 
@@ -128,11 +243,13 @@ def load_cache(path: Path, key: str, ids: tuple[str, ...], shapes: list[tuple[in
         return None
     try:
         with np.load(path, allow_pickle=False) as z:
-            if str(z["key"]) != key or tuple(str(s) for s in z["ids"]) != tuple(ids):
+            if str(z["key"]) != key or tuple(str(s) for s in z["ids"]) != tuple(trace_token(i) for i in ids):
                 return None
             got = [tuple(int(v) for v in s) for s in z["shapes"]]
             coords = z["coords"].astype(np.float32)
             method, seconds = str(z["method"]), float(z["seconds"])
+            fitted = int(z["fitted_points"]) if "fitted_points" in z.files else -1
+            explained = tuple(float(v) for v in z["explained"]) if "explained" in z.files else ()
     except (OSError, ValueError, KeyError, EOFError):
         return None  # damaged cache: fit again (and overwrite it)
     if got != [tuple(s) for s in shapes] or coords.shape != (sum(t * n for t, n in got), 2):
@@ -141,7 +258,8 @@ def load_cache(path: Path, key: str, ids: tuple[str, ...], shapes: list[tuple[in
     for t, n in got:
         out.append(coords[i:i + t * n].reshape(t, n, 2))
         i += t * n
-    return Projection(key=key, method=method, ids=tuple(ids), coords=out, seconds=seconds, source="disk cache")
+    return Projection(key=key, method=method, ids=tuple(ids), coords=out, seconds=seconds, source="disk cache",
+                      fitted_points=fitted, explained=explained)
 
 
 # ------------------------------------------------------------------ the service the page polls
@@ -156,6 +274,8 @@ class Status:
     fraction: float | None = None     # known progress in [0, 1], None while fitting
     elapsed: float = 0.0
     error: str | None = None
+    iterations: tuple[int, int] | None = None   # (done, total) of the optimiser, when it reports them
+    eta: float | None = None          # seconds left, extrapolated from the iterations so far
 
     def as_store(self) -> dict:
         """What the page keeps (small; the arrays stay on the server)."""
@@ -174,6 +294,8 @@ class _Job:
     finished: float | None = None
     error: str | None = None
     wanted: float = field(default_factory=time.monotonic)   # last time the page asked for it
+    iterations: tuple[int, int] | None = None
+    fit_started: float | None = None
 
 
 class ProjectionService:
@@ -181,6 +303,7 @@ class ProjectionService:
         self._lock = threading.Lock()
         self._results: "OrderedDict[str, Projection]" = OrderedDict()
         self._latest: dict[tuple, str] = {}    # family -> key of its newest result
+        self._latest_ids: dict[tuple, str] = {}  # recordings -> key of their newest result, any method
         self._jobs: dict[str, _Job] = {}
         self._max = max_results
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcrr-projection")
@@ -197,12 +320,17 @@ class ProjectionService:
             self._results[proj.key] = proj
             self._results.move_to_end(proj.key)
             self._latest[family] = proj.key
+            self._latest_ids[family[1]] = proj.key
             while len(self._results) > self._max:
                 self._results.popitem(last=False)
 
     def _stale(self, family: tuple) -> Projection | None:
-        key = self._latest.get(family)
-        return self._results.get(key) if key else None
+        """What to draw while `family` fits: its own last result (a live trace that grew), else the
+        newest result of the same recordings by any method (the user switched method)."""
+        for key in (self._latest.get(family), self._latest_ids.get(family[1])):
+            if key and key in self._results:
+                return self._results[key]
+        return None
 
     # -- the request
     def request(self, root: str | Path, ids, method: str) -> Status:
@@ -263,9 +391,15 @@ class ProjectionService:
             return Status(state="error", key=job.key, method=method, ids=ids, error=job.error,
                           projection=self._stale((method, ids)))
         stale = self._stale((method, ids))
-        elapsed = (job.finished or time.monotonic()) - job.started
+        now = job.finished or time.monotonic()
+        elapsed = now - job.started
+        eta = None
+        if job.iterations and job.fit_started is not None and job.iterations[0] > 0:
+            done, total = job.iterations
+            eta = (now - job.fit_started) / done * max(total - done, 0)
         return Status(state="stale" if stale is not None else job.state, key=job.key, method=method, ids=ids,
-                      projection=stale, phase=job.phase, fraction=job.fraction, elapsed=elapsed)
+                      projection=stale, phase=job.phase, fraction=job.fraction, elapsed=elapsed,
+                      iterations=job.iterations, eta=eta)
 
     def wait(self, root, ids, method, timeout: float = 120.0) -> Status:
         """Block until the projection is ready or failed (tests, benchmark, warm-up)."""
@@ -295,18 +429,27 @@ class ProjectionService:
             x = np.concatenate([v.points.reshape(-1, v.points.shape[-1]) for v in views])
             if len(x) == 0:
                 raise ValueError("no steps recorded yet")
-            job.phase, job.fraction = f"fitting {METHODS[method]} on {len(x):,} points", None
+            job.phase, job.fraction = f"fitting {METHODS[method]} on {min(len(x), MAX_FIT_POINTS):,} points", None
+            if len(x) > MAX_FIT_POINTS and method != "pca":
+                job.phase += f" (of {len(x):,}; the rest placed by transform)"
             if method == "umap":
-                job.phase += " (a process's first UMAP compiles with numba)"
+                job.phase += f" (compiled once per machine into {numba_cache_dir()})"
+            job.fit_started = time.monotonic()
+
+            def progress(done, total):
+                job.iterations, job.fraction = (int(done), int(total)), 0.1 + 0.9 * done / max(total, 1)
+                job.phase = f"iteration {done:,} / {total:,}"
+
             t0 = time.perf_counter()
-            y = fit_2d(x, method)
+            y, fitted = fit_2d_info(x, method, progress)
             seconds = time.perf_counter() - t0
             coords, i = [], 0
             for v in views:
                 n = v.T * v.N
                 coords.append(y[i:i + n].reshape(v.T, v.N, 2))
                 i += n
-            proj = Projection(key=job.key, method=method, ids=tuple(ids), coords=coords, seconds=seconds)
+            proj = Projection(key=job.key, method=method, ids=tuple(ids), coords=coords, seconds=seconds,
+                              fitted_points=fitted, explained=explained_variance(x) if method == "pca" else ())
             if all(not v.running for v in views):   # a live trace's projection stays in memory
                 job.phase = "saving cache"
                 try:
@@ -324,3 +467,21 @@ class ProjectionService:
                 # keep failed jobs (so a broken input is not refitted on every poll); drop done ones
                 if job.state == "done":
                     self._jobs.pop(job.key, None)
+
+
+# ------------------------------------------------------------------ fitted at replay time
+def precompute(traces, methods=("pca",), log=print) -> list[Path]:
+    """Fit each trace on its own by each method and write the cache files the dashboard reads
+    (`mcrr replay --projections pca,tsne,umap`). Returns the files written."""
+    out = []
+    for path in map(Path, traces):
+        for method in methods:
+            if method not in METHODS:
+                raise ValueError(f"unknown projection method {method!r}; expected one of {', '.join(METHODS)}")
+            st = ProjectionService().wait(path.parent, [path.name], method, timeout=3600)
+            if st.state != "ready":
+                raise RuntimeError(st.error or f"{method} projection of {path} did not finish")
+            out.append(cache_path(path, method, st.key))
+            log(f"projection {METHODS[method]} of {path.name}: {st.projection.n_points:,} points in "
+                f"{st.projection.seconds:.1f} s -> {out[-1]}")
+    return out

@@ -43,13 +43,12 @@
     });
   }
 
-  window.dash_clientside = Object.assign({}, window.dash_clientside, {
-    mcrr: {
-      markStep: function (step) {
-        current = Number(step) || 0;
-        markAll();
-        return window.dash_clientside.no_update;
-      }
+  window.dash_clientside = Object.assign({}, window.dash_clientside);
+  window.dash_clientside.mcrr = Object.assign({}, window.dash_clientside.mcrr, {
+    markStep: function (step) {
+      current = Number(step) || 0;
+      markAll();
+      return window.dash_clientside.no_update;
     }
   });
 })();
