@@ -104,9 +104,11 @@ def test_a_callback_that_cannot_finish_is_stopped_and_answered_with_an_error(roo
         while not stop.is_set():
             pass
         return real(view, *a, **k)
-    monkeypatch.setattr(A.fg, "timeline_figure", endless)
     app = A.create_app(root)
     c = app.server.test_client()
+    # the first request sets the server up (Dash builds the layout's first view then): before the view gets stuck
+    assert _post(c, _body(app, "role-graph.figure", _step_inputs(GOOD, 0))).status_code == 200
+    monkeypatch.setattr(A.fg, "timeline_figure", endless)
     out = {}
 
     def call():
@@ -239,7 +241,7 @@ def test_a_head_the_recording_lacks_falls_back_to_the_mean(root):
     c = app.server.test_client()
     r = _post(c, _body(app, "role-graph.figure", _step_inputs(GOOD, head="9")))    # the trace has 4 heads
     assert r.status_code == 200
-    bars = r.get_json()["response"]["attn-bars"]["figure"]
+    bars = r.get_json()["response"]["attn-bars-data"]["data"]       # drawn by the page while on screen
     assert "mean over 4 heads" in json.dumps(bars["layout"])
 
 
@@ -254,9 +256,14 @@ def _free_port() -> int:
 # regular expression engine does not release it), as the JSON encoding of a gigantic figure is
 STUCK_SERVER = r"""
 import re, sys
+from flask import has_request_context, request
 from viz_app.dashboard import figures
+real = figures.timeline_figure
 def stuck(*a, **k):
-    return re.match(r"(a+)+$", "a" * 40 + "b")
+    # stuck in callbacks only: the page itself (its layout carries the first view) still loads
+    if has_request_context() and request.path.endswith("/_dash-update-component"):
+        return re.match(r"(a+)+$", "a" * 40 + "b")
+    return real(*a, **k)
 figures.timeline_figure = stuck
 from mcrr_core.cli import main
 sys.exit(main(sys.argv[1:]))
