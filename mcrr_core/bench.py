@@ -28,6 +28,11 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _device_column(device) -> dict:
+    """{"device": name} for a benchmark given a device, else nothing (the rows without --device)."""
+    return {} if device is None else {"device": str(device)}
+
+
 def bench_env(map_name: str, batch: int, steps: int, seed: int = 0) -> dict:
     """Env steps per second (copies x steps / s) with uniformly random legal actions,
     observation and state construction included; warm-up (compilation) excluded."""
@@ -48,11 +53,12 @@ def bench_env(map_name: str, batch: int, steps: int, seed: int = 0) -> dict:
             "env_steps_per_s": round(n_calls * batch / elapsed, 1)}
 
 
-def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> dict:
+def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0, device=None) -> dict:
     """End-to-end training throughput at the default ratio: per iteration, collect
     episodes_per_iteration (8) episodes from 16 simulator copies running continuously, then one
     TD update on a batch of 32 episodes (+ the contrastive update every T_d), as in training.
-    Exploration at epsilon 0.5."""
+    Exploration at epsilon 0.5. device: where the networks run (None: the CPU; the row then
+    has no "device" column)."""
     import torch
 
     from .learn.config import RunSection, TrainConfig
@@ -66,7 +72,7 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> 
     cfg.train.buffer_episodes = 256
     torch.set_num_threads(cfg.run.threads)
     torch.manual_seed(seed)
-    model = MCRRModel(cfg.model, cfg.flags)
+    model = MCRRModel(cfg.model, cfg.flags).to("cpu" if device is None else device)
     learner = Learner(model, cfg.train, seed=seed)
     slot = TaskSlot(0, map_name, cfg)
     z = torch.eye(cfg.model.task_dim)[0] if cfg.flags.task_rep else None
@@ -87,13 +93,13 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0) -> 
         steps += stats["env_steps"]
         lengths += stats["length"]
     elapsed = time.perf_counter() - start
-    return {"bench": "train", "variant": variant, "map": map_name, "iterations": iterations,
+    return {"bench": "train", "variant": variant, "map": map_name, **_device_column(device), "iterations": iterations,
             "env_steps_per_s": round(steps / elapsed, 1), "iterations_per_s": round(iterations / elapsed, 2),
             "s_per_iteration": round(elapsed / iterations, 4), "mean_episode_length": round(lengths / iterations, 1)}
 
 
 def bench_train_config(config: str, iterations: int, seed: int | None = None, overrides: list[str] = (),
-                       epsilon: float = 0.5) -> list[dict]:
+                       epsilon: float = 0.5, device=None) -> list[dict]:
     """Training throughput of a real config: its source tasks, task_repeats, envs_per_task,
     episodes_per_iteration (the ratio of updates to episodes), batch, widths, variant, TD and
     role settings, as `mcrr train` runs them. The MATTAR stage is skipped (orthogonal task
@@ -103,14 +109,15 @@ def bench_train_config(config: str, iterations: int, seed: int | None = None, ov
     exploration ``epsilon``. One row per source task (its iterations, env steps/s while its
     iterations ran, mean seconds per update and per collection) and an "all" row, which also
     gives env steps per CPU second of this process (on a machine shared with other work, the
-    wall clock counts their time too; the process's CPU time counts its own work)."""
+    wall clock counts their time too; the process's CPU time counts its own work). device:
+    where the networks run (None: the CPU, and no "device" column)."""
     import torch
 
     from .learn.config import load_config
     from .learn.iteration import run_task_iteration
     from .learn.learner import Learner
     from .learn.model import MCRRModel
-    from .learn.task_transfer import orthogonal_task_representations
+    from .learn.transfer import orthogonal_task_representations
     from .learn.trainer import TaskSlot
     cfg = load_config(config, list(overrides))
     if seed is not None:
@@ -118,7 +125,7 @@ def bench_train_config(config: str, iterations: int, seed: int | None = None, ov
     tc, tasks = cfg.train, cfg.run.source_tasks
     torch.set_num_threads(cfg.run.threads)
     torch.manual_seed(cfg.run.seed)
-    model = MCRRModel(cfg.model, cfg.flags)
+    model = MCRRModel(cfg.model, cfg.flags).to("cpu" if device is None else device)
     learner = Learner(model, tc, seed=cfg.run.seed, n_tasks=len(tasks))
     slots = [TaskSlot(k, name, cfg) for k, name in enumerate(tasks)]
     reps = (orthogonal_task_representations(len(tasks), cfg.model.task_dim, cfg.run.seed)
@@ -160,11 +167,11 @@ def bench_train_config(config: str, iterations: int, seed: int | None = None, ov
     rows = []
     for slot in slots:
         k = slot.index
-        rows.append({"bench": "train", "config": str(config), "variant": cfg.run.variant, "task": slot.name,
+        rows.append({"bench": "train", "config": str(config), "variant": cfg.run.variant, "task": slot.name, **_device_column(device),
                      "iterations": counts[k], "env_steps_per_s": round(steps[k] / seconds[k], 1),
                      "s_per_update": round(update_s[k] / max(1, updates[k]), 4),
                      "s_per_collection": round((seconds[k] - update_s[k]) / counts[k], 4)})
-    rows.append({"bench": "train", "config": str(config), "variant": cfg.run.variant, "task": "all",
+    rows.append({"bench": "train", "config": str(config), "variant": cfg.run.variant, "task": "all", **_device_column(device),
                  "iterations": iterations, "env_steps_per_s": round(sum(steps) / elapsed, 1),
                  "s_per_update": round(sum(update_s) / max(1, sum(updates)), 4),
                  "s_per_collection": round((elapsed - sum(update_s)) / sum(counts), 4),

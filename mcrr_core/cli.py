@@ -5,6 +5,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from .learn.device import add_device_argument, device_of
+
 
 def _int_list(text: str, minimum: int = 1) -> list[int]:
     try:
@@ -127,11 +129,13 @@ def cmd_bench_train(args) -> list[dict]:
         if args.map or args.variant:
             raise SystemExit("mcrr bench train --config: the config names the maps and the variant "
                              "(change them with --set run.variant=...)")
-        return bench_train_config(args.config, args.iterations, args.seed, args.set or [], args.epsilon)
+        return bench_train_config(args.config, args.iterations, args.seed, args.set or [], args.epsilon,
+                                  device=device_of(args))
     if args.set:
         raise SystemExit("mcrr bench train --set: only with --config")
     variants = args.variant or ["mcrr", "no_role", "mattar", "qmix"]
-    return [bench_train(v, m, args.iterations, args.seed or 0) for m in (args.map or ["3m"]) for v in variants]
+    return [bench_train(v, m, args.iterations, args.seed or 0, device=device_of(args))
+            for m in (args.map or ["3m"]) for v in variants]
 
 
 def add_bench_env_arguments(s) -> None:
@@ -151,6 +155,7 @@ def add_bench_train_arguments(s) -> None:
                    help="comma-separated variants (default mcrr,no_role,mattar,qmix)")
     s.add_argument("--iterations", type=_positive_int, default=20, help="timed iterations")
     s.add_argument("--seed", type=int, default=None, help="default 0 (--config: the config's run.seed)")
+    add_device_argument(s)
 
 
 def run_benchmark(run):
@@ -172,7 +177,8 @@ def cmd_train(args) -> int:
             raise SystemExit("mcrr train --resume: a run continues with its own config; "
                              "--set and --seed only apply when a run starts")
         out = args.out or _default_out(args.config)
-        trainer = Trainer.resume(out, command=sys.argv, threads=args.threads, total_env_steps=args.total)
+        trainer = Trainer.resume(out, command=sys.argv, threads=args.threads, total_env_steps=args.total,
+                                 device=device_of(args))
     else:
         if args.total is not None:
             raise SystemExit("mcrr train --total: only with --resume; a new run takes "
@@ -185,7 +191,7 @@ def cmd_train(args) -> int:
             raise SystemExit(f"mcrr train: {out} already holds a run; use --resume to continue it, "
                              f"--out to start a new one or --restart to start clean there")
         check_writable_folder(out)
-        trainer = Trainer(cfg, out, command=sys.argv, restart=args.restart)
+        trainer = Trainer(cfg, out, command=sys.argv, restart=args.restart, device=device_of(args))
     print(f"training {trainer.cfg.run.variant} on {', '.join(trainer.cfg.run.source_tasks)} -> {trainer.out}")
     trainer.train(until_env_steps=args.until)
     return 0
@@ -214,7 +220,7 @@ def cmd_evaluate(args) -> int:
     use_threads()
     from .learn.evaluation import above_bound_text, evaluate_checkpoint, value_above_bound
     from .learn.loading import load_trained
-    loaded = load_trained(args.checkpoint)
+    loaded = load_trained(args.checkpoint, device_of(args))
     if args.env:
         from .learn.config import config_from_dict, merge_tables, parse_override
         raw = loaded.cfg.to_dict()
@@ -243,7 +249,7 @@ def cmd_transfer(args) -> int:
     use_threads()
     from .learn.loading import load_trained
     from .learn.transfer import transfer_tasks
-    loaded = load_trained(args.checkpoint)
+    loaded = load_trained(args.checkpoint, device_of(args))
     tasks = list(args.task or [])
     if args.unseen:
         from .env.maps import maps_of_series
@@ -270,7 +276,7 @@ def cmd_replay(args) -> int:
         from .learn.run_folder import check_writable_folder
         check_writable_folder(args.out)
     _writable_file(None if args.rrd in (None, "auto") else args.rrd)
-    loaded = load_trained(args.checkpoint)
+    loaded = load_trained(args.checkpoint, device_of(args))
     sinks, closers = [], []
     if args.rrd or args.connect or args.spawn:
         factories = collect("REPLAY_SINKS")
@@ -387,6 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, help="training seed (sets run.seed and appends -s<seed> to run.name)")
     s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                    help="change one config field (TOML value), e.g. --set train.lr=1e-3; repeatable")
+    add_device_argument(s)
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("evaluate", help="greedy win rate and return of a checkpoint on tasks")
@@ -401,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "\"\" means each map's own value, where SC2's randomness and collisions are on), "
                         "e.g. unit_separation=true for a run trained without collisions")
     s.add_argument("--json", action="store_true")
+    add_device_argument(s)
     s.set_defaults(func=cmd_evaluate)
 
     s = sub.add_parser("transfer", help="fit task representations of unseen tasks (explainer frozen)")
@@ -409,6 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--unseen", action="store_true",
                    help="every task of the series that is not a source task")
     s.add_argument("--seed", type=int, default=0)
+    add_device_argument(s)
     s.set_defaults(func=cmd_transfer)
 
     s = sub.add_parser("replay", help="replay a checkpoint on a task: traces (+ Rerun stream or .rrd)")
@@ -428,6 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "default) or embedding (e; the default without a role encoder)")
     s.add_argument("--projections", help="fit these 2-D projections of each episode now (comma list of pca, tsne, "
                                          "umap) and write the cache files the dashboard reads")
+    add_device_argument(s)
     s.set_defaults(func=cmd_replay)
 
     from .roles.command import add_roles_command

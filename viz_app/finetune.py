@@ -19,6 +19,8 @@ def add_arguments(p) -> None:
                    help="exploration of the initialised arm: constant epsilon (default: the "
                         "config's eps_end; it already has a policy, and annealing from 1.0 "
                         "overwrites it with random-play data). The scratch arm keeps the schedule.")
+    from mcrr_core.learn.device import add_device_argument
+    add_device_argument(p)
 
 
 def plot(curves: dict[str, list[tuple[int, float]]], task: str, path: Path) -> None:
@@ -37,11 +39,12 @@ def plot(curves: dict[str, list[tuple[int, float]]], task: str, path: Path) -> N
 
 
 def run(args) -> int:
+    from mcrr_core.learn.device import device_of
     from mcrr_core.learn.finetune import default_out, finetune
 
     out = Path(args.out) if args.out else default_out(args.checkpoint, args.task)
     written = finetune(args.checkpoint, args.task, out, steps=args.steps, eval_interval=args.eval_interval,
-                       seed=args.seed, init_epsilon=args.init_epsilon)
+                       seed=args.seed, init_epsilon=args.init_epsilon, device=device_of(args))
     if written is None:
         return 1
     plot(written["curves"], args.task, out / "curves.html")

@@ -11,17 +11,20 @@ import torch
 from ..env.combat_env import CombatEnv, Observation
 from ..env.layout import MOVE_N, N_BASIC_ACTIONS
 from ..env.scripted import random_legal, random_legal_actions
+from .device import module_device, to_device
 from .episode_buffer import EpisodeBuffer
 from .model import MCRRModel, chosen_q
 
 
-def obs_tensors(obs: Observation) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(v) for k, v in obs.arrays().items()}
+def obs_tensors(obs: Observation, device: torch.device | None = None) -> dict[str, torch.Tensor]:
+    """The observation's arrays as tensors (moved to ``device`` when given)."""
+    tensors = {k: torch.from_numpy(v) for k, v in obs.arrays().items()}
+    return tensors if device is None else to_device(tensors, device)
 
 
 def epsilon_greedy(q: torch.Tensor, avail: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
-    """q [B, N, A], avail [B, N, A] bool -> actions [B, N] int64."""
-    q = q.masked_fill(~torch.from_numpy(avail), -torch.inf)
+    """q [B, N, A] (on any device; moved to the CPU once), avail [B, N, A] bool -> actions [B, N] int64."""
+    q = q.cpu().masked_fill(~torch.from_numpy(avail), -torch.inf)
     greedy = q.argmax(-1).numpy()
     if epsilon <= 0:
         return greedy
@@ -62,7 +65,10 @@ class EpisodeCollector:
             if model is None:
                 actions = random_legal(obs, self.rng)
             else:
-                out = model.agent_step(obs_tensors(obs), self.slot_entity, z_task, self.hidden)
+                device = module_device(model)
+                z_task = None if z_task is None else z_task.to(device)
+                hidden = None if self.hidden is None else self.hidden.to(device)   # a resumed state is on the CPU
+                out = model.agent_step(obs_tensors(obs, device), self.slot_entity.to(device), z_task, hidden)
                 actions = epsilon_greedy(out.q, obs.avail_actions, epsilon, self.rng)
                 self.hidden = out.hidden
             res = env.step(actions)
@@ -83,7 +89,7 @@ class EpisodeCollector:
                     lengths.append(length)
                 self.t[done] = 0
                 if self.hidden is not None:
-                    self.hidden[torch.from_numpy(done)] = 0.0
+                    self.hidden[torch.from_numpy(done).to(self.hidden.device)] = 0.0
             self._write_obs(res.obs, self.rows)
         return {"episodes": len(won), "env_steps": steps, "win_rate": float(np.mean(won)),
                 "return": float(np.mean(returns)), "length": float(np.mean(lengths))}
@@ -111,7 +117,9 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
     gone on to win, so a gap of up to gamma^limit is honest), and the largest return an
     episode can bring, which no honest value passes."""
     obs = env.reset()
-    slot_entity = torch.from_numpy(env.slot_entity)
+    device = module_device(model)
+    slot_entity = torch.from_numpy(env.slot_entity).to(device)
+    z_task = None if z_task is None else z_task.to(device)
     B = env.batch_size
     finished = np.zeros(B, bool)
     won = np.zeros(B, bool)
@@ -125,12 +133,12 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
     q_tot_start = None
     rng = np.random.default_rng(seed)
     while not finished.all():
-        tensors = obs_tensors(obs)
+        tensors = obs_tensors(obs, device)
         out = model.agent_step(tensors, slot_entity, z_task, hidden)
         hidden = out.hidden
         actions = epsilon_greedy(out.q, obs.avail_actions, epsilon, rng)
         if q_tot_start is None:
-            q_tot_start = model.mix(chosen_q(out.q, torch.from_numpy(actions)), tensors, out.role)[0]   # [B]
+            q_tot_start = model.mix(chosen_q(out.q, torch.from_numpy(actions).to(device)), tensors, out.role)[0]   # [B]
         acting = obs.ally_alive & ~finished[:, None]                      # [B, N]
         kind_counts += np.bincount(action_kind(actions[acting]), minlength=len(ACTION_KINDS))
         res = env.step(actions)

@@ -67,6 +67,14 @@ class EpisodeBatch:
     won: torch.Tensor                # [B] bool
     length: torch.Tensor             # [B] int64
 
+    def to(self, device: torch.device) -> "EpisodeBatch":
+        """The batch on ``device`` (itself where it is there already: no copy on the CPU)."""
+        if self.actions.device == device:
+            return self
+        return EpisodeBatch(obs={k: v.to(device) for k, v in self.obs.items()}, actions=self.actions.to(device),
+                            reward=self.reward.to(device), terminated=self.terminated.to(device),
+                            filled=self.filled.to(device), won=self.won.to(device), length=self.length.to(device))
+
 
 class EpisodeBuffer:
     def __init__(self, env: CombatEnv, capacity: int):

@@ -29,13 +29,14 @@ def default_out(checkpoint: str | Path, task: str) -> Path:
 
 
 def finetune(checkpoint: str | Path, task: str, out: str | Path, *, steps: int, eval_interval: int, seed: int = 0,
-             init_epsilon: float | None = None, log=print) -> dict | None:
+             init_epsilon: float | None = None, log=print, device=None) -> dict | None:
     """Trains both arms under out/init and out/scratch and writes out/curves.json and curves.csv.
 
     init_epsilon: the initialised arm's constant exploration (None: the config's eps_end; it
     already has a policy, and annealing from 1.0 would overwrite it with random-play data); the
     scratch arm keeps the config's schedule. Returns the curves.json content, or None when a
-    signal stopped an arm (no curves are written then)."""
+    signal stopped an arm (no curves are written then). device: where both arms' networks
+    run (None: the CPU)."""
     init = load_trained(checkpoint)
     init.check_task(task)
     out = Path(out)
@@ -51,7 +52,7 @@ def finetune(checkpoint: str | Path, task: str, out: str | Path, *, steps: int, 
         cfg = config_from_dict(dict(base, run=run_section, train=train_section))
         run_dir = out / run_section["name"]
         log(f"finetune: {label} on {task} for {steps:,} steps -> {run_dir}")
-        trainer = Trainer(cfg, run_dir)
+        trainer = Trainer(cfg, run_dir, device=device)
         trainer.train()
         if trainer.stopped_by:             # interrupted: stop here, not go on to the next arm
             log(f"finetune: stopped by {trainer.stopped_by} during the {label} arm; no curves written")

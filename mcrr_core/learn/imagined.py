@@ -45,7 +45,7 @@ def group_observation_masks(obs_entity_mask: torch.Tensor, unit_group: torch.Ten
     """obs_entity_mask [B, T, N, E] bool, unit_group [B, N+M] bool -> (within, interact), each
     [B, T, N, E]: the visible entities in the agent's own group, and in the other one."""
     n_agents = obs_entity_mask.shape[2]
-    units = entity_units(n_agents, unit_group.shape[1] - n_agents)                           # [N, E]
+    units = entity_units(n_agents, unit_group.shape[1] - n_agents).to(unit_group.device)     # [N, E]
     entity_group = unit_group[:, units]                                                      # [B, N, E]
     same = (entity_group == unit_group[:, :n_agents].unsqueeze(-1)).unsqueeze(1)             # [B, 1, N, E]
     visible = obs_entity_mask.bool()

@@ -8,6 +8,7 @@ import torch
 
 from ..nets import contrastive_role_loss, kmeans_labels
 from .config import TrainSection
+from .device import module_device
 from .episode_buffer import EpisodeBatch
 from .imagined import imagined_q_tot, sample_unit_groups
 from .model import MCRRModel, chosen_q
@@ -112,7 +113,10 @@ class Learner:
         """The TD loss's gradient on one sample, left in the parameters' .grad (unclipped; no
         step). Returns ({"td_loss", "q_tot"}: means over the sample's real steps, and the
         (embedding, obs, filled) of each chunk for the contrastive update)."""
-        chunks = [batches] if isinstance(batches, EpisodeBatch) else list(batches)
+        device = module_device(self.model)      # each sampled chunk moves there once
+        chunks = [b.to(device) for b in ([batches] if isinstance(batches, EpisodeBatch) else batches)]
+        slot_entity = slot_entity.to(device)
+        z_task = None if z_task is None else z_task.to(device)
         denominator = max(sum(float(b.filled.sum()) for b in chunks), 1.0)
         for p in self.td_params:
             p.grad = None
@@ -143,7 +147,7 @@ class Learner:
         td_sum = masked_td_error_sum(q_tot, y, batch.filled)
         if model.flags.imagined_groups:
             n_units = obs["ally_alive"].shape[-1] + obs["enemy_alive"].shape[-1]
-            unit_group = sample_unit_groups(batch.actions.shape[0], n_units, groups)
+            unit_group = sample_unit_groups(batch.actions.shape[0], n_units, groups).to(batch.actions.device)
             q_imagined = imagined_q_tot(model, obs, batch.actions, slot_entity, z_task, unit_group)
             w = cfg.imagined_weight
             td_sum = (1 - w) * td_sum + w * masked_td_error_sum(q_imagined, y, batch.filled)
@@ -175,7 +179,7 @@ class Learner:
             B, T1, N, H = embedding.shape
             step_valid = torch.cat([filled, torch.zeros_like(filled[:, :1])], dim=1) > 0   # [B, T+1]
             rows = step_valid.unsqueeze(-1) & obs["ally_alive"]                          # [B, T+1, N]
-            group = offset + torch.arange(B * T1).reshape(B, T1, 1).expand(B, T1, N)[rows]
+            group = offset + torch.arange(B * T1, device=embedding.device).reshape(B, T1, 1).expand(B, T1, N)[rows]
             rows_e.append(embedding[rows])                                               # [M, H]
             rows_group.append(group)
             offset += B * T1

@@ -70,9 +70,10 @@ def resolve_checkpoint_dir(path: str | Path) -> Path:
     return p
 
 
-def load_trained(path: str | Path) -> LoadedModel:
+def load_trained(path: str | Path, device: torch.device | None = None) -> LoadedModel:
     """The checkpoint at ``path`` (a run directory means its model/), networks rebuilt. Every
-    problem is a one-line CheckpointError naming the file and the field."""
+    problem is a one-line CheckpointError naming the file and the field. The weights load on
+    the CPU and the networks then move to ``device`` (None: they stay on the CPU)."""
     p = resolve_checkpoint_dir(path)
     c = ckpt.load_checkpoint(p)
     config = p / ckpt.CONFIG
@@ -105,4 +106,8 @@ def load_trained(path: str | Path) -> LoadedModel:
             raise ckpt.CheckpointError(f"{p / ckpt.TASK_REPS}: {wrong[0]}.z: expected {cfg.model.task_dim} "
                                        f"numbers (model.task_dim), got {len(c.task_reps[wrong[0]]['z'])}")
     model.eval()
+    if device is not None:
+        model.to(device)
+        if fm is not None:
+            fm.to(device)
     return LoadedModel(path=p, checkpoint=c, cfg=cfg, model=model, series=series, forward_model=fm)

@@ -174,7 +174,7 @@ def restore_resume(trainer: "Trainer", c: ckpt.Checkpoint, ts: dict[str, Any]) -
             raise _fail(path, ckpt.TASK_REPS, f"{wrong[0]}.z", f"expected {cfg.model.task_dim} numbers "
                                                                "(model.task_dim)")
         trainer.task_reps = torch.tensor([c.task_reps[t]["z"] for t in cfg.run.source_tasks])
-        trainer.forward_model = make_explainer(cfg)
+        trainer.forward_model = make_explainer(cfg).to(trainer.device)
         _load_weights(c, "explainer", trainer.forward_model)
     optimizer_state = c.optimizer_state or {}
     for name, opt in zip(td_optimizer_names(trainer), trainer.learner.optimizers):

@@ -50,7 +50,7 @@ def epsilon(cfg: TrainConfig, task_steps: int) -> float:
 
 class Trainer:
     def __init__(self, cfg: TrainConfig, out_dir: str | Path, log=print, command: list[str] | None = None,
-                 restart: bool = False):
+                 restart: bool = False, device: torch.device | None = None):
         self.cfg = cfg
         self.out = Path(out_dir)
         self.run_folder = RunFolder(self.out)
@@ -60,7 +60,9 @@ class Trainer:
         self.command = command
         torch.set_num_threads(cfg.run.threads)
         torch.manual_seed(cfg.run.seed)
-        self.model = MCRRModel(cfg.model, cfg.flags)
+        # the networks' device (learn/device.py): a runtime setting, like the threads, not in cfg
+        self.device = torch.device("cpu") if device is None else device
+        self.model = MCRRModel(cfg.model, cfg.flags).to(self.device)
         self.learner = Learner(self.model, cfg.train, seed=cfg.run.seed, n_tasks=len(cfg.run.source_tasks))
         self.tasks = [TaskSlot(k, name, cfg) for k, name in enumerate(cfg.run.source_tasks)]
         self.series = cfg.run.series
@@ -91,14 +93,14 @@ class Trainer:
 
     # ------------------------------------------------------------------ stages
     def task_rep(self, k: int) -> torch.Tensor | None:
-        return None if self.task_reps is None else self.task_reps[k]
+        return None if self.task_reps is None else self.task_reps[k].to(self.device)
 
     def initialise_from_checkpoint(self) -> None:
         """Role-aided initialisation (paper Figure 2): weights and task representations of a
         trained checkpoint; an unseen task without a fitted representation is fitted first."""
         from .transfer import transfer_tasks
         from .loading import load_trained
-        init = load_trained(self.cfg.run.init_from)
+        init = load_trained(self.cfg.run.init_from, self.device)
         if init.cfg.run.variant != self.cfg.run.variant or init.cfg.model != self.cfg.model:
             raise ValueError(f"run.init_from: {init.path} is a {init.cfg.run.variant} model with other "
                              f"network sizes; fine-tuning needs the same variant and [model] section")
@@ -118,7 +120,8 @@ class Trainer:
             self.initialise_from_checkpoint()
         if not self.cfg.flags.task_rep or self.task_reps is not None:
             return
-        self.forward_model, self.task_reps, info = train_task_representations(self.cfg, log=self.log)
+        self.forward_model, self.task_reps, info = train_task_representations(self.cfg, log=self.log,
+                                                                              device=self.device)
         self.log(f"task representations ready ({info['seconds']:.0f} s, explainer loss "
                  f"{info['explainer_loss']:.4f})")
 
@@ -257,8 +260,9 @@ class Trainer:
 
     @classmethod
     def resume(cls, out_dir: str | Path, log=print, command=None, threads: int | None = None,
-               total_env_steps: int | None = None) -> "Trainer":
-        """Continue the run saved in out_dir/resume. total_env_steps raises the run's budget
+               total_env_steps: int | None = None, device: torch.device | None = None) -> "Trainer":
+        """Continue the run saved in out_dir/resume (on ``device``, whichever the run started
+        on). total_env_steps raises the run's budget
         (run.total_env_steps) to train a finished or paused run further; nothing else of its
         config changes. The run folder stays locked from here to the end of train()."""
         folder = RunFolder(out_dir)
@@ -270,7 +274,7 @@ class Trainer:
             ts = run_checkpoints.check_train_state(c, len(cfg.run.source_tasks))
             if threads:
                 cfg.run.threads = threads      # a runtime setting; the run's results do not depend on it
-            self = cls(cfg, out_dir, log=log, command=command)
+            self = cls(cfg, out_dir, log=log, command=command, device=device)
             self.run_folder, self.started = folder, True
             run_checkpoints.restore_resume(self, c, ts)
             if total_env_steps is not None:

@@ -22,7 +22,7 @@ import hashlib
 import json
 import time
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -37,6 +37,7 @@ from ..env.maps import MapSpec
 from ..nets.forward_model import EntityForwardModel, TransitionBatch, encode_actions
 from .collector import EpisodeCollector
 from .config import LEGACY_ENV, EnvSection, TrainConfig
+from .device import module_device
 from .model import own_input
 
 if TYPE_CHECKING:
@@ -209,6 +210,14 @@ class TransitionSource:
             reward=torch.from_numpy(self.reward[idx]))
 
 
+def transition_batch_to(batch: TransitionBatch, device: torch.device) -> TransitionBatch:
+    """The batch's tensors on ``device`` (the batch itself where they are there already)."""
+    if batch.own_in.device == device:
+        return batch
+    return replace(batch, **{f.name: getattr(batch, f.name).to(device) for f in fields(batch)
+                             if getattr(batch, f.name) is not None})
+
+
 def make_explainer(cfg: TrainConfig) -> EntityForwardModel:
     """The representation explainer sized by the run's [model] section."""
     return EntityForwardModel(task_dim=cfg.model.task_dim, hidden=cfg.model.hidden)
@@ -224,10 +233,13 @@ def _stage_key(cfg: TrainConfig) -> str:
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwardModel, torch.Tensor, dict]:
-    """Stage 1, through the cache when task_rep.cache_dir is set."""
+def train_task_representations(cfg: TrainConfig, log=print, device: torch.device | None = None
+                               ) -> tuple[EntityForwardModel, torch.Tensor, dict]:
+    """Stage 1, through the cache when task_rep.cache_dir is set. The explainer is trained and
+    returned on ``device`` (None: the CPU); the representations [K, task_dim] are on the CPU."""
+    device = torch.device("cpu") if device is None else device
     if not cfg.task_rep.cache_dir:
-        return _train_task_representations(cfg, log)
+        return _train_task_representations(cfg, log, device)
     path = Path(cfg.task_rep.cache_dir) / _stage_key(cfg)
     if (path / "manifest.json").exists():
         c = ckpt.load_checkpoint(path)
@@ -235,8 +247,8 @@ def train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwa
         ckpt.load_weights_into(model, c.weights)
         reps = torch.tensor([c.task_reps[t]["z"] for t in cfg.run.source_tasks], dtype=torch.float32)
         log(f"task representations: reusing the stage computed in {path}")
-        return model, reps, dict(c.config["info"], cached=str(path))
-    model, reps, info = _train_task_representations(cfg, log)
+        return model.to(device), reps, dict(c.config["info"], cached=str(path))
+    model, reps, info = _train_task_representations(cfg, log, device)
     ckpt.save_checkpoint(path, config={"format": "mcrr-task-rep-cache", "info": info},
                          weights=model.state_dict(),
                          task_reps={t: {"z": reps[k].tolist(), "weights": None, "kind": "source"}
@@ -245,8 +257,11 @@ def train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwa
     return model, reps, info
 
 
-def _train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForwardModel, torch.Tensor, dict]:
-    """Stage 1: orthogonal source representations [K, task_dim] and the trained explainer."""
+def _train_task_representations(cfg: TrainConfig, log=print, device: torch.device | None = None
+                                ) -> tuple[EntityForwardModel, torch.Tensor, dict]:
+    """Stage 1: orthogonal source representations [K, task_dim] and the trained explainer
+    (on ``device``; None: the CPU)."""
+    device = torch.device("cpu") if device is None else device
     tr, seed = cfg.task_rep, cfg.run.seed
     tasks = cfg.run.source_tasks
     reps = orthogonal_task_representations(len(tasks), cfg.model.task_dim, seed=seed)
@@ -257,13 +272,14 @@ def _train_task_representations(cfg: TrainConfig, log=print) -> tuple[EntityForw
         log(f"task representations: {tr.explore_steps} exploratory steps of {task} collected "
             f"({time.perf_counter() - start:.0f} s)")
     torch.manual_seed(seed)
-    model = make_explainer(cfg)
+    model = make_explainer(cfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=tr.explainer_lr)
     rng = np.random.default_rng(seed)
     losses = {}
+    device_reps = reps.to(device)
     for it in range(tr.explainer_iterations):
-        batches = {k: src.sample(tr.explainer_batch, rng) for k, src in sources.items()}
-        losses = train_explainer_step(model, opt, batches, reps)
+        batches = {k: transition_batch_to(src.sample(tr.explainer_batch, rng), device) for k, src in sources.items()}
+        losses = train_explainer_step(model, opt, batches, device_reps)
         if (it + 1) % max(1, tr.explainer_iterations // 5) == 0:
             log(f"task representations: explainer iteration {it + 1}/{tr.explainer_iterations}, "
                 f"forward-model loss {losses['total']:.4f}")
@@ -277,11 +293,13 @@ def fit_unseen_task(model: EntityForwardModel, reps: torch.Tensor, task: str, cf
     log(f"transfer: collecting {tr.transfer_steps} exploratory steps of {task}")
     source = TransitionSource(cfg.task_map(task), tr.transfer_steps, seed + 7)
     rng = np.random.default_rng(seed)
-    batches = [source.sample(tr.explainer_batch, rng) for _ in range(min(tr.transfer_iterations, 200))]
+    device = module_device(model)          # the batches and the weights' logits live where the explainer does
+    batches = [transition_batch_to(source.sample(tr.explainer_batch, rng), device)
+               for _ in range(min(tr.transfer_iterations, 200))]
     log(f"transfer: fitting simplex weights for {task} ({tr.transfer_iterations} steps)")
-    weights, z_new, history = fit_simplex_weights(model, reps, batches, steps=tr.transfer_iterations,
+    weights, z_new, history = fit_simplex_weights(model, reps.to(device), batches, steps=tr.transfer_iterations,
                                                   lr=tr.transfer_lr, seed=seed)
-    return weights, z_new, history
+    return weights.cpu(), z_new.cpu(), history
 
 
 def transfer_tasks(loaded: LoadedModel, tasks: list[str], seed: int = 0, log=print) -> dict[str, dict]:

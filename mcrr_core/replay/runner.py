@@ -17,6 +17,7 @@ from .. import __version__
 from ..env.combat_env import CombatEnv
 from ..env.layout import UNIT_TYPES
 from ..learn.collector import epsilon_greedy, obs_tensors
+from ..learn.device import module_device
 from ..learn.transfer import transfer_tasks
 from ..learn.loading import LoadedModel, load_trained
 from ..learn.model import chosen_q
@@ -117,10 +118,11 @@ class EpisodeRecorder:
 def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes: int = 1, seed: int = 0,
                       epsilon: float = 0.0, out_dir: str | Path | None = None,
                       sinks: list[TraceSink] = (), live_every: int = 25, fit_missing: bool = True,
-                      cluster_on: str | None = None, log=print) -> list[Trace]:
+                      cluster_on: str | None = None, log=print, device: torch.device | None = None) -> list[Trace]:
     """cluster_on: "role" (z) or "embedding" (e) for the per-step k-means; None: z when the
-    checkpoint has a role encoder, else e. The trace header records it."""
-    loaded = checkpoint if isinstance(checkpoint, LoadedModel) else load_trained(checkpoint)
+    checkpoint has a role encoder, else e. The trace header records it. device: where a
+    checkpoint given by path runs (None: the CPU); a LoadedModel runs where its networks are."""
+    loaded = checkpoint if isinstance(checkpoint, LoadedModel) else load_trained(checkpoint, device)
     role_width = loaded.cfg.model.role_dim if loaded.model.role is not None else 0
     cluster_on = check_cluster_on(cluster_on or default_cluster_on(role_width), role_width, str(loaded.path))
     z_task = resolve_task_rep(loaded, task, fit_missing, log)
@@ -128,7 +130,9 @@ def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes:
     env = CombatEnv(loaded.cfg.task_map(task), batch_size=1, seed=seed, auto_reset=False)
     rng = np.random.default_rng(seed)
     model, k = loaded.model, loaded.cfg.train.n_clusters
-    slot_entity = torch.from_numpy(env.slot_entity)
+    device = module_device(model)
+    slot_entity = torch.from_numpy(env.slot_entity).to(device)
+    z_task = None if z_task is None else z_task.to(device)
     labels = unit_labels(env)
     N = env.n_agents
     entity_names = [[labels[v] for v in env.entity_unit[i]] for i in range(N)]
@@ -152,14 +156,17 @@ def replay_checkpoint(checkpoint: str | Path | LoadedModel, task: str, episodes:
         hidden, ret = None, 0.0
         rec.record_units()
         while True:
-            ot = obs_tensors(obs)
+            ot = obs_tensors(obs, device)
             a = model.agent_step(ot, slot_entity, z_task, hidden)
             hidden = a.hidden
             actions = epsilon_greedy(a.q, obs.avail_actions, epsilon, rng)
-            act_t = torch.from_numpy(actions)
+            act_t = torch.from_numpy(actions).to(device)
             q_chosen = chosen_q(a.q, act_t)                                            # [1, N]
             alive_q = q_chosen * ot["ally_alive"]
             q_tot, mix_attn = model.mix(alive_q, ot, a.role)
+            if device.type != "cpu":       # the recorder reads numpy: one move per step
+                a = type(a)(**{name: (None if v is None else v.cpu()) for name, v in a._asdict().items()})
+                q_chosen, mix_attn = q_chosen.cpu(), mix_attn.cpu()
             res = env.step(actions)
             ret += float(res.reward[0])
             rec.record_step(action=actions[0], avail=obs.avail_actions[0], q=a.q[0].numpy(),
