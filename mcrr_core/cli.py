@@ -197,6 +197,22 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    if args.status:
+        if args.sweep_file:
+            raise SystemExit("mcrr sweep --status DIR: give the sweep's output folder, not a sweep file")
+        from .sweep.status import status_table, sweep_status
+        sys.stdout.write(status_table(sweep_status(args.status)))
+        return 0
+    if not args.sweep_file:
+        raise SystemExit("mcrr sweep: give a sweep file (examples/sweeps/*.toml) or --status DIR")
+    from .sweep.ray_runner import run_sweep
+    from .sweep.sweep_file import load_sweep
+    results = run_sweep(load_sweep(args.sweep_file), args.out, address=args.address,
+                        max_concurrent=args.max_concurrent)
+    return 1 if any("error" in r for r in results) else 0
+
+
 def _train_config(args):
     """The config file with --seed (also suffixing run.name with -s<seed>) and --set applied."""
     from .learn.config import load_config
@@ -395,6 +411,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="change one config field (TOML value), e.g. --set train.lr=1e-3; repeatable")
     add_device_argument(s)
     s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser("sweep", help="a grid of training runs (variants x seeds x --set fields) on Ray")
+    s.add_argument("sweep_file", nargs="?", help="sweep file (examples/sweeps/*.toml)")
+    s.add_argument("--out", default="runs", help="trials go to OUT/<sweep name>/<trial> (default runs)")
+    s.add_argument("--address", help="join this Ray cluster (default: start a local Ray)")
+    s.add_argument("--max-concurrent", type=_positive_int, metavar="N",
+                   help="trials at once on the local Ray (default: this machine's cores)")
+    s.add_argument("--status", metavar="DIR", help="print each trial's env steps, last evaluation and state")
+    s.set_defaults(func=cmd_sweep)
 
     s = sub.add_parser("evaluate", help="greedy win rate and return of a checkpoint on tasks")
     s.add_argument("checkpoint")
