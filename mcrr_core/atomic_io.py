@@ -330,8 +330,11 @@ def recover_interrupted_replace(final_dir: PathLike) -> bool:
     final_dir = Path(final_dir)
     if final_dir.exists():
         return False
-    backups = sorted(final_dir.parent.glob(glob.escape(final_dir.name) + OLD_MARK + "*"),
-                     key=lambda p: p.stat().st_mtime, reverse=True)
+    backups = sorted(
+        final_dir.parent.glob(glob.escape(final_dir.name) + OLD_MARK + "*"),
+        key=lambda p: p.stat().st_mtime,
+        reverse=True,
+    )
     if not backups:
         return False
     try:

@@ -1,4 +1,5 @@
 """Throughput benchmarks (`mcrr bench ...`): human table by default, JSON lines with --json."""
+
 from __future__ import annotations
 
 import json
@@ -10,6 +11,7 @@ import numpy as np
 def print_rows(rows: list[dict], as_json: bool) -> None:
     if as_json:
         from .serialization import finite_or_none
+
         for row in rows:
             print(json.dumps(finite_or_none(row), allow_nan=False), flush=True)
         return
@@ -49,8 +51,7 @@ def bench_env(map_name: str, batch: int, steps: int, seed: int = 0) -> dict:
     for _ in range(n_calls):
         env.step(random_legal(env.last_obs, rng))
     elapsed = time.perf_counter() - start
-    return {"bench": "env", "map": env.map.name, "batch": batch,
-            "env_steps_per_s": round(n_calls * batch / elapsed, 1)}
+    return {"bench": "env", "map": env.map.name, "batch": batch, "env_steps_per_s": round(n_calls * batch / elapsed, 1)}
 
 
 def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0, device=None) -> dict:
@@ -61,14 +62,16 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0, dev
     has no "device" column)."""
     import torch
 
+    from .env.maps import get_map
     from .learn.config import RunSection, TrainConfig
     from .learn.iteration import run_task_iteration
     from .learn.learner import Learner
     from .learn.model import MCRRModel
     from .learn.trainer import TaskSlot
-    from .env.maps import get_map
-    cfg = TrainConfig(run=RunSection(variant=variant, source_tasks=[map_name], seed=seed,
-                                     series=get_map(map_name).series)).validate()
+
+    cfg = TrainConfig(
+        run=RunSection(variant=variant, source_tasks=[map_name], seed=seed, series=get_map(map_name).series)
+    ).validate()
     cfg.train.buffer_episodes = 256
     torch.set_num_threads(cfg.run.threads)
     torch.manual_seed(seed)
@@ -93,13 +96,22 @@ def bench_train(variant: str, map_name: str, iterations: int, seed: int = 0, dev
         steps += stats["env_steps"]
         lengths += stats["length"]
     elapsed = time.perf_counter() - start
-    return {"bench": "train", "variant": variant, "map": map_name, **_device_column(device), "iterations": iterations,
-            "env_steps_per_s": round(steps / elapsed, 1), "iterations_per_s": round(iterations / elapsed, 2),
-            "s_per_iteration": round(elapsed / iterations, 4), "mean_episode_length": round(lengths / iterations, 1)}
+    return {
+        "bench": "train",
+        "variant": variant,
+        "map": map_name,
+        **_device_column(device),
+        "iterations": iterations,
+        "env_steps_per_s": round(steps / elapsed, 1),
+        "iterations_per_s": round(iterations / elapsed, 2),
+        "s_per_iteration": round(elapsed / iterations, 4),
+        "mean_episode_length": round(lengths / iterations, 1),
+    }
 
 
-def bench_train_config(config: str, iterations: int, seed: int | None = None, overrides: list[str] = (),
-                       epsilon: float = 0.5, device=None) -> list[dict]:
+def bench_train_config(
+    config: str, iterations: int, seed: int | None = None, overrides: list[str] = (), epsilon: float = 0.5, device=None
+) -> list[dict]:
     """Training throughput of a real config: its source tasks, task_repeats, envs_per_task,
     episodes_per_iteration (the ratio of updates to episodes), batch, widths, variant, TD and
     role settings, as `mcrr train` runs them. The MATTAR stage is skipped (orthogonal task
@@ -117,8 +129,9 @@ def bench_train_config(config: str, iterations: int, seed: int | None = None, ov
     from .learn.iteration import run_task_iteration
     from .learn.learner import Learner
     from .learn.model import MCRRModel
-    from .learn.transfer import orthogonal_task_representations
     from .learn.trainer import TaskSlot
+    from .learn.transfer import orthogonal_task_representations
+
     cfg = load_config(config, list(overrides))
     if seed is not None:
         cfg.run.seed = seed
@@ -128,8 +141,7 @@ def bench_train_config(config: str, iterations: int, seed: int | None = None, ov
     model = MCRRModel(cfg.model, cfg.flags).to("cpu" if device is None else device)
     learner = Learner(model, tc, seed=cfg.run.seed, n_tasks=len(tasks))
     slots = [TaskSlot(k, name, cfg) for k, name in enumerate(tasks)]
-    reps = (orthogonal_task_representations(len(tasks), cfg.model.task_dim, cfg.run.seed)
-            if cfg.flags.task_rep else None)
+    reps = orthogonal_task_representations(len(tasks), cfg.model.task_dim, cfg.run.seed) if cfg.flags.task_rep else None
     z = [None if reps is None else reps[k] for k in range(len(tasks))]
     rng = np.random.default_rng(cfg.run.seed + 17)
     for slot in slots:
@@ -145,6 +157,7 @@ def bench_train_config(config: str, iterations: int, seed: int | None = None, ov
         out = update(*args, task=task, **kwargs)
         update_s[task] += time.perf_counter() - start
         return out
+
     learner.update = timed_update
 
     def one_round(record: bool) -> None:
@@ -167,13 +180,32 @@ def bench_train_config(config: str, iterations: int, seed: int | None = None, ov
     rows = []
     for slot in slots:
         k = slot.index
-        rows.append({"bench": "train", "config": str(config), "variant": cfg.run.variant, "task": slot.name, **_device_column(device),
-                     "iterations": counts[k], "env_steps_per_s": round(steps[k] / seconds[k], 1),
-                     "s_per_update": round(update_s[k] / max(1, updates[k]), 4),
-                     "s_per_collection": round((seconds[k] - update_s[k]) / counts[k], 4)})
-    rows.append({"bench": "train", "config": str(config), "variant": cfg.run.variant, "task": "all", **_device_column(device),
-                 "iterations": iterations, "env_steps_per_s": round(sum(steps) / elapsed, 1),
-                 "s_per_update": round(sum(update_s) / max(1, sum(updates)), 4),
-                 "s_per_collection": round((elapsed - sum(update_s)) / sum(counts), 4),
-                 "env_steps_per_cpu_s": round(sum(steps) / cpu, 1), "cpu_s_per_round": round(cpu / iterations, 3)})
+        rows.append(
+            {
+                "bench": "train",
+                "config": str(config),
+                "variant": cfg.run.variant,
+                "task": slot.name,
+                **_device_column(device),
+                "iterations": counts[k],
+                "env_steps_per_s": round(steps[k] / seconds[k], 1),
+                "s_per_update": round(update_s[k] / max(1, updates[k]), 4),
+                "s_per_collection": round((seconds[k] - update_s[k]) / counts[k], 4),
+            }
+        )
+    rows.append(
+        {
+            "bench": "train",
+            "config": str(config),
+            "variant": cfg.run.variant,
+            "task": "all",
+            **_device_column(device),
+            "iterations": iterations,
+            "env_steps_per_s": round(sum(steps) / elapsed, 1),
+            "s_per_update": round(sum(update_s) / max(1, sum(updates)), 4),
+            "s_per_collection": round((elapsed - sum(update_s)) / sum(counts), 4),
+            "env_steps_per_cpu_s": round(sum(steps) / cpu, 1),
+            "cpu_s_per_round": round(cpu / iterations, 3),
+        }
+    )
     return rows

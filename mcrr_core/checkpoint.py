@@ -45,14 +45,25 @@ from typing import Any
 import numpy as np
 import torch
 
-from mcrr_core import __version__
-from mcrr_core import atomic_io
+from mcrr_core import __version__, atomic_io
+
 # generic serialisation, re-exported: checkpoint users need only this module
-from mcrr_core.serialization import (CheckpointError, _name_list, _short, capture_rng_state,
-                                     collect_weights, flatten_optimizer_state, json_bytes,
-                                     load_weights_into, parse_json, parse_tensors,
-                                     restore_rng_state, tensor_bytes, unflatten_optimizer_state,
-                                     weights_under)
+from mcrr_core.serialization import (
+    CheckpointError,
+    _name_list,
+    _short,
+    capture_rng_state,
+    collect_weights,
+    flatten_optimizer_state,
+    json_bytes,
+    load_weights_into,
+    parse_json,
+    parse_tensors,
+    restore_rng_state,
+    tensor_bytes,
+    unflatten_optimizer_state,
+    weights_under,
+)
 
 __all__ = [
     "FORMAT_NAME",
@@ -86,8 +97,7 @@ OPTIMIZER_META = "optimizer.json"
 METRICS = "metrics.jsonl"
 
 REQUIRED_FILES = (CONFIG, WEIGHTS, TASK_REPS, PROVENANCE)
-RESERVED_GROUPS = {"weights", "optimizer", "manifest", "config", "task_reps", "provenance",
-                   "train_state", "metrics"}
+RESERVED_GROUPS = {"weights", "optimizer", "manifest", "config", "task_reps", "provenance", "train_state", "metrics"}
 _GROUP_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 _SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
 TASK_KINDS = ("source", "fitted")
@@ -125,21 +135,26 @@ def git_info() -> dict[str, Any]:
 
     def git(*args: str) -> str | None:
         try:
-            out = subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True,
-                                 timeout=10, check=True)
+            out = subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True, timeout=10, check=True)
         except (OSError, subprocess.SubprocessError):
             return None
         return out.stdout.strip()
 
     commit = git("rev-parse", "HEAD")
     status = git("status", "--porcelain", "--untracked-files=no") if commit else None
-    return {"git_commit": commit or None,
-            "git_dirty": None if status is None else bool(status)}
+    return {"git_commit": commit or None, "git_dirty": None if status is None else bool(status)}
 
 
-def make_provenance(*, seeds: Any, steps: Mapping[str, int] | int, wall_time_s: float,
-                    cpu_time_s: float, evaluation: Any = None,
-                    command: list[str] | None = None, **extra: Any) -> dict[str, Any]:
+def make_provenance(
+    *,
+    seeds: Any,
+    steps: Mapping[str, int] | int,
+    wall_time_s: float,
+    cpu_time_s: float,
+    evaluation: Any = None,
+    command: list[str] | None = None,
+    **extra: Any,
+) -> dict[str, Any]:
     """Provenance record: code version, git commit, command line, seeds, steps, times, results.
 
     Measure ``wall_time_s`` with ``time.perf_counter()`` and ``cpu_time_s`` with
@@ -194,8 +209,7 @@ def _check_task_reps(task_reps: Any) -> dict[str, dict[str, Any]]:
         if not isinstance(task, str) or not isinstance(entry, Mapping):
             raise CheckpointError(f"{where}: expected a string task name mapping to a dict")
         if entry.get("kind") not in TASK_KINDS:
-            raise CheckpointError(f"{where}.kind: expected one of {TASK_KINDS}, got "
-                                  f"{entry.get('kind')!r}")
+            raise CheckpointError(f"{where}.kind: expected one of {TASK_KINDS}, got {entry.get('kind')!r}")
         norm = dict(entry)
         norm["z"] = _float_list(entry.get("z"), f"{where}.z")
         weights = entry.get("weights")
@@ -204,10 +218,8 @@ def _check_task_reps(task_reps: Any) -> dict[str, dict[str, Any]]:
                 raise CheckpointError(f"{where}.weights: expected null for a source task")
         else:
             if not isinstance(weights, Mapping) or not weights:
-                raise CheckpointError(f"{where}.weights: expected a dict of source task -> "
-                                      "weight for a fitted task")
-            norm["weights"] = dict(zip(weights, _float_list(list(weights.values()),
-                                                            f"{where}.weights")))
+                raise CheckpointError(f"{where}.weights: expected a dict of source task -> weight for a fitted task")
+            norm["weights"] = dict(zip(weights, _float_list(list(weights.values()), f"{where}.weights")))
         out[task] = norm
     dims = {len(e["z"]) for e in out.values()}
     if len(dims) > 1:
@@ -216,8 +228,9 @@ def _check_task_reps(task_reps: Any) -> dict[str, dict[str, Any]]:
     for task, entry in out.items():
         unknown = sorted(set(entry["weights"] or ()) - sources)
         if unknown:
-            raise CheckpointError(f"{TASK_REPS}[{task!r}].weights: {_name_list(unknown)} are "
-                                  "not source tasks of this checkpoint")
+            raise CheckpointError(
+                f"{TASK_REPS}[{task!r}].weights: {_name_list(unknown)} are not source tasks of this checkpoint"
+            )
     return out
 
 
@@ -244,13 +257,18 @@ def _is_checkpoint_dir(path: Path) -> bool:
         return False
 
 
-def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
-                    weights: Mapping[str, torch.Tensor], task_reps: Mapping[str, Any],
-                    train_state: Mapping[str, Any] | None = None,
-                    optimizer_state: Mapping[str, Any] | None = None,
-                    provenance: Mapping[str, Any],
-                    extra_tensors: Mapping[str, Mapping[str, torch.Tensor]] | None = None,
-                    metrics_jsonl: str | Path | bytes | None = None) -> Path:
+def save_checkpoint(
+    path: str | Path,
+    *,
+    config: Mapping[str, Any],
+    weights: Mapping[str, torch.Tensor],
+    task_reps: Mapping[str, Any],
+    train_state: Mapping[str, Any] | None = None,
+    optimizer_state: Mapping[str, Any] | None = None,
+    provenance: Mapping[str, Any],
+    extra_tensors: Mapping[str, Mapping[str, torch.Tensor]] | None = None,
+    metrics_jsonl: str | Path | bytes | None = None,
+) -> Path:
     """Write a checkpoint directory at ``path``, replacing any previous checkpoint atomically.
 
     * ``config``: JSON dict to rebuild the networks and the task series.
@@ -271,7 +289,7 @@ def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
     previous checkpoint is untouched and no temporary directory is left; raises
     :class:`CheckpointError` (chained to the ``OSError`` for disk errors).
     """
-    path = atomic_io.write_target(path)     # through a symlink: update its target
+    path = atomic_io.write_target(path)  # through a symlink: update its target
 
     # 1. Serialise everything in memory, so bad input fails before the disk is touched.
     provenance = _require_dict(provenance, PROVENANCE)
@@ -293,8 +311,10 @@ def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
     groups = sorted(extra_tensors or {})
     for group in groups:
         if not isinstance(group, str) or not _GROUP_RE.match(group) or group in RESERVED_GROUPS:
-            raise CheckpointError(f"extra_tensors: group name {group!r} must match "
-                                  f"{_GROUP_RE.pattern} and not be one of {sorted(RESERVED_GROUPS)}")
+            raise CheckpointError(
+                f"extra_tensors: group name {group!r} must match "
+                f"{_GROUP_RE.pattern} and not be one of {sorted(RESERVED_GROUPS)}"
+            )
         files[f"{group}.safetensors"] = tensor_bytes(extra_tensors[group], f"{group}.safetensors")
     if isinstance(metrics_jsonl, bytes):
         files[METRICS] = metrics_jsonl
@@ -302,16 +322,14 @@ def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
         try:
             files[METRICS] = Path(metrics_jsonl).read_bytes()
         except OSError as exc:
-            raise CheckpointError(f"metrics_jsonl: cannot read {metrics_jsonl} "
-                                  f"({_short(exc)})") from exc
+            raise CheckpointError(f"metrics_jsonl: cannot read {metrics_jsonl} ({_short(exc)})") from exc
     manifest = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
         "mcrr_version": __version__,
         "created_unix": time.time(),
         "tensor_groups": groups,
-        "files": {name: {"sha256": _sha256(data), "size": len(data)}
-                  for name, data in sorted(files.items())},
+        "files": {name: {"sha256": _sha256(data), "size": len(data)} for name, data in sorted(files.items())},
     }
     files[MANIFEST] = json_bytes(manifest, MANIFEST)  # last key -> written last
 
@@ -320,8 +338,9 @@ def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
         atomic_io.recover_interrupted_replace(path)
         if path.exists() and not (path.is_dir() and _is_checkpoint_dir(path)):
             if not path.is_dir() or any(path.iterdir()):
-                raise CheckpointError(f"refusing to overwrite {path}: it exists and is not an "
-                                      "mcrr checkpoint (no valid manifest.json)")
+                raise CheckpointError(
+                    f"refusing to overwrite {path}: it exists and is not an mcrr checkpoint (no valid manifest.json)"
+                )
         atomic_io.remove_stale_temps(path)
         tmp = atomic_io.make_tmp_dir(path)
     except OSError as exc:
@@ -331,8 +350,7 @@ def save_checkpoint(path: str | Path, *, config: Mapping[str, Any],
             atomic_io.write_new_file(tmp / name, data)
         atomic_io.replace_dir_atomic(tmp, path)
     except OSError as exc:
-        raise CheckpointError(f"could not save checkpoint {path} (the previous one, if any, "
-                              f"is intact): {exc}") from exc
+        raise CheckpointError(f"could not save checkpoint {path} (the previous one, if any, is intact): {exc}") from exc
     finally:
         shutil.rmtree(tmp, ignore_errors=True)  # gone already after a successful swap
     return path
@@ -358,24 +376,28 @@ def _read_manifest(path: Path) -> dict[str, Any]:
         raise CheckpointError(f"{where}: not valid JSON ({_short(exc)})") from exc
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
-        raise CheckpointError(f"{path} is not an mcrr checkpoint: {MANIFEST} format is "
-                              f"{found!r}, expected {FORMAT_NAME!r}")
+        raise CheckpointError(
+            f"{path} is not an mcrr checkpoint: {MANIFEST} format is {found!r}, expected {FORMAT_NAME!r}"
+        )
     version = manifest.get("format_version")
     if version != FORMAT_VERSION:
-        raise CheckpointError(f"{where}: unsupported format_version {version!r}, expected "
-                              f"{FORMAT_VERSION} (written by mcrr "
-                              f"{manifest.get('mcrr_version', '?')}, this is mcrr {__version__})")
+        raise CheckpointError(
+            f"{where}: unsupported format_version {version!r}, expected "
+            f"{FORMAT_VERSION} (written by mcrr "
+            f"{manifest.get('mcrr_version', '?')}, this is mcrr {__version__})"
+        )
     table = manifest.get("files")
     if not isinstance(table, dict):
         raise CheckpointError(f"{where}: 'files' must be a dict of file name -> sha256/size")
     for name, entry in table.items():
-        if (not isinstance(name, str) or name in ("", ".", "..", MANIFEST) or "/" in name
-                or "\\" in name):
+        if not isinstance(name, str) or name in ("", ".", "..", MANIFEST) or "/" in name or "\\" in name:
             raise CheckpointError(f"{where}: invalid file name {name!r} in 'files'")
-        if (not isinstance(entry, dict) or not isinstance(entry.get("size"), int)
-                or not _SHA256_RE.match(str(entry.get("sha256")))):
-            raise CheckpointError(f"{where}: entry for {name} needs an int 'size' and a hex "
-                                  "'sha256'")
+        if (
+            not isinstance(entry, dict)
+            or not isinstance(entry.get("size"), int)
+            or not _SHA256_RE.match(str(entry.get("sha256")))
+        ):
+            raise CheckpointError(f"{where}: entry for {name} needs an int 'size' and a hex 'sha256'")
     missing = [name for name in REQUIRED_FILES if name not in table]
     if (OPTIMIZER_TENSORS in table) != (OPTIMIZER_META in table):
         missing.append(OPTIMIZER_META if OPTIMIZER_TENSORS in table else OPTIMIZER_TENSORS)
@@ -393,17 +415,16 @@ def _read_verified(path: Path, name: str, entry: Mapping[str, Any]) -> bytes:
     try:
         data = (path / name).read_bytes()
     except FileNotFoundError:
-        raise CheckpointError(f"{name} is missing from checkpoint {path} (listed in "
-                              f"{MANIFEST})") from None
+        raise CheckpointError(f"{name} is missing from checkpoint {path} (listed in {MANIFEST})") from None
     except OSError as exc:
         raise CheckpointError(f"{name}: cannot read ({_short(exc)})") from exc
     if len(data) != entry["size"]:
-        raise CheckpointError(f"{name} is truncated or damaged: {len(data)} bytes, "
-                              f"{MANIFEST} says {entry['size']}")
+        raise CheckpointError(f"{name} is truncated or damaged: {len(data)} bytes, {MANIFEST} says {entry['size']}")
     digest = _sha256(data)
     if digest != entry["sha256"]:
-        raise CheckpointError(f"{name} is damaged: sha256 {digest[:16]}... does not match "
-                              f"{MANIFEST} ({entry['sha256'][:16]}...)")
+        raise CheckpointError(
+            f"{name} is damaged: sha256 {digest[:16]}... does not match {MANIFEST} ({entry['sha256'][:16]}...)"
+        )
     return data
 
 
@@ -436,7 +457,8 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     if OPTIMIZER_TENSORS in raw:
         optimizer_state = unflatten_optimizer_state(
             parse_tensors(raw[OPTIMIZER_TENSORS], str(path / OPTIMIZER_TENSORS)),
-            _require_dict(parse_json(raw[OPTIMIZER_META], OPTIMIZER_META), OPTIMIZER_META))
+            _require_dict(parse_json(raw[OPTIMIZER_META], OPTIMIZER_META), OPTIMIZER_META),
+        )
     train_state = json_file(TRAIN_STATE)
     return Checkpoint(
         path=path,
@@ -446,8 +468,10 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         provenance=_require_dict(json_file(PROVENANCE), PROVENANCE),
         train_state=None if train_state is None else _require_dict(train_state, TRAIN_STATE),
         optimizer_state=optimizer_state,
-        extra_tensors={g: parse_tensors(raw[f"{g}.safetensors"], str(path / f"{g}.safetensors"))
-                       for g in manifest.get("tensor_groups", [])},
+        extra_tensors={
+            g: parse_tensors(raw[f"{g}.safetensors"], str(path / f"{g}.safetensors"))
+            for g in manifest.get("tensor_groups", [])
+        },
         metrics=atomic_io.parse_jsonl(raw[METRICS]) if METRICS in raw else None,
         manifest=manifest,
     )

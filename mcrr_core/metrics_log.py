@@ -2,6 +2,7 @@
 ({"env_steps", "iterations", "updates", "eval": {task: result}, "losses", "task_losses",
 "task_steps", ...}), appended by training (learn/run_folder.py) and copied into each checkpoint.
 Torn lines of an interrupted append are skipped (atomic_io.parse_jsonl)."""
+
 from __future__ import annotations
 
 import json
@@ -34,7 +35,7 @@ def read_evaluations(run_dir: str | Path) -> tuple[list[str], list[dict]]:
         raise ValueError(f"{path}: no evaluation records yet")
     tasks = list(records[-1]["eval"])
     for config in (Path(run_dir) / "config.json", Path(run_dir) / "model" / "config.json"):
-        if config.exists():        # the run's own task order (evaluations are stored sorted)
+        if config.exists():  # the run's own task order (evaluations are stored sorted)
             order = json.loads(config.read_text()).get("source_tasks", [])
             tasks = [t for t in order if t in tasks] + [t for t in tasks if t not in order]
             break
@@ -43,5 +44,4 @@ def read_evaluations(run_dir: str | Path) -> tuple[list[str], list[dict]]:
 
 def win_rate_curve(run_dir: str | Path, task: str) -> list[tuple[int, float]]:
     """(env steps, greedy win rate on ``task``) of each evaluation of a run."""
-    return [(r["env_steps"], r["eval"][task]["win_rate"]) for r in read_evaluations(run_dir)[1]
-            if task in r["eval"]]
+    return [(r["env_steps"], r["eval"][task]["win_rate"]) for r in read_evaluations(run_dir)[1] if task in r["eval"]]

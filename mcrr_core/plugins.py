@@ -8,21 +8,22 @@ it may define:
     REPLAY_SINKS: {name: factory(args) -> (sink(trace), close())}
 Keep a plugin module light: import heavy libraries inside the functions, not at the top.
 """
+
 from __future__ import annotations
 
 import sys
-from functools import lru_cache
+from functools import cache
 from importlib import import_module
 from importlib.metadata import entry_points
 
 
-@lru_cache(maxsize=None)
+@cache
 def plugin_modules() -> tuple:
     mods = []
     for ep in entry_points(group="mcrr.plugins"):
         try:
             mods.append(import_module(ep.value))
-        except ImportError as e:   # a broken plugin must not take the whole command line down
+        except ImportError as e:  # a broken plugin must not take the whole command line down
             print(f"mcrr: warning: plugin {ep.name} ({ep.value}) not loaded: {e}", file=sys.stderr)
     return tuple(mods)
 

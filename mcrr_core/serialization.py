@@ -147,19 +147,16 @@ def tensor_bytes(tensors: Mapping[str, torch.Tensor], name: str) -> bytes:
     aliased tensors.
     """
     if not isinstance(tensors, Mapping):
-        raise CheckpointError(f"{name}: expected a dict of name -> tensor, got "
-                              f"{type(tensors).__name__}")
+        raise CheckpointError(f"{name}: expected a dict of name -> tensor, got {type(tensors).__name__}")
     prepared: dict[str, torch.Tensor] = {}
     seen_storage: set[int] = set()
     for key, tensor in tensors.items():
         if not isinstance(key, str):
             raise CheckpointError(f"{name}: tensor name {key!r} is not a string")
         if not isinstance(tensor, torch.Tensor):
-            raise CheckpointError(f"{name}: entry {key!r} is a {type(tensor).__name__}, "
-                                  "expected a torch.Tensor")
+            raise CheckpointError(f"{name}: entry {key!r} is a {type(tensor).__name__}, expected a torch.Tensor")
         if tensor.layout != torch.strided:
-            raise CheckpointError(f"{name}: entry {key!r} has layout {tensor.layout}, "
-                                  "expected a dense tensor")
+            raise CheckpointError(f"{name}: entry {key!r} has layout {tensor.layout}, expected a dense tensor")
         t = tensor.detach().cpu().contiguous()
         ptr = t.untyped_storage().data_ptr()
         if t.numel() and ptr in seen_storage:
@@ -172,8 +169,7 @@ def tensor_bytes(tensors: Mapping[str, torch.Tensor], name: str) -> bytes:
         raise CheckpointError(f"{name}: could not serialise tensors ({_short(exc)})") from exc
 
 
-def collect_weights(target: torch.nn.Module | Mapping[str, torch.nn.Module]
-                    ) -> dict[str, torch.Tensor]:
+def collect_weights(target: torch.nn.Module | Mapping[str, torch.nn.Module]) -> dict[str, torch.Tensor]:
     """State of a module, or of a ``{name: module}`` dict (keys prefixed ``"name."``).
 
     The counterpart of :func:`load_weights_into`; pass the result as ``weights=``.
@@ -190,12 +186,12 @@ def collect_weights(target: torch.nn.Module | Mapping[str, torch.nn.Module]
 def weights_under(weights: Mapping[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
     """The group of ``weights`` saved under ``prefix`` ("model", "target", ...), prefix removed."""
     head = prefix + "."
-    return {k[len(head):]: v for k, v in weights.items() if k.startswith(head)}
+    return {k[len(head) :]: v for k, v in weights.items() if k.startswith(head)}
 
 
-def load_weights_into(target: torch.nn.Module | Mapping[str, torch.nn.Module],
-                      weights: Mapping[str, torch.Tensor], strict: bool = True
-                      ) -> tuple[list[str], list[str]]:
+def load_weights_into(
+    target: torch.nn.Module | Mapping[str, torch.nn.Module], weights: Mapping[str, torch.Tensor], strict: bool = True
+) -> tuple[list[str], list[str]]:
     """Copy ``weights`` into a module, or a ``{name: module}`` dict (keys ``"name.<param>"``).
 
     Shape mismatches are always an error; missing/unexpected keys are errors when ``strict``
@@ -216,11 +212,19 @@ def load_weights_into(target: torch.nn.Module | Mapping[str, torch.nn.Module],
         if tuple(weights[k].shape) != tuple(expected[k][2].shape)
     ]
     common = sorted(set(expected) & set(weights))
-    mis_typed = [f"{k}: checkpoint {weights[k].dtype} vs model {expected[k][2].dtype}"
-                 for k in common if weights[k].dtype != expected[k][2].dtype]
-    too_large = [f"{k}: |w| up to {float(weights[k].abs().max()):.3g}" for k in common
-                 if weights[k].is_floating_point() and weights[k].numel()
-                 and not mis_typed and float(weights[k].abs().max()) > WEIGHT_LIMIT]
+    mis_typed = [
+        f"{k}: checkpoint {weights[k].dtype} vs model {expected[k][2].dtype}"
+        for k in common
+        if weights[k].dtype != expected[k][2].dtype
+    ]
+    too_large = [
+        f"{k}: |w| up to {float(weights[k].abs().max()):.3g}"
+        for k in common
+        if weights[k].is_floating_point()
+        and weights[k].numel()
+        and not mis_typed
+        and float(weights[k].abs().max()) > WEIGHT_LIMIT
+    ]
     problems = []
     if strict and missing:
         problems.append(f"missing keys {_name_list(missing)}")
@@ -253,8 +257,7 @@ def _is_optimizer_state_dict(obj: Any) -> bool:
     return isinstance(obj, Mapping) and set(obj) == {"state", "param_groups"}
 
 
-def flatten_optimizer_state(state: Mapping[str, Any]
-                            ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+def flatten_optimizer_state(state: Mapping[str, Any]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """Split optimiser state into safetensors-ready tensors and JSON metadata.
 
     ``state`` is one ``torch.optim.Optimizer.state_dict()`` or a ``{name: state_dict}``
@@ -271,7 +274,8 @@ def flatten_optimizer_state(state: Mapping[str, Any]
         if not isinstance(name, str) or "/" in name or not _is_optimizer_state_dict(sd):
             raise CheckpointError(
                 f"optimizer_state[{name!r}]: expected a torch optimizer state_dict (keys "
-                "'state' and 'param_groups') or a dict of name -> state_dict")
+                "'state' and 'param_groups') or a dict of name -> state_dict"
+            )
         where = f"{OPTIMIZER_META}.{name}"
         entries = []
         for param_id, param_state in sd["state"].items():
@@ -283,18 +287,15 @@ def flatten_optimizer_state(state: Mapping[str, Any]
                 else:
                     values[key] = _encode(value, f"{where}.state.{param_id}.{key}", tagged=True)
             # A list of pairs keeps the parameter ids' type (int for torch optimisers).
-            entries.append([_encode(param_id, where, tagged=True),
-                            {"tensors": tensor_keys, "values": values}])
+            entries.append([_encode(param_id, where, tagged=True), {"tensors": tensor_keys, "values": values}])
         meta["optimizers"][name] = {
             "state": entries,
-            "param_groups": _encode(list(sd["param_groups"]), f"{where}.param_groups",
-                                    tagged=True),
+            "param_groups": _encode(list(sd["param_groups"]), f"{where}.param_groups", tagged=True),
         }
     return tensors, meta
 
 
-def unflatten_optimizer_state(tensors: Mapping[str, torch.Tensor], meta: Mapping[str, Any]
-                              ) -> dict[str, Any]:
+def unflatten_optimizer_state(tensors: Mapping[str, torch.Tensor], meta: Mapping[str, Any]) -> dict[str, Any]:
     """Rebuild what :func:`flatten_optimizer_state` was given (load it with
     ``optimizer.load_state_dict``)."""
     try:
@@ -310,8 +311,9 @@ def unflatten_optimizer_state(tensors: Mapping[str, torch.Tensor], meta: Mapping
             named[name] = {"state": state, "param_groups": _decode(opt_meta["param_groups"])}
         return named["default"] if meta["layout"] == "single" else named
     except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"{OPTIMIZER_META}: does not match {OPTIMIZER_TENSORS} or is "
-                              f"malformed ({_short(exc)})") from exc
+        raise CheckpointError(
+            f"{OPTIMIZER_META}: does not match {OPTIMIZER_TENSORS} or is malformed ({_short(exc)})"
+        ) from exc
 
 
 # --------------------------------------------------------------------------------------------
@@ -319,8 +321,7 @@ def unflatten_optimizer_state(tensors: Mapping[str, torch.Tensor], meta: Mapping
 # --------------------------------------------------------------------------------------------
 
 
-def capture_rng_state(np_generators: Mapping[str, np.random.Generator] | None = None
-                      ) -> dict[str, Any]:
+def capture_rng_state(np_generators: Mapping[str, np.random.Generator] | None = None) -> dict[str, Any]:
     """JSON-serialisable state of every RNG a run uses; store it in ``train_state``.
 
     Covers python ``random``, numpy's global ``np.random`` state, the given numpy
@@ -330,9 +331,10 @@ def capture_rng_state(np_generators: Mapping[str, np.random.Generator] | None = 
     state = {
         "python": _encode(random.getstate(), "rng.python", tagged=True),
         "numpy": _encode(np.random.get_state(legacy=False), "rng.numpy", tagged=True),
-        "numpy_generators": {name: _encode(gen.bit_generator.state, f"rng.numpy.{name}",
-                                             tagged=True)
-                             for name, gen in (np_generators or {}).items()},
+        "numpy_generators": {
+            name: _encode(gen.bit_generator.state, f"rng.numpy.{name}", tagged=True)
+            for name, gen in (np_generators or {}).items()
+        },
         "torch": torch.get_rng_state().tolist(),
     }
     if torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -340,8 +342,7 @@ def capture_rng_state(np_generators: Mapping[str, np.random.Generator] | None = 
     return state
 
 
-def restore_rng_state(state: Mapping[str, Any],
-                      np_generators: Mapping[str, np.random.Generator] | None = None) -> None:
+def restore_rng_state(state: Mapping[str, Any], np_generators: Mapping[str, np.random.Generator] | None = None) -> None:
     """Put every RNG back into the state recorded by :func:`capture_rng_state`.
 
     ``np_generators`` are updated in place; each must have been captured under its name.
@@ -353,11 +354,9 @@ def restore_rng_state(state: Mapping[str, Any],
             gen.bit_generator.state = _decode(state["numpy_generators"][name])
         torch.set_rng_state(torch.tensor(state["torch"], dtype=torch.uint8))
         if "torch_cuda" in state and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(
-                [torch.tensor(s, dtype=torch.uint8) for s in state["torch_cuda"]])
+            torch.cuda.set_rng_state_all([torch.tensor(s, dtype=torch.uint8) for s in state["torch_cuda"]])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"{TRAIN_STATE}: RNG state is malformed or incomplete "
-                              f"({_short(exc)})") from exc
+        raise CheckpointError(f"{TRAIN_STATE}: RNG state is malformed or incomplete ({_short(exc)})") from exc
 
 
 def parse_json(data: bytes, name: str) -> Any:
@@ -376,8 +375,9 @@ def parse_tensors(data: bytes, name: str) -> dict[str, torch.Tensor]:
     for key, t in tensors.items():
         if (t.is_floating_point() or t.is_complex()) and t.numel() and not bool(torch.isfinite(t).all()):
             bad = int((~torch.isfinite(t)).sum())
-            raise CheckpointError(f"{name}: tensor {key!r} holds {bad} non-finite value(s) (NaN or inf); "
-                                  "expected finite numbers")
+            raise CheckpointError(
+                f"{name}: tensor {key!r} holds {bad} non-finite value(s) (NaN or inf); expected finite numbers"
+            )
     return tensors
 
 

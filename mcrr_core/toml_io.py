@@ -1,4 +1,5 @@
 """Reading the project's TOML data files (maps, configs) with one-line errors naming the file."""
+
 from __future__ import annotations
 
 import tomllib

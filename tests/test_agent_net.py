@@ -1,5 +1,6 @@
 """AgentNet + QHead: population invariance, entity-order equivariance, masking, step == sequence.
 The same properties are asserted of the updet variant's TransformerAgentNet."""
+
 import pytest
 import torch
 
@@ -8,7 +9,7 @@ from mcrr_core.nets import UNAVAILABLE_Q, AgentNet, EntityAttention, QHead
 from mcrr_core.nets.packed_entities import PackedEntities
 from mcrr_core.nets.transformer_agent import TransformerAgentNet
 
-H, HEADS, ROLE, TASK = 16, 4, 8, 8   # small widths keep the tests fast; nothing depends on them
+H, HEADS, ROLE, TASK = 16, 4, 8, 8  # small widths keep the tests fast; nothing depends on them
 
 # name: (agents N, enemies M, healer agent indices). S = M, or max(N, M) with healers (MMM2).
 MAPS = {"3m": (3, 3, ()), "10m_vs_12m": (10, 12, ()), "2s3z": (5, 5, ()), "MMM2": (10, 12, (9,))}
@@ -34,7 +35,7 @@ def random_inputs(b, t, n, m, seed=0):
     e = n - 1 + m
     own_in = torch.rand(b, t, n, layout.AGENT_OWN_INPUT_DIM, generator=g)
     mask = torch.rand(b, t, n, e, generator=g) < 0.6
-    mask[0, 0, 0] = False                      # one observer that sees nothing
+    mask[0, 0, 0] = False  # one observer that sees nothing
     entities = torch.randn(b, t, n, e, layout.ENTITY_DIM, generator=g) * mask.unsqueeze(-1)
     return own_in, entities, mask
 
@@ -79,16 +80,15 @@ def test_population_invariance_one_instance_all_maps(arch):
         assert torch.isfinite(q).all() and torch.isfinite(out.embedding).all(), name
         # Slots addressing no entity carry the "never available" value, the others do not.
         no_entity = (slots < 0).expand(b, t, n, -1)
-        assert (q[..., layout.N_BASIC_ACTIONS:][no_entity] == UNAVAILABLE_Q).all(), name
-        assert (q[..., layout.N_BASIC_ACTIONS:][~no_entity] > UNAVAILABLE_Q / 2).all(), name
+        assert (q[..., layout.N_BASIC_ACTIONS :][no_entity] == UNAVAILABLE_Q).all(), name
+        assert (q[..., layout.N_BASIC_ACTIONS :][~no_entity] > UNAVAILABLE_Q / 2).all(), name
         # Gradients stay finite even with an observer that sees no entity.
         agent.zero_grad()
         head.zero_grad()
         q.masked_fill(q <= UNAVAILABLE_Q / 2, 0.0).sum().backward()
         for p in list(agent.parameters()) + list(head.parameters()):
             assert p.grad is None or torch.isfinite(p.grad).all(), name
-    assert n_params == sum(p.numel() for p in agent.parameters()) + sum(
-        p.numel() for p in head.parameters())
+    assert n_params == sum(p.numel() for p in agent.parameters()) + sum(p.numel() for p in head.parameters())
 
 
 @every_agent_net
@@ -100,8 +100,8 @@ def test_entity_order_equivariance(arch):
     slots = slot_entity_for(n, m, healers)
     # A different permutation of the entity list for every agent (fixed over time, like the map).
     g = torch.Generator().manual_seed(7)
-    perm = torch.stack([torch.randperm(e, generator=g) for _ in range(n)])     # [N, E]: new -> old
-    inv = torch.argsort(perm, dim=-1)                                          # old -> new
+    perm = torch.stack([torch.randperm(e, generator=g) for _ in range(n)])  # [N, E]: new -> old
+    inv = torch.argsort(perm, dim=-1)  # old -> new
     p_ent = torch.gather(entities, 3, perm[None, None, :, :, None].expand_as(entities))
     p_mask = torch.gather(mask, 3, perm[None, None].expand_as(mask))
     p_slots = torch.where(slots >= 0, torch.gather(inv, 1, slots.clamp_min(0)), slots)
@@ -111,16 +111,14 @@ def test_entity_order_equivariance(arch):
     p_q = head(p_out.embedding, p_out.entity_embedding, p_slots, z=z, z_task=z_task)
 
     torch.testing.assert_close(p_out.embedding, out.embedding, atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(p_q, q, atol=1e-5, rtol=1e-5)   # same action -> same entity -> same Q
+    torch.testing.assert_close(p_q, q, atol=1e-5, rtol=1e-5)  # same action -> same entity -> same Q
     # Per-entity scores and attention weights move with the entities.
     qb, qe = head.q_parts(out.embedding, out.entity_embedding, z, z_task)
     p_qb, p_qe = head.q_parts(p_out.embedding, p_out.entity_embedding, z, z_task)
     torch.testing.assert_close(p_qb, qb, atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(p_qe, torch.gather(qe, 3, perm[None, None].expand_as(qe)),
-                               atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(p_qe, torch.gather(qe, 3, perm[None, None].expand_as(qe)), atol=1e-5, rtol=1e-5)
     att_perm = perm[None, None, :, None, :].expand_as(out.attention)
-    torch.testing.assert_close(p_out.attention, torch.gather(out.attention, 4, att_perm),
-                               atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(p_out.attention, torch.gather(out.attention, 4, att_perm), atol=1e-6, rtol=1e-5)
     # Guard against a vacuous test: the permutation really changed the per-entity scores.
     assert not torch.allclose(p_qe, qe)
 
@@ -128,7 +126,7 @@ def test_entity_order_equivariance(arch):
 def test_attention_weights_masked_softmax():
     agent, _ = make_nets()
     own_in, entities, mask = random_inputs(2, 3, 5, 5, seed=5)
-    w = agent.forward_sequence(own_in, entities, mask).attention           # [B, T, N, h, E]
+    w = agent.forward_sequence(own_in, entities, mask).attention  # [B, T, N, h, E]
     m = mask.unsqueeze(-2).expand_as(w)
     assert (w[~m] == 0).all()
     sums = w.sum(-1)
@@ -144,10 +142,10 @@ def test_transformer_attention_reads_only_visible_entities():
     agent, _ = make_nets(arch="transformer")
     own_in, entities, mask = random_inputs(2, 3, 5, 5, seed=5)
     out = agent.forward_sequence(own_in, entities, mask)
-    w = out.attention                                                       # [B, T, N, h, E]
+    w = out.attention  # [B, T, N, h, E]
     assert (w[~mask.unsqueeze(-2).expand_as(w)] == 0).all()
     assert (w.sum(-1) < 1).all() and (w.sum(-1) >= 0).all()
-    noise = torch.randn_like(entities) * (~mask).unsqueeze(-1)             # only invisible ones
+    noise = torch.randn_like(entities) * (~mask).unsqueeze(-1)  # only invisible ones
     other = agent.forward_sequence(own_in, entities + noise, mask)
     torch.testing.assert_close(other.embedding, out.embedding)
 
@@ -168,8 +166,8 @@ def test_entity_attention_all_masked_rows_are_zero():
     # Equal to a plain per-head softmax restricted to the valid keys.
     h, dh = 2, 4
     q = att.q_proj(query[0, 0]).view(h, dh)
-    k = att.kv_proj(keys[0, 0])[:, :h * dh].view(9, h, dh)
-    ref = torch.softmax(torch.einsum("hd,khd->hk", q, k) / dh ** 0.5, dim=-1)
+    k = att.kv_proj(keys[0, 0])[:, : h * dh].view(9, h, dh)
+    ref = torch.softmax(torch.einsum("hd,khd->hk", q, k) / dh**0.5, dim=-1)
     torch.testing.assert_close(w[0, 0], ref)
 
 
@@ -191,8 +189,7 @@ def test_forward_sequence_equals_repeated_step(with_h0, arch):
     torch.testing.assert_close(h, seq.hidden, atol=1e-6, rtol=1e-6)
     torch.testing.assert_close(seq.hidden, seq.embedding[:, -1])
     # The recurrence matters (a wrong time/agent reshape would still give finite numbers).
-    assert not torch.allclose(seq.embedding[:, 1], agent.step(own_in[:, 1], entities[:, 1],
-                                                              mask[:, 1], None).embedding)
+    assert not torch.allclose(seq.embedding[:, 1], agent.step(own_in[:, 1], entities[:, 1], mask[:, 1], None).embedding)
 
 
 def test_q_head_variant_flags():

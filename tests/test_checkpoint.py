@@ -74,13 +74,23 @@ TASK_REPS = {
     "3m": {"z": [1.0, 0.0, 0.0], "weights": None, "kind": "source"},
     "5m_vs_6m": {"z": [0.0, 1.0, 0.0], "weights": None, "kind": "source"},
     "8m": {"z": [0.0, 0.0, 1.0], "weights": None, "kind": "source"},
-    "4m_vs_5m": {"z": [0.25, 0.7, 0.05],
-                 "weights": {"3m": 0.25, "5m_vs_6m": 0.7, "8m": 0.05},
-                 "kind": "fitted", "fit_loss": 0.125},
+    "4m_vs_5m": {
+        "z": [0.25, 0.7, 0.05],
+        "weights": {"3m": 0.25, "5m_vs_6m": 0.7, "8m": 0.05},
+        "kind": "fitted",
+        "fit_loss": 0.125,
+    },
 }
-CONFIG = {"variant": "mcrr", "embed_dim": 64, "role_dim": 32, "k_clusters": 3,
-          "source_tasks": ["3m", "5m_vs_6m", "8m"], "unseen_tasks": ["4m_vs_5m"],
-          "lr": 5e-4, "nested": {"betas": [0.9, 0.999]}}
+CONFIG = {
+    "variant": "mcrr",
+    "embed_dim": 64,
+    "role_dim": 32,
+    "k_clusters": 3,
+    "source_tasks": ["3m", "5m_vs_6m", "8m"],
+    "unseen_tasks": ["4m_vs_5m"],
+    "lr": 5e-4,
+    "nested": {"betas": [0.9, 0.999]},
+}
 
 
 def save_example(path, model=None, opt=None, **overrides):
@@ -93,12 +103,17 @@ def save_example(path, model=None, opt=None, **overrides):
         task_reps=TASK_REPS,
         train_state={"step": 1234, "episode": 56, "rng": capture_rng_state()},
         optimizer_state=opt.state_dict(),
-        provenance=make_provenance(seeds=[1, 2], steps={"env": 1234, "train": 56},
-                                   wall_time_s=12.5, cpu_time_s=30.25,
-                                   evaluation={"3m": {"win_rate": 0.5, "return": 12.0}},
-                                   command=["mcrr", "train"]),
-        extra_tensors={"buffers": {"obs": torch.arange(24, dtype=torch.float32).view(2, 3, 4),
-                                   "mask": torch.tensor([True, False])}},
+        provenance=make_provenance(
+            seeds=[1, 2],
+            steps={"env": 1234, "train": 56},
+            wall_time_s=12.5,
+            cpu_time_s=30.25,
+            evaluation={"3m": {"win_rate": 0.5, "return": 12.0}},
+            command=["mcrr", "train"],
+        ),
+        extra_tensors={
+            "buffers": {"obs": torch.arange(24, dtype=torch.float32).view(2, 3, 4), "mask": torch.tensor([True, False])}
+        },
     )
     kwargs.update(overrides)
     return save_checkpoint(path, **kwargs)
@@ -116,9 +131,11 @@ def tree_digest(path) -> dict[str, str]:
 
 def leftovers(path) -> list[str]:
     """Temporary siblings of ``path`` left behind by a write."""
-    return sorted(p.name for p in path.parent.iterdir()
-                  if p.name.startswith(path.name + atomic_io.TMP_MARK)
-                  or p.name.startswith(path.name + atomic_io.OLD_MARK))
+    return sorted(
+        p.name
+        for p in path.parent.iterdir()
+        if p.name.startswith(path.name + atomic_io.TMP_MARK) or p.name.startswith(path.name + atomic_io.OLD_MARK)
+    )
 
 
 def assert_one_line(exc_info) -> str:
@@ -165,8 +182,7 @@ def test_round_trip_is_exact(tmp_path):
     assert ckpt.task_reps == TASK_REPS
     assert ckpt.train_state["step"] == 1234 and ckpt.train_state["episode"] == 56
     assert ckpt.extra_tensors.keys() == {"buffers"}
-    assert torch.equal(ckpt.extra_tensors["buffers"]["obs"],
-                       torch.arange(24, dtype=torch.float32).view(2, 3, 4))
+    assert torch.equal(ckpt.extra_tensors["buffers"]["obs"], torch.arange(24, dtype=torch.float32).view(2, 3, 4))
     assert ckpt.extra_tensors["buffers"]["mask"].tolist() == [True, False]
     assert_state_dicts_equal(ckpt.optimizer_state, opt.state_dict())
 
@@ -181,9 +197,16 @@ def test_round_trip_is_exact(tmp_path):
     manifest = ckpt.manifest
     assert manifest["format"] == FORMAT_NAME and manifest["format_version"] == FORMAT_VERSION
     listed = set(manifest["files"])
-    assert listed == {"config.json", "weights.safetensors", "task_reps.json", "provenance.json",
-                      "train_state.json", "optimizer.safetensors", "optimizer.json",
-                      "buffers.safetensors"}
+    assert listed == {
+        "config.json",
+        "weights.safetensors",
+        "task_reps.json",
+        "provenance.json",
+        "train_state.json",
+        "optimizer.safetensors",
+        "optimizer.json",
+        "buffers.safetensors",
+    }
     assert sorted(os.listdir(path)) == sorted(listed | {"manifest.json"})
     assert leftovers(path) == []
 
@@ -214,17 +237,20 @@ def test_optimizer_flattening_handles_several_optimizers():
     named = {"agent": adam.state_dict(), "mixer": sgd.state_dict()}
     tensors, meta = flatten_optimizer_state(named)
     json.dumps(meta, allow_nan=False)  # metadata is plain JSON
-    assert_state_dicts_equal(unflatten_optimizer_state(tensors, json.loads(json.dumps(meta))),
-                             named)
+    assert_state_dicts_equal(unflatten_optimizer_state(tensors, json.loads(json.dumps(meta))), named)
     with pytest.raises(CheckpointError, match="state_dict"):
         flatten_optimizer_state({"agent": {"not": "a state dict"}})
 
 
 def test_checkpoint_without_optional_parts(tmp_path):
     model = make_model()
-    save_checkpoint(tmp_path / "c", config={"a": 1}, weights=collect_weights(model),
-                    task_reps={"3m": {"z": np.eye(2)[0], "weights": None, "kind": "source"}},
-                    provenance={"seeds": [0]})
+    save_checkpoint(
+        tmp_path / "c",
+        config={"a": 1},
+        weights=collect_weights(model),
+        task_reps={"3m": {"z": np.eye(2)[0], "weights": None, "kind": "source"}},
+        provenance={"seeds": [0]},
+    )
     ckpt = load_checkpoint(tmp_path / "c")
     assert ckpt.train_state is None and ckpt.optimizer_state is None
     assert ckpt.extra_tensors == {} and ckpt.metrics is None
@@ -254,8 +280,7 @@ def test_metrics_log_is_copied(tmp_path):
     atomic_io.append_jsonl(log, {"step": 1, "td_loss": 0.5})
     atomic_io.append_jsonl(log, {"step": 2, "td_loss": 0.25})
     save_example(tmp_path / "ckpt", metrics_jsonl=log)
-    assert load_checkpoint(tmp_path / "ckpt").metrics == [{"step": 1, "td_loss": 0.5},
-                                                          {"step": 2, "td_loss": 0.25}]
+    assert load_checkpoint(tmp_path / "ckpt").metrics == [{"step": 1, "td_loss": 0.5}, {"step": 2, "td_loss": 0.25}]
 
 
 # --------------------------------------------------------------------------------------------
@@ -273,8 +298,9 @@ def test_truncated_weights_file_is_named(tmp_path):
     assert "weights.safetensors" in message and "truncated" in message
 
 
-@pytest.mark.parametrize("name", ["weights.safetensors", "config.json", "optimizer.safetensors",
-                                  "buffers.safetensors", "train_state.json"])
+@pytest.mark.parametrize(
+    "name", ["weights.safetensors", "config.json", "optimizer.safetensors", "buffers.safetensors", "train_state.json"]
+)
 def test_flipped_byte_fails_the_checksum(tmp_path, name):
     path = save_example(tmp_path / "ckpt")
     target = path / name
@@ -300,8 +326,7 @@ def test_corrupt_safetensors_with_matching_manifest_is_named(tmp_path):
     bad = b"\x08\x00\x00\x00\x00\x00\x00\x00{garbage"
     (path / "weights.safetensors").write_bytes(bad)
     manifest = json.loads((path / "manifest.json").read_text())
-    manifest["files"]["weights.safetensors"] = {"sha256": hashlib.sha256(bad).hexdigest(),
-                                                "size": len(bad)}
+    manifest["files"]["weights.safetensors"] = {"sha256": hashlib.sha256(bad).hexdigest(), "size": len(bad)}
     (path / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(CheckpointError) as exc_info:
         load_checkpoint(path)
@@ -358,20 +383,36 @@ def test_refuses_to_overwrite_a_foreign_directory(tmp_path):
     assert (other / "precious.txt").read_text() == "keep me"
 
 
-@pytest.mark.parametrize("overrides, match", [
-    ({"config": {"lr": float("nan")}}, "config.json.lr: non-finite"),
-    ({"config": {"obj": object()}}, "config.json.obj: value of type object"),
-    ({"task_reps": {"3m": {"z": [1.0], "weights": None, "kind": "target"}}}, "kind"),
-    ({"task_reps": {"3m": {"z": ["a"], "weights": None, "kind": "source"}}}, r"\['3m'\]\.z"),
-    ({"task_reps": {"3m": {"z": [float("nan")], "weights": None, "kind": "source"}}}, "finite"),
-    ({"task_reps": {"3m": {"z": [1.0], "weights": None, "kind": "source"},
-                    "new": {"z": [1.0], "weights": {"9m": 1.0}, "kind": "fitted"}}},
-     r"\[9m\] are not source tasks"),
-    ({"task_reps": {"3m": {"z": [1.0, 0.0], "weights": None, "kind": "source"},
-                    "8m": {"z": [1.0], "weights": None, "kind": "source"}}}, "same length"),
-    ({"weights": {"w": [1.0, 2.0]}}, "weights.safetensors: entry 'w' is a list"),
-    ({"extra_tensors": {"weights": {}}}, "group name 'weights'"),
-])
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        ({"config": {"lr": float("nan")}}, "config.json.lr: non-finite"),
+        ({"config": {"obj": object()}}, "config.json.obj: value of type object"),
+        ({"task_reps": {"3m": {"z": [1.0], "weights": None, "kind": "target"}}}, "kind"),
+        ({"task_reps": {"3m": {"z": ["a"], "weights": None, "kind": "source"}}}, r"\['3m'\]\.z"),
+        ({"task_reps": {"3m": {"z": [float("nan")], "weights": None, "kind": "source"}}}, "finite"),
+        (
+            {
+                "task_reps": {
+                    "3m": {"z": [1.0], "weights": None, "kind": "source"},
+                    "new": {"z": [1.0], "weights": {"9m": 1.0}, "kind": "fitted"},
+                }
+            },
+            r"\[9m\] are not source tasks",
+        ),
+        (
+            {
+                "task_reps": {
+                    "3m": {"z": [1.0, 0.0], "weights": None, "kind": "source"},
+                    "8m": {"z": [1.0], "weights": None, "kind": "source"},
+                }
+            },
+            "same length",
+        ),
+        ({"weights": {"w": [1.0, 2.0]}}, "weights.safetensors: entry 'w' is a list"),
+        ({"extra_tensors": {"weights": {}}}, "group name 'weights'"),
+    ],
+)
 def test_bad_input_is_rejected_before_touching_disk(tmp_path, overrides, match):
     with pytest.raises(CheckpointError, match=match) as exc_info:
         save_example(tmp_path / "ckpt", **overrides)
@@ -427,13 +468,14 @@ def test_full_disk_at_every_write_keeps_the_previous_checkpoint(tmp_path, monkey
 
 
 @pytest.mark.parametrize("exchange_supported", [True, False])
-def test_failure_while_swapping_keeps_the_previous_checkpoint(tmp_path, monkeypatch,
-                                                               exchange_supported):
+def test_failure_while_swapping_keeps_the_previous_checkpoint(tmp_path, monkeypatch, exchange_supported):
     path = save_example(tmp_path / "ckpt", config={"version": 1})
     before = tree_digest(path)
     if exchange_supported:
+
         def broken_exchange(a, b):
             raise OSError(errno.EIO, os.strerror(errno.EIO))
+
         monkeypatch.setattr(atomic_io, "_exchange", broken_exchange)
     else:
         # Two-rename fallback: the first rename (old -> backup) works, the second fails.
@@ -445,6 +487,7 @@ def test_failure_while_swapping_keeps_the_previous_checkpoint(tmp_path, monkeypa
             if len(calls) == 2:
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
             real_rename(src, dst)
+
         monkeypatch.setattr(atomic_io.os, "rename", rename)
 
     with pytest.raises(CheckpointError):
@@ -489,6 +532,7 @@ def test_full_disk_leaves_the_original_file(tmp_path, monkeypatch):
     def full(fd, data):
         os.write(fd, b"par")
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
     monkeypatch.setattr(atomic_io, "_write_all", full)
     with pytest.raises(atomic_io.AtomicWriteError) as exc_info:
         atomic_io.write_bytes_atomic(target, b"new contents")
@@ -513,6 +557,7 @@ def test_append_jsonl_is_line_complete(tmp_path, monkeypatch):
     def full(fd, data):
         os.write(fd, data[:3])
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
     monkeypatch.setattr(atomic_io, "_write_all", full)
     with pytest.raises(atomic_io.AtomicWriteError, match="metrics.jsonl"):
         atomic_io.append_jsonl(log, {"step": 4})
@@ -525,9 +570,15 @@ def test_append_jsonl_is_line_complete(tmp_path, monkeypatch):
 
 
 def _draw(gen: np.random.Generator):
-    return (random.random(), random.gauss(0, 1), np.random.rand(3).tolist(),
-            np.random.randn(), torch.rand(3).tolist(), torch.randn(2).tolist(),
-            gen.random(2).tolist())
+    return (
+        random.random(),
+        random.gauss(0, 1),
+        np.random.rand(3).tolist(),
+        np.random.randn(),
+        torch.rand(3).tolist(),
+        torch.randn(2).tolist(),
+        gen.random(2).tolist(),
+    )
 
 
 def test_rng_state_round_trip_through_a_checkpoint(tmp_path):

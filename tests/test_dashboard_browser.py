@@ -5,22 +5,32 @@ synthetic traces (and one damaged file); Playwright drives the page like a resea
 recording, move the slider, switch projection, play, inspect an agent's attention, open the
 Figure 3 and comparison tabs. Screenshots land in test-artifacts/dashboard/.
 """
+
 from pathlib import Path
 
 import pytest
 
+from mcrr_core.replay.trace import save_trace
 from viz_app.dashboard_browser_bench import free_port, start_server, stop_server
 from viz_app.synthetic_traces import make_trace, write_recording
-from mcrr_core.replay.trace import save_trace
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "test-artifacts" / "dashboard"
 
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(),
-                                reason="Debian's chromium is not installed (apt-get install -y chromium)")
+pytestmark = pytest.mark.skipif(
+    not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed (apt-get install -y chromium)"
+)
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
 
 
@@ -28,13 +38,20 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python
 def server(tmp_path_factory):
     root = tmp_path_factory.mktemp("recordings")
     write_recording(root, task="MMM", task_kind="source", seed=0, n_steps=60)
-    write_recording(root, task="MMM1", task_kind="unseen", seed=1, n_steps=60, won=False,
-                    allies=("marauder",) + ("marine",) * 7 + ("medivac",))
+    write_recording(
+        root,
+        task="MMM1",
+        task_kind="unseen",
+        seed=1,
+        n_steps=60,
+        won=False,
+        allies=("marauder",) + ("marine",) * 7 + ("medivac",),
+    )
     bad = root / "broken-run" / "episode_000.trace.safetensors"
     bad.parent.mkdir()
     bad.write_bytes(b"\x20\x00\x00\x00\x00\x00\x00\x00{this is not a trace header")
     port = free_port()
-    proc = start_server(root, port)            # its log goes to a file, never to a pipe nobody reads
+    proc = start_server(root, port)  # its log goes to a file, never to a pipe nobody reads
     url = f"http://127.0.0.1:{port}/"
     yield url, root
     stop_server(proc)
@@ -73,8 +90,8 @@ def shot(page, name):
 # Waits return as soon as the page shows the text, so generous limits cost nothing on an idle
 # machine; a 2-core machine that is also training needs them (a t-SNE refit takes over 30 s
 # with two training runs on both cores).
-UI_TIMEOUT = 40_000            # a callback's redraw
-FIT_TIMEOUT = 300_000          # a projection fitted in the background (t-SNE, UMAP), on a loaded machine
+UI_TIMEOUT = 40_000  # a callback's redraw
+FIT_TIMEOUT = 300_000  # a projection fitted in the background (t-SNE, UMAP), on a loaded machine
 
 
 def expect_text(page, selector, text, timeout=UI_TIMEOUT):
@@ -127,7 +144,9 @@ def test_dashboard_in_chromium(page, server):
         sync_api.expect(marker).to_have_attribute("data-step", "41")
         assert marker.is_visible()
     left = page.eval_on_selector("#attn-heat .step-marker", "m => parseFloat(m.style.left)")
-    tick = page.eval_on_selector("#attn-heat .js-plotly-plot", "gd => gd._fullLayout.xaxis._offset + gd._fullLayout.xaxis.l2p(41)")
+    tick = page.eval_on_selector(
+        "#attn-heat .js-plotly-plot", "gd => gd._fullLayout.xaxis._offset + gd._fullLayout.xaxis.l2p(41)"
+    )
     assert abs(left - tick) < 1
     # nine agents are drawn in the role plot at this step (one text label per agent)
     labels = page.locator("#role-graph .scatterlayer .textpoint")
@@ -145,7 +164,7 @@ def test_dashboard_in_chromium(page, server):
     page.locator("#agent").click()
     page.get_by_role("option", name="ally 3 (marine)").click()
     sync_api.expect(title_of(page, "attn-heat")).to_contain_text("ally 3 (marine)", timeout=UI_TIMEOUT)
-    page.locator("#attn-heat").scroll_into_view_if_needed()     # the bars are drawn while on screen
+    page.locator("#attn-heat").scroll_into_view_if_needed()  # the bars are drawn while on screen
     sync_api.expect(title_of(page, "attn-bars")).to_contain_text("At step 41 · ally 3 (marine)", timeout=UI_TIMEOUT)
     sync_api.expect(title_of(page, "mixer-heat")).to_contain_text("ally 3 (marine)")
     ticks = {t.text_content() for t in page.locator("#attn-heat .ytick text").all()}
@@ -192,6 +211,7 @@ def _rid(root, directory):
 
 def _query(page):
     from urllib.parse import parse_qs, urlsplit
+
     return parse_qs(urlsplit(page.url).query)
 
 
@@ -209,8 +229,9 @@ def test_a_url_restores_the_view_and_follows_the_user(browser, server):
     pg.keyboard.press("ArrowRight")
     expect_text(pg, "#step-label", "step 13 / 59")
     pg.locator("#colour label", has_text="agent").click()
-    pg.wait_for_function("() => /step=13/.test(location.search) && /colour=agent/.test(location.search)",
-                         timeout=UI_TIMEOUT)
+    pg.wait_for_function(
+        "() => /step=13/.test(location.search) && /colour=agent/.test(location.search)", timeout=UI_TIMEOUT
+    )
     q = _query(pg)
     assert q["rec"] == [rid] and q["agent"] == ["3"] and q["heads"] == ["1"] and q["window"] == ["3"]
     pg.reload()
@@ -243,7 +264,9 @@ def test_a_click_on_the_map_selects_the_agent_in_the_inspector(browser, server):
 def test_export_parses_as_csv_with_the_expected_columns(browser, server):
     import csv
     import io
+
     from viz_app.dashboard.selection import CSV_COLUMNS
+
     url, root = server
     pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=20")
     expect_text(pg, "#step-label", "step 20 / 59")
@@ -262,8 +285,9 @@ def test_export_parses_as_csv_with_the_expected_columns(browser, server):
     rows = list(csv.DictReader(io.StringIO(text)))
     assert list(rows[0]) == CSV_COLUMNS and len(rows) == n
     assert all(r["projection"] == "pca" and r["x"] and r["y"] for r in rows)
-    assert {r["unit"] for r in rows} <= {f"ally {i} ({k})" for i, k in enumerate(["marauder", "marauder"] + ["marine"] * 7
-                                                                               + ["medivac"])}
+    assert {r["unit"] for r in rows} <= {
+        f"ally {i} ({k})" for i, k in enumerate(["marauder", "marauder"] + ["marine"] * 7 + ["medivac"])
+    }
     assert pg.errors == [], pg.errors
     pg.context.close()
 
@@ -285,7 +309,7 @@ def test_a_projection_switch_keeps_the_old_plot_while_fitting(browser, server):
     sync_api.expect(pg.locator("#role-graph .annotation-text").first).to_contain_text("t-SNE fitting; PCA shown")
     shot(pg, "11-tsne-fitting-pca-shown")
     pg.locator("body").click(position={"x": 3, "y": 3})
-    pg.keyboard.press("ArrowRight")                     # the views keep working meanwhile
+    pg.keyboard.press("ArrowRight")  # the views keep working meanwhile
     expect_text(pg, "#step-label", "step 31 / 119")
     expect_text(pg, "#progress", "t-SNE ready", timeout=FIT_TIMEOUT)
     sync_api.expect(title_of(pg, "role-graph")).to_contain_text("t-SNE of role · step 31", timeout=UI_TIMEOUT)
@@ -312,12 +336,12 @@ def test_page_wide_keys(browser, server):
     sync_api.expect(pg.locator("#play")).to_have_class("play-btn playing", timeout=UI_TIMEOUT)
     pg.wait_for_timeout(1200)
     pg.keyboard.press(" ")
-    assert downloads == []                   # the focused export button was not pressed
+    assert downloads == []  # the focused export button was not pressed
     sync_api.expect(pg.locator("#play")).to_have_class("play-btn", timeout=UI_TIMEOUT)
-    assert int(pg.locator("#step-label").inner_text().split()[1]) > 9      # it played
+    assert int(pg.locator("#step-label").inner_text().split()[1]) > 9  # it played
     # a text field keeps its keys: typing in the step box does not step or play
     stopped, settled = None, pg.locator("#step-label").inner_text()
-    while stopped != settled:                # steps asked for before the pause may still be drawn
+    while stopped != settled:  # steps asked for before the pause may still be drawn
         stopped = settled
         pg.wait_for_timeout(800)
         settled = pg.locator("#step-label").inner_text()
@@ -334,7 +358,8 @@ def test_page_wide_keys(browser, server):
     k = ids.index(first)
     pg.keyboard.press("]")
     sync_api.expect(pg.locator(f'#rec-list .rec-btn.selected[title="{ids[(k + 1) % len(ids)]}"]')).to_have_count(
-        1, timeout=UI_TIMEOUT)
+        1, timeout=UI_TIMEOUT
+    )
     pg.keyboard.press("[")
     sync_api.expect(pg.locator(f'#rec-list .rec-btn.selected[title="{first}"]')).to_have_count(1, timeout=UI_TIMEOUT)
     assert pg.locator("#rec-list .rec-btn.selected").count() == 1
@@ -347,12 +372,24 @@ def test_browser_benchmark_short_mode_prints_its_figures():
     import json
     import subprocess
     import sys
+
     # in its own process: Playwright's sync API cannot nest inside this module's browser
-    run = subprocess.run([sys.executable, "-m", "viz_app.dashboard_browser_bench", "--quick", "--json"],
-                         cwd=REPO, capture_output=True, text=True, timeout=900)
+    run = subprocess.run(
+        [sys.executable, "-m", "viz_app.dashboard_browser_bench", "--quick", "--json"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     print(run.stdout)
     assert run.returncode == 0, run.stderr[-2000:]
     recs = {r["metric"]: r for r in map(json.loads, (x for x in run.stdout.splitlines() if x.startswith("{")))}
-    for name in ("first_plot_ms", "step_change_p50_ms", "step_change_p95_ms", "agent_change_ms",
-                 "held_key_lag_steps", "play_steps_per_s"):
-        assert name in recs and recs[name]["value"] >= 0 and "ok" in recs[name]   # printed, not judged
+    for name in (
+        "first_plot_ms",
+        "step_change_p50_ms",
+        "step_change_p95_ms",
+        "agent_change_ms",
+        "held_key_lag_steps",
+        "play_steps_per_s",
+    ):
+        assert name in recs and recs[name]["value"] >= 0 and "ok" in recs[name]  # printed, not judged

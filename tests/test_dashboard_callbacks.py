@@ -4,6 +4,7 @@ Each view the researcher relies on is checked against the trace it was drawn fro
 projection and its cache file, the step views, Figure 3, the cluster timeline, attention
 (mean over heads), the map, cross-task projection, live growth, damaged files and path safety.
 """
+
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -13,12 +14,12 @@ import numpy as np
 import pytest
 from dash import no_update
 
-from viz_app.synthetic_traces import MMM_ALLIES, make_trace, unit_label, write_recording, write_sample_root
 from mcrr_core.replay.trace import save_trace
 from viz_app.dashboard import app as A
 from viz_app.dashboard import data as D
 from viz_app.dashboard import figures as fg
 from viz_app.dashboard.projections import ProjectionService, cache_path, fit_2d
+from viz_app.synthetic_traces import MMM_ALLIES, make_trace, unit_label, write_recording, write_sample_root
 
 
 @pytest.fixture()
@@ -64,8 +65,16 @@ def test_recording_list_reads_headers_and_picks_the_first(root):
     assert [r.className for r in rows] == ["rec-btn selected", "rec-btn", "rec-btn"]
     info = {r.id: r for r in D.scan_recordings(root_dir)}
     r = info[ids["unseen"]]
-    assert (r.checkpoint, r.task, r.task_kind, r.series, r.episode, r.won, r.length, r.status) == \
-        ("mcrr-mmm", "MMM1", "unseen", "MMM", 0, False, 150, "complete")
+    assert (r.checkpoint, r.task, r.task_kind, r.series, r.episode, r.won, r.length, r.status) == (
+        "mcrr-mmm",
+        "MMM1",
+        "unseen",
+        "MMM",
+        0,
+        False,
+        150,
+        "complete",
+    )
     assert r.ret == pytest.approx(D.load_trace(root_dir / ids["unseen"]).header["return"])
     text = str(rows[2].children)
     assert "MMM1" in text and "unseen" in text and "150" in text and f"{r.ret:.2f}" in text
@@ -84,8 +93,9 @@ def test_clicking_rows_selects_and_deselects(root):
     assert sel == [ids["source"], ids["unseen"]]
     assert A.toggle_recording(root_dir, ids["source"], sel) == [ids["unseen"]]
     assert A.toggle_recording(root_dir, "../../etc/passwd", sel) is no_update
-    assert A.mark_rows([ids["unseen"]], [{"type": A.ROW, "rid": ids["source"]}, {"type": A.ROW, "rid": ids["unseen"]}]) \
-        == ["rec-btn", "rec-btn selected"]
+    assert A.mark_rows(
+        [ids["unseen"]], [{"type": A.ROW, "rid": ids["source"]}, {"type": A.ROW, "rid": ids["unseen"]}]
+    ) == ["rec-btn", "rec-btn selected"]
 
 
 def test_pca_projection_is_one_fit_over_all_steps_and_reuses_its_cache_file(root, service):
@@ -95,8 +105,9 @@ def test_pca_projection_is_one_fit_over_all_steps_and_reuses_its_cache_file(root
     view = D.load_view(root_dir / ids["source"])
     coords = proj.for_id(ids["source"])
     assert coords.shape == (150, 10, 2)
-    np.testing.assert_allclose(coords.reshape(-1, 2), fit_2d(view.points.reshape(-1, view.points.shape[-1]), "pca"),
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        coords.reshape(-1, 2), fit_2d(view.points.reshape(-1, view.points.shape[-1]), "pca"), atol=1e-4
+    )
     cache = cache_path(root_dir / ids["source"], "pca", store["key"])
     assert cache.is_file() and cache.name.startswith("episode_000.trace.safetensors.proj-pca-")
     # a fresh service (a restarted dashboard) loads the cache file instead of fitting
@@ -137,7 +148,7 @@ def test_step_change_updates_role_scatter_map_and_labels(root, service):
     role, map_fig, bars, mbars, label, info = out
     assert label == "step 60 / 149"
     # Q_tot beside the discounted return the episode got from this step on
-    to_go = float(sum(0.99 ** k * r for k, r in enumerate(view.reward[60:].astype(np.float64))))
+    to_go = float(sum(0.99**k * r for k, r in enumerate(view.reward[60:].astype(np.float64))))
     assert f"Q_tot {view.q_tot[60]:.2f} (discounted return to go {to_go:.2f})" in info[0]
     current = [d for d in role["data"] if d.get("mode") == "markers+text"]
     assert sum(len(d["x"]) for d in current) == view.N
@@ -146,9 +157,12 @@ def test_step_change_updates_role_scatter_map_and_labels(root, service):
     trail = [d for d in role["data"] if d.get("name") == "trail" and d["mode"] == "markers"][0]
     assert len(trail["x"]) == 5 * view.N
     assert "step 60" in role["layout"]["title"]["text"]
-    assert role["layout"]["xaxis"]["range"] == [service.get(store["shown"]).extent[0], service.get(store["shown"]).extent[1]]
+    assert role["layout"]["xaxis"]["range"] == [
+        service.get(store["shown"]).extent[0],
+        service.get(store["shown"]).extent[1],
+    ]
     # the time plots do not depend on the step: their step line is placed in the browser
-    for fig in A.episode_views(root_dir, focus, 0, "mean", None):   # only the death shading, no step line
+    for fig in A.episode_views(root_dir, focus, 0, "mean", None):  # only the death shading, no step line
         assert all(s["type"] == "rect" for s in fig["layout"].get("shapes", []))
     js = (A.ASSETS / "step_marker.js").read_text()
     assert "markStep" in js and all(g in js for g in ("timeline-graph", "attn-heat", "mixer-heat"))
@@ -160,12 +174,15 @@ def test_step_change_updates_role_scatter_map_and_labels(root, service):
     assert _step(service, root_dir, store, focus, 10_000)[4] == "step 149 / 149"
 
 
-@pytest.mark.parametrize("mode,expected", [
-    ("cluster", {"role 0", "role 1", "role 2", "dead"}),
-    ("type", {"marauder", "marine", "medivac"}),
-    ("agent", {unit_label(0, i, kind) for i, kind in enumerate(MMM_ALLIES)}),   # one name per unit everywhere
-    ("alive", {"alive", "dead"}),
-])
+@pytest.mark.parametrize(
+    "mode,expected",
+    [
+        ("cluster", {"role 0", "role 1", "role 2", "dead"}),
+        ("type", {"marauder", "marine", "medivac"}),
+        ("agent", {unit_label(0, i, kind) for i, kind in enumerate(MMM_ALLIES)}),  # one name per unit everywhere
+        ("alive", {"alive", "dead"}),
+    ],
+)
 def test_colour_modes(root, service, mode, expected):
     root_dir, ids = root
     store = _pca_store(service, root_dir, [ids["source"]])
@@ -199,10 +216,10 @@ def test_figure3_has_early_middle_late_panels(root, service):
 
 
 def test_figure3_late_panel_shows_the_last_step_with_the_most_agents_alive():
-    n_alive = np.array([10] * 60 + [9] * 20 + [8] * 10 + [3] * 10)          # T = 100; late third = steps 66..99
+    n_alive = np.array([10] * 60 + [9] * 20 + [8] * 10 + [3] * 10)  # T = 100; late third = steps 66..99
     name, lo, hi, shown = fg.stage_steps(100, n_alive)[2]
-    assert (name, lo, hi) == ("late", 66, 99) and shown == 79              # the last step with 9 alive
-    assert fg.stage_steps(100)[2][3] == 99                                  # without alive counts: the last step
+    assert (name, lo, hi) == ("late", 66, 99) and shown == 79  # the last step with 9 alive
+    assert fg.stage_steps(100)[2][3] == 99  # without alive counts: the last step
 
 
 def test_cluster_timeline_shows_labels_and_quality(root, service):
@@ -265,11 +282,11 @@ def test_map_view_hides_the_dead_and_draws_attacks_and_attention(root, service):
     view = D.load_view(root_dir / focus)
     t = 120
     alive = view.alive[t]
-    m = _step(service, root_dir, store, focus, t, agent=int(np.nonzero(alive[:view.N])[0][0]))[1]
+    m = _step(service, root_dir, store, focus, t, agent=int(np.nonzero(alive[: view.N])[0][0]))[1]
     agents, enemies = _trace("agents", m)[0], _trace("enemies", m)
-    assert len(agents["x"]) == int(alive[:view.N].sum())
-    assert sum(len(e["x"]) for e in enemies) == int(alive[view.N:].sum())
-    np.testing.assert_allclose(sorted(agents["x"]), sorted(view.pos[t, :view.N][alive[:view.N], 0]))
+    assert len(agents["x"]) == int(alive[: view.N].sum())
+    assert sum(len(e["x"]) for e in enemies) == int(alive[view.N :].sum())
+    np.testing.assert_allclose(sorted(agents["x"]), sorted(view.pos[t, : view.N][alive[: view.N], 0]))
     assert _trace("ally attacks", m) or _trace("heals", m)
     assert [d for d in m["data"] if d.get("name") == "attention"]
     assert "hp " in agents["hovertext"][0]
@@ -340,7 +357,10 @@ def test_damaged_trace_is_reported_while_others_still_work(root, service):
     rows, sig, errors, summary, _, selected = A.refresh_recordings(root_dir, 0, [], None)
     assert len(rows) == 5 and "2 unreadable" in summary
     bad_rows = [r for r in rows if getattr(r, "disabled", False)]
-    assert set(_row_ids(bad_rows)) == {"broken-s0/episode_000.trace.safetensors", "foreign/episode_000.trace.safetensors"}
+    assert set(_row_ids(bad_rows)) == {
+        "broken-s0/episode_000.trace.safetensors",
+        "foreign/episode_000.trace.safetensors",
+    }
     assert len(errors) == 2 and "broken-s0/episode_000.trace.safetensors" in str(errors)
     assert selected and selected[0] in ids.values()
     # a trace whose arrays are damaged behind a valid header: an error figure, not a crash
@@ -358,9 +378,19 @@ def test_damaged_trace_is_reported_while_others_still_work(root, service):
     assert _step(service, root_dir, store, ids["source"], 3)[4] == "step 3 / 149"
 
 
-@pytest.mark.parametrize("rid", ["../outside/episode_000.trace.safetensors", "/etc/passwd",
-                                 "mcrr-mmm-MMM-s0/../../x.trace.safetensors", "..", "", None, 3,
-                                 "mcrr-mmm-MMM-s0/episode_000.trace.safetensors.proj-pca-0.npz"])
+@pytest.mark.parametrize(
+    "rid",
+    [
+        "../outside/episode_000.trace.safetensors",
+        "/etc/passwd",
+        "mcrr-mmm-MMM-s0/../../x.trace.safetensors",
+        "..",
+        "",
+        None,
+        3,
+        "mcrr-mmm-MMM-s0/episode_000.trace.safetensors.proj-pca-0.npz",
+    ],
+)
 def test_path_traversal_is_refused(root, service, rid):
     root_dir, ids = root
     outside = root_dir.parent / "outside" / "episode_000.trace.safetensors"
@@ -392,25 +422,28 @@ def test_symlink_out_of_the_root_is_refused(root):
 def test_play_and_layout(root):
     root_dir, _ = root
     assert A.toggle_play(0, True) == (True, "▶ Play", "play-btn")
-    assert A.toggle_play(1, True)[0] is False       # playing: the tick runs
-    assert A.toggle_play(2, False)[0] is True       # paused again
+    assert A.toggle_play(1, True)[0] is False  # playing: the tick runs
+    assert A.toggle_play(2, False)[0] is True  # paused again
     app = A.create_app(root_dir)
     assert app.title == "mcrr · role studio" and len(app.callback_map) >= 10
 
 
 def test_benchmark_runs_and_prints_its_figures(capsys):
     from viz_app import dashboard_bench
+
     assert dashboard_bench.main(["--steps", "30", "--repeats", "5", "--no-tsne", "--no-umap"]) == 0
     out = capsys.readouterr().out
     import json
+
     recs = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
     assert {r["metric"] for r in recs} == {"first_render_pca_ms", "step_change_ms"}
-    assert all(r["value"] > 0 and "ok" in r for r in recs), recs    # figures printed; judged by the bench, not here
+    assert all(r["value"] > 0 and "ok" in r for r in recs), recs  # figures printed; judged by the bench, not here
 
 
 def test_a_replay_that_has_just_started_shows_a_message(tmp_path, service):
     D.clear_cache()
     from mcrr_core.replay.trace import ARRAY_SPECS
+
     tr = make_trace(n_steps=20, status="running")
     for name, (_, spec) in ARRAY_SPECS.items():  # cut to zero steps (one unit-state row)
         if spec and spec[0] == "T":
@@ -430,6 +463,7 @@ def test_a_replay_that_has_just_started_shows_a_message(tmp_path, service):
 
 def test_a_queued_fit_nobody_waits_for_is_skipped(tmp_path):
     from viz_app.dashboard import projections as P
+
     svc = ProjectionService()
     job = P._Job(key="k", family=("tsne", ("x",)))
     job.wanted -= 10 * P.ABANDONED_S
@@ -450,9 +484,10 @@ def _layout_values(layout):
                 if hasattr(c, prop) and getattr(c, prop, None) is not None:
                     out[cid] = getattr(c, prop)
         kids = getattr(c, "children", None)
-        for k in (kids if isinstance(kids, (list, tuple)) else [kids]):
+        for k in kids if isinstance(kids, (list, tuple)) else [kids]:
             if hasattr(k, "to_plotly_json"):
                 walk(k)
+
     walk(layout)
     return out
 
@@ -460,12 +495,21 @@ def _layout_values(layout):
 def test_the_url_restores_the_view(root):
     root_dir, ids = root
     rid = ids["unseen"]
-    url = (f"http://127.0.0.1:8050/?rec={ids['source']}&rec={rid}&focus={rid}&step=12&projection=tsne&colour=type"
-           "&agent=3&heads=2&tab=compare&window=4&compare=checkpoint")
+    url = (
+        f"http://127.0.0.1:8050/?rec={ids['source']}&rec={rid}&focus={rid}&step=12&projection=tsne&colour=type"
+        "&agent=3&heads=2&tab=compare&window=4&compare=checkpoint"
+    )
     v = _layout_values(A.build_layout(root_dir, url))
     assert v["selected"] == [ids["source"], rid] and v["focus"] == rid and v["step"] == 12
-    assert (v["method"], v["colour"], v["agent"], v["head"], v["tabs"], v["trail"], v["compare-colour"]) == \
-        ("tsne", "type", 3, "2", "compare", 4, "checkpoint")
+    assert (v["method"], v["colour"], v["agent"], v["head"], v["tabs"], v["trail"], v["compare-colour"]) == (
+        "tsne",
+        "type",
+        3,
+        "2",
+        "compare",
+        4,
+        "checkpoint",
+    )
     # the app reads the page's URL from the layout request's Referer
     app = A.create_app(root_dir)
     body = app.server.test_client().get("/_dash-layout", headers={"Referer": url}).get_json()
@@ -476,7 +520,7 @@ def test_the_url_restores_the_view(root):
     *_, selected = A.refresh_recordings(root_dir, 0, bad["selected"], None)
     assert selected == [sorted(ids.values())[0]]
     *_, kept = A.refresh_recordings(root_dir, 0, v["selected"], None)
-    assert kept == v["selected"]                    # the URL's recordings exist: kept as they are
+    assert kept == v["selected"]  # the URL's recordings exist: kept as they are
     # page.js writes the same parameters back (history.replaceState) and owns the page-wide keys
     js = (A.ASSETS / "page.js").read_text()
     for key in ("rec", "focus", "step", "projection", "colour", "agent", "heads", "tab", "window"):
@@ -509,14 +553,17 @@ def test_clicks_select_the_agent_everywhere(root, service):
     u = int(agents["customdata"][-1])
     assert A.select_agent(root_dir, focus, None, {"points": [{"customdata": u}]}, None, None, 0, "map-graph")[0] == u
     enemy = int(_trace("enemies", map_fig)[0]["customdata"][0])
-    assert A.select_agent(root_dir, focus, None, {"points": [{"customdata": enemy}]}, None, None, 0,
-                          "map-graph") == (no_update, no_update)
+    assert A.select_agent(root_dir, focus, None, {"points": [{"customdata": enemy}]}, None, None, 0, "map-graph") == (
+        no_update,
+        no_update,
+    )
     # a timeline cell selects its agent and moves to its step
-    assert A.select_agent(root_dir, focus, None, None, {"points": [{"customdata": 7, "x": 88}]}, None, 0,
-                          "timeline-graph") == (7, 88)
+    assert A.select_agent(
+        root_dir, focus, None, None, {"points": [{"customdata": 7, "x": 88}]}, None, 0, "timeline-graph"
+    ) == (7, 88)
     # an entity row of the attention heatmap that is an ally selects that ally
     view = D.load_view(root_dir / focus)
-    row = view.entity_names[0][2]               # agent 0's third entity: ally 3
+    row = view.entity_names[0][2]  # agent 0's third entity: ally 3
     assert A.select_agent(root_dir, focus, None, None, None, {"points": [{"y": row}]}, 0, "attn-heat")[0] == 3
     # the inspected agent's row is marked in the timeline
     tl = A.episode_views(root_dir, focus, 7, "mean", None)[0]
@@ -526,14 +573,17 @@ def test_clicks_select_the_agent_everywhere(root, service):
 def test_box_selection_is_outlined_listed_and_exported_as_csv(root, service):
     import csv
     import io
+
     from viz_app.dashboard import selection as S
+
     root_dir, ids = root
     focus = ids["source"]
     store = _pca_store(service, root_dir, [focus])
     coords = service.get(store["shown"]).for_id(focus)
     picked = [[40, 2], [41, 2], [42, 2], [50, 5]]
-    sel = A.update_selection(service, root_dir, store, focus, {"points": [{"customdata": c} for c in picked]}, None,
-                             "role-graph")
+    sel = A.update_selection(
+        service, root_dir, store, focus, {"points": [{"customdata": c} for c in picked]}, None, "role-graph"
+    )
     assert sel["points"] == [[focus, t, i] for t, i in picked]
     tl = A.episode_views(root_dir, focus, 0, "mean", None, sel)[0]
     outline = _trace("selected", tl)[0]
@@ -554,8 +604,15 @@ def test_box_selection_is_outlined_listed_and_exported_as_csv(root, service):
     # the cross-task plot's customdata names the recording by its index in the projection
     both = [ids["source"], ids["unseen"]]
     store2, _, _ = A.projection_status(service, root_dir, _version(root_dir, both), "pca", 0, None)
-    sel2 = A.update_selection(service, root_dir, store2, focus, None,
-                              {"points": [{"customdata": [1, 3, 4]}, {"customdata": [0, 9, 1]}]}, "compare-graph")
+    sel2 = A.update_selection(
+        service,
+        root_dir,
+        store2,
+        focus,
+        None,
+        {"points": [{"customdata": [1, 3, 4]}, {"customdata": [0, 9, 1]}]},
+        "compare-graph",
+    )
     assert sel2["points"] == [[ids["unseen"], 3, 4], [ids["source"], 9, 1]]
     assert "in 2 recordings" in str(A.selection_summary(root_dir, sel2))
     # nothing selected: every agent-step of the focus recording
@@ -574,28 +631,37 @@ def test_switching_method_keeps_the_previous_projection_drawn(tmp_path, service)
         assert "showing the PCA fit meanwhile" in str(progress)
         role = _step(service, tmp_path, store, rid, 5)[0]
         assert "PCA" in role["layout"]["title"]["text"] and "t-SNE fitting" in str(role["layout"]["annotations"])
-        assert A.figure3_view(service, tmp_path, store, rid, "cluster")["data"]     # Figure 3 stays drawn too
+        assert A.figure3_view(service, tmp_path, store, rid, "cluster")["data"]  # Figure 3 stays drawn too
     st = service.wait(tmp_path, [rid], "tsne", timeout=120)
     assert st.state == "ready" and st.projection.method == "tsne"
 
 
 def test_tsne_reports_iterations_and_time_left(tmp_path):
     from viz_app.dashboard import projections as P
+
     seen = []
     x = np.random.default_rng(0).normal(size=(120, 6))
     y, fitted = P.fit_2d_info(x, "tsne", lambda d, t: seen.append((d, t)))
     assert y.shape == (120, 2) and fitted == 120
     assert seen[-1] == (1000, 1000) and [d for d, _ in seen] == sorted(d for d, _ in seen) and len(seen) > 10
-    np.testing.assert_array_equal(y, P.fit_2d(x, "tsne"))            # counting does not change the fit
+    np.testing.assert_array_equal(y, P.fit_2d(x, "tsne"))  # counting does not change the fit
     # the page's progress line: iterations and an estimate of the time left
-    st = P.Status(state="running", method="tsne", phase="iteration 400 / 1,000", fraction=0.46, elapsed=4.0,
-                  iterations=(400, 1000), eta=6.0)
+    st = P.Status(
+        state="running",
+        method="tsne",
+        phase="iteration 400 / 1,000",
+        fraction=0.46,
+        elapsed=4.0,
+        iterations=(400, 1000),
+        eta=6.0,
+    )
     text = str(A._progress_children(st))
     assert "iteration 400 / 1,000" in text and "about 6 s left" in text
 
 
 def test_long_selections_are_subsampled_and_the_rest_placed(tmp_path):
     from viz_app.dashboard import projections as P
+
     rng = np.random.default_rng(1)
     centres = np.array([[0.0] * 4, [8.0] * 4])
     lab = rng.integers(0, 2, 400)
@@ -610,11 +676,12 @@ def test_long_selections_are_subsampled_and_the_rest_placed(tmp_path):
 
 def test_replay_time_projections_are_found_from_any_root(tmp_path):
     from viz_app.dashboard import projections as P
+
     D.clear_cache()
     path = write_recording(tmp_path / "recordings", n_steps=30, seed=2)
     written = P.precompute([path], ["pca"], log=lambda *_: None)
     assert len(written) == 1 and written[0].is_file()
-    for root_dir in (tmp_path / "recordings", tmp_path, path.parent):     # the dashboard opened anywhere above
+    for root_dir in (tmp_path / "recordings", tmp_path, path.parent):  # the dashboard opened anywhere above
         st = ProjectionService().request(root_dir, [path.relative_to(root_dir).as_posix()], "pca")
         assert st.state == "ready" and st.projection.source == "disk cache", root_dir
         assert st.projection.explained and 0 < st.projection.explained[1] <= st.projection.explained[0] < 1
@@ -649,7 +716,9 @@ def test_inspector_opens_on_the_first_living_agent_and_marks_death(tmp_path, ser
     assert f"dead at step {t} (died at step {dead_at[i_dead]})" in str(bars["layout"]["annotations"])
     heat = A.episode_views(tmp_path, rid, i_dead, "mean", None)[1]
     shade = heat["layout"]["shapes"][0]
-    assert shade["x0"] == dead_at[i_dead] - 0.5 and f"dies at step {dead_at[i_dead]}" in str(heat["layout"]["annotations"])
+    assert shade["x0"] == dead_at[i_dead] - 0.5 and f"dies at step {dead_at[i_dead]}" in str(
+        heat["layout"]["annotations"]
+    )
 
 
 def test_cross_task_view_warns_when_checkpoints_differ(tmp_path, service):
@@ -672,7 +741,7 @@ def test_map_is_zoomed_to_the_living_units_and_has_a_legend(root, service):
     x0, x1, y0, y1 = view.map_extent
     assert x0 < xy[:, 0].min() and x1 > xy[:, 0].max() and y0 < xy[:, 1].min() and y1 > xy[:, 1].max()
     span = max(xy[:, 0].max() - xy[:, 0].min(), xy[:, 1].max() - xy[:, 1].min())
-    assert max(x1 - x0, y1 - y0) < 1.3 * span + 4           # padded a little, not the whole map
+    assert max(x1 - x0, y1 - y0) < 1.3 * span + 4  # padded a little, not the whole map
     legend = str(A.map_legend(root_dir, ids["source"]))
     for item in ("● marine", "■ marauder", "◆ medivac", "enemy (grey, red edge)", "role 0", "ally attacks", "heals"):
         assert item.split(" ", 1)[-1] in legend
@@ -686,7 +755,9 @@ def test_empty_folder_hint_names_this_folder(tmp_path):
 
 def test_replay_projections_sink_writes_the_cache_after_each_episode(tmp_path):
     import argparse
+
     from viz_app.plugin import projections_sink_factory
+
     with pytest.raises(SystemExit, match="unknown method tsnee"):
         projections_sink_factory(argparse.Namespace(out=str(tmp_path), projections="pca,tsnee"))
     path = write_recording(tmp_path, n_steps=20, seed=1, episode=0)

@@ -2,12 +2,12 @@
 cause (a crafted trace, odd recording ids, huge bodies, a foreign Host, malformed callback
 arguments, a stuck callback, SIGTERM, a bad port, a killed --rrd replay), and checks the
 server answers it with a clear refusal and keeps serving the good recordings."""
+
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import json
-import re
 import signal
 import socket
 import subprocess
@@ -23,7 +23,7 @@ from viz_app.dashboard import app as A
 from viz_app.dashboard import data as D
 from viz_app.dashboard import server_guard as G
 from viz_app.dashboard.projections import ProjectionService
-from viz_app.synthetic_traces import make_trace, write_recording
+from viz_app.synthetic_traces import make_trace
 
 REPO = Path(__file__).resolve().parents[1]
 GOOD = "good/episode_000.trace.safetensors"
@@ -41,27 +41,50 @@ def _body(app, first_output: str, inputs: dict, state: dict | None = None) -> di
     key = next(k for k in app.callback_map if k.lstrip(".").startswith(first_output))
     spec = app.callback_map[key]
     outs = [{"id": p.rsplit(".", 1)[0], "property": p.rsplit(".", 1)[1]} for p in key.strip(".").split("...")]
-    ins = [{"id": i["id"], "property": i["property"], "value": inputs.get(f"{i['id']}.{i['property']}")}
-           for i in spec["inputs"]]
-    sts = [{"id": s["id"], "property": s["property"], "value": (state or {}).get(f"{s['id']}.{s['property']}")}
-           for s in spec["state"]]
-    return {"output": key, "outputs": outs if len(outs) > 1 else outs[0], "inputs": ins, "state": sts,
-            "changedPropIds": [next(iter(inputs))]}
+    ins = [
+        {"id": i["id"], "property": i["property"], "value": inputs.get(f"{i['id']}.{i['property']}")}
+        for i in spec["inputs"]
+    ]
+    sts = [
+        {"id": s["id"], "property": s["property"], "value": (state or {}).get(f"{s['id']}.{s['property']}")}
+        for s in spec["state"]
+    ]
+    return {
+        "output": key,
+        "outputs": outs if len(outs) > 1 else outs[0],
+        "inputs": ins,
+        "state": sts,
+        "changedPropIds": [next(iter(inputs))],
+    }
 
 
 def _step_inputs(focus, step=0, head="mean", agent=0, proj=None):
-    return {"step.value": step, "proj.data": proj, "focus.value": focus, "colour.value": "cluster",
-            "trail.value": 8, "agent.value": agent, "head.value": head, "map-opts.value": ["attention"]}
+    return {
+        "step.value": step,
+        "proj.data": proj,
+        "focus.value": focus,
+        "colour.value": "cluster",
+        "trail.value": 8,
+        "agent.value": agent,
+        "head.value": head,
+        "map-opts.value": ["attention"],
+    }
 
 
 def _write_crafted(trace, path: Path) -> None:
     """Write a trace as a careless or hostile tool would: no validation on the way out."""
     import numpy as np
     from safetensors.numpy import save
+
     from mcrr_core.replay.trace import HEADER_KEY
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(save({k: np.ascontiguousarray(v) for k, v in trace.arrays.items()},
-                          metadata={HEADER_KEY: json.dumps(trace.header)}))
+    path.write_bytes(
+        save(
+            {k: np.ascontiguousarray(v) for k, v in trace.arrays.items()},
+            metadata={HEADER_KEY: json.dumps(trace.header)},
+        )
+    )
 
 
 def _post(client, body, **kw):
@@ -74,7 +97,7 @@ def test_a_trace_claiming_a_billion_clusters_is_listed_as_unreadable_and_the_pag
     the header alone, named in the listing; the good recording beside it is drawn."""
     bad = make_trace(n_steps=30, seed=1)
     bad.header["n_clusters"] = 1_000_000_000
-    _write_crafted(bad, root / "aaa/episode_000.trace.safetensors")    # listed first
+    _write_crafted(bad, root / "aaa/episode_000.trace.safetensors")  # listed first
     rows, _, errors, summary, _, selected = A.refresh_recordings(root, 0, [], None)
     listing = {r.id: r for r in D.scan_recordings(root)}
     bad_row = listing["aaa/episode_000.trace.safetensors"]
@@ -83,13 +106,30 @@ def test_a_trace_claiming_a_billion_clusters_is_listed_as_unreadable_and_the_pag
     app = A.create_app(root)
     c = app.server.test_client()
     t0 = time.perf_counter()
-    r = _post(c, _body(app, "timeline-graph.figure", {"focus.value": "aaa/episode_000.trace.safetensors",
-                                                      "agent.value": 0, "head.value": "mean", "version.data": None}))
+    r = _post(
+        c,
+        _body(
+            app,
+            "timeline-graph.figure",
+            {
+                "focus.value": "aaa/episode_000.trace.safetensors",
+                "agent.value": 0,
+                "head.value": "mean",
+                "version.data": None,
+            },
+        ),
+    )
     assert r.status_code == 200 and time.perf_counter() - t0 < 10
     fig = r.get_json()["response"]["timeline-graph"]["figure"]
     assert fig["data"] == [] and "n_clusters" in json.dumps(fig["layout"])
-    r = _post(c, _body(app, "timeline-graph.figure", {"focus.value": GOOD, "agent.value": 0, "head.value": "mean",
-                                                      "version.data": None}))
+    r = _post(
+        c,
+        _body(
+            app,
+            "timeline-graph.figure",
+            {"focus.value": GOOD, "agent.value": 0, "head.value": "mean", "version.data": None},
+        ),
+    )
     assert r.status_code == 200 and r.get_json()["response"]["timeline-graph"]["figure"]["data"]
 
 
@@ -104,6 +144,7 @@ def test_a_callback_that_cannot_finish_is_stopped_and_answered_with_an_error(roo
         while not stop.is_set():
             pass
         return real(view, *a, **k)
+
     app = A.create_app(root)
     c = app.server.test_client()
     # the first request sets the server up (Dash builds the layout's first view then): before the view gets stuck
@@ -112,13 +153,20 @@ def test_a_callback_that_cannot_finish_is_stopped_and_answered_with_an_error(roo
     out = {}
 
     def call():
-        out["r"] = _post(c, _body(app, "timeline-graph.figure", {"focus.value": GOOD, "agent.value": 0,
-                                                                 "head.value": "mean", "version.data": None}))
+        out["r"] = _post(
+            c,
+            _body(
+                app,
+                "timeline-graph.figure",
+                {"focus.value": GOOD, "agent.value": 0, "head.value": "mean", "version.data": None},
+            ),
+        )
+
     th = threading.Thread(target=call, daemon=True)
     t0 = time.perf_counter()
     th.start()
     th.join(timeout=15)
-    stop.set()              # frees the thread if nothing stopped it
+    stop.set()  # frees the thread if nothing stopped it
     th.join(timeout=5)
     assert "r" in out and time.perf_counter() - t0 < 15
     assert out["r"].status_code == 503 and "ran past 1 s" in out["r"].get_data(as_text=True)
@@ -127,8 +175,15 @@ def test_a_callback_that_cannot_finish_is_stopped_and_answered_with_an_error(roo
 
 
 # ------------------------------------------------------------------ recording ids
-@pytest.mark.parametrize("rid", ["./good/episode_000.trace.safetensors", "good//episode_000.trace.safetensors",
-                                 "good/./episode_000.trace.safetensors", "good/episode_000.trace.safetensors/"])
+@pytest.mark.parametrize(
+    "rid",
+    [
+        "./good/episode_000.trace.safetensors",
+        "good//episode_000.trace.safetensors",
+        "good/./episode_000.trace.safetensors",
+        "good/episode_000.trace.safetensors/",
+    ],
+)
 def test_non_canonical_ids_of_a_listed_recording_are_refused(root, rid):
     with pytest.raises(D.UnsafePath, match="not canonical|not a .trace"):
         D.resolve_id(root, rid)
@@ -147,7 +202,7 @@ def test_thirty_projection_requests_with_id_variants_write_one_cache_file(root):
     assert list(root.rglob("*.npz")) == []
     for _ in range(30):
         assert service.request(root, [GOOD], "pca").state == "ready"
-        ProjectionService().request(root, [GOOD], "pca")        # fresh servers: read from the one file
+        ProjectionService().request(root, [GOOD], "pca")  # fresh servers: read from the one file
     assert len(list(root.rglob("*.npz"))) == 1
 
 
@@ -158,7 +213,7 @@ def test_an_unlisted_id_and_too_many_ids_are_refused(root):
     many = [f"r{k}/episode_000.trace.safetensors" for k in range(G.LIMITS.ids_per_request + 1)]
     st = ProjectionService().request(root, many, "pca")
     assert st.state == "error" and f"at most {G.LIMITS.ids_per_request}" in st.error
-    assert A.toggle_recording(root, GOOD, many[:-1]) is A.no_update      # the selection is full
+    assert A.toggle_recording(root, GOOD, many[:-1]) is A.no_update  # the selection is full
     version = A.selection_version(root, [GOOD] * (G.LIMITS.ids_per_request + 3), None, None)
     assert len(version["ids"]) == G.LIMITS.ids_per_request and "at most" in version["errors"][0]
 
@@ -173,7 +228,7 @@ def test_projection_cache_is_pruned_oldest_first(root):
     removed = G.prune_projection_cache(root, max_bytes=3500)
     assert sorted(removed) == files[:3]
     assert [p.exists() for p in files] == [False] * 3 + [True] * 3
-    assert (root / GOOD).exists()                     # traces are never touched
+    assert (root / GOOD).exists()  # traces are never touched
 
 
 # ------------------------------------------------------------------ request size, Host
@@ -184,7 +239,7 @@ def test_a_30_mb_body_is_refused_unread_and_a_long_id_is_not_echoed(root):
     body["pad"] = "x" * (30 << 20)
     r = _post(c, body)
     assert r.status_code == 413 and len(r.get_data()) < 300
-    long_id = "a/" * 200_000 + "episode_000.trace.safetensors"       # 400 kB, under the body limit
+    long_id = "a/" * 200_000 + "episode_000.trace.safetensors"  # 400 kB, under the body limit
     r = _post(c, _body(app, "role-graph.figure", _step_inputs(long_id)))
     text = r.get_data(as_text=True)
     assert r.status_code == 400 and "longer than 512" in text and len(text) < 300
@@ -215,19 +270,28 @@ def test_a_non_loopback_host_prints_a_warning(capsys, tmp_path):
 
 
 # ------------------------------------------------------------------ malformed arguments
-@pytest.mark.parametrize("first,inputs,field", [
-    ("role-graph.figure", _step_inputs(GOOD, head="999"), "head.value"),
-    ("role-graph.figure", _step_inputs(GOOD, step="abc"), "step.value"),
-    ("role-graph.figure", _step_inputs(GOOD, agent=[1]), "agent.value"),
-    ("role-graph.figure", _step_inputs({"rid": GOOD}), "focus.value"),
-    ("role-graph.figure", _step_inputs([GOOD]), "focus.value"),
-    ("timeline-graph.figure", {"focus.value": GOOD, "agent.value": 0, "head.value": {"h": 1}, "version.data": None},
-     "head.value"),
-    ("version.data", {"selected.data": {"a": GOOD}, "listing-sig.data": None}, "selected.data"),
-    ("version.data", {"selected.data": [[GOOD]], "listing-sig.data": None}, "selected.data"),
-    ("proj.data", {"version.data": {"ids": [{"x": 1}]}, "method.value": "pca", "progress-tick.n_intervals": 0},
-     "version.data"),
-])
+@pytest.mark.parametrize(
+    "first,inputs,field",
+    [
+        ("role-graph.figure", _step_inputs(GOOD, head="999"), "head.value"),
+        ("role-graph.figure", _step_inputs(GOOD, step="abc"), "step.value"),
+        ("role-graph.figure", _step_inputs(GOOD, agent=[1]), "agent.value"),
+        ("role-graph.figure", _step_inputs({"rid": GOOD}), "focus.value"),
+        ("role-graph.figure", _step_inputs([GOOD]), "focus.value"),
+        (
+            "timeline-graph.figure",
+            {"focus.value": GOOD, "agent.value": 0, "head.value": {"h": 1}, "version.data": None},
+            "head.value",
+        ),
+        ("version.data", {"selected.data": {"a": GOOD}, "listing-sig.data": None}, "selected.data"),
+        ("version.data", {"selected.data": [[GOOD]], "listing-sig.data": None}, "selected.data"),
+        (
+            "proj.data",
+            {"version.data": {"ids": [{"x": 1}]}, "method.value": "pca", "progress-tick.n_intervals": 0},
+            "version.data",
+        ),
+    ],
+)
 def test_malformed_callback_arguments_get_a_clear_400(root, first, inputs, field):
     app = A.create_app(root)
     c = app.server.test_client()
@@ -239,9 +303,9 @@ def test_malformed_callback_arguments_get_a_clear_400(root, first, inputs, field
 def test_a_head_the_recording_lacks_falls_back_to_the_mean(root):
     app = A.create_app(root)
     c = app.server.test_client()
-    r = _post(c, _body(app, "role-graph.figure", _step_inputs(GOOD, head="9")))    # the trace has 4 heads
+    r = _post(c, _body(app, "role-graph.figure", _step_inputs(GOOD, head="9")))  # the trace has 4 heads
     assert r.status_code == 200
-    bars = r.get_json()["response"]["attn-bars-data"]["data"]       # drawn by the page while on screen
+    bars = r.get_json()["response"]["attn-bars-data"]["data"]  # drawn by the page while on screen
     assert "mean over 4 heads" in json.dumps(bars["layout"])
 
 
@@ -272,6 +336,7 @@ sys.exit(main(sys.argv[1:]))
 
 def _wait_http(port, proc, timeout=90):
     import urllib.request
+
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         assert proc.poll() is None, proc.stdout.read()
@@ -287,21 +352,32 @@ def _wait_http(port, proc, timeout=90):
 def _post_timeline(port, focus):
     """Post the timeline callback without waiting for the answer (the view is stuck)."""
     app = A.create_app(Path("."))
-    body = json.dumps(_body(app, "timeline-graph.figure", {"focus.value": focus, "agent.value": 0,
-                                                           "head.value": "mean", "version.data": None})).encode()
+    body = json.dumps(
+        _body(
+            app,
+            "timeline-graph.figure",
+            {"focus.value": focus, "agent.value": 0, "head.value": "mean", "version.data": None},
+        )
+    ).encode()
     s = socket.create_connection(("127.0.0.1", port))
-    s.sendall(b"POST /_dash-update-component HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
-              + f"Content-Length: {len(body)}\r\n\r\n".encode() + body)
+    s.sendall(
+        b"POST /_dash-update-component HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+        + f"Content-Length: {len(body)}\r\n\r\n".encode()
+        + body
+    )
     return s
 
 
 @pytest.fixture(scope="module")
 def demo_checkpoint(tmp_path_factory):
     import torch
+
     from mcrr_core.learn.fresh import save_untrained_checkpoint
+
     torch.set_num_threads(1)
-    return save_untrained_checkpoint(tmp_path_factory.mktemp("ckpt") / "fresh", source_tasks=("2s3z",),
-                                     hidden=16, heads=2, mixer_embed=8)
+    return save_untrained_checkpoint(
+        tmp_path_factory.mktemp("ckpt") / "fresh", source_tasks=("2s3z",), hidden=16, heads=2, mixer_embed=8
+    )
 
 
 @pytest.mark.parametrize("command", ["dashboard", "demo"])
@@ -311,12 +387,18 @@ def test_sigterm_stops_the_server_within_two_seconds_even_with_a_stuck_callback(
     if command == "demo":
         args += ["--checkpoint", str(demo_checkpoint)]
     env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
-    proc = subprocess.Popen([sys.executable, "-c", STUCK_SERVER, *args], env=env, cwd=str(root),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", STUCK_SERVER, *args],
+        env=env,
+        cwd=str(root),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         _wait_http(port, proc, timeout=240 if command == "demo" else 90)
         socks = [_post_timeline(port, GOOD) for _ in range(2)]
-        time.sleep(1.5)                               # the callbacks are inside the regex by now
+        time.sleep(1.5)  # the callbacks are inside the regex by now
         assert proc.poll() is None
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
@@ -337,8 +419,13 @@ def test_sigterm_stops_the_server_within_two_seconds_even_with_a_stuck_callback(
 def test_a_port_out_of_range_is_a_one_line_error():
     env = dict(os.environ, PYTHONPATH=str(REPO))
     for command in ("dashboard", "demo"):
-        r = subprocess.run([sys.executable, "-m", "mcrr_core.cli", command, "--port", "99999"], env=env,
-                           capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            [sys.executable, "-m", "mcrr_core.cli", command, "--port", "99999"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 2 and "Traceback" not in r.stderr
         assert "expected a port from 1 to 65535, got '99999'" in r.stderr.strip().splitlines()[-1]
 
@@ -348,8 +435,18 @@ def test_a_killed_rrd_replay_leaves_no_part_folder_after_the_next_write(tmp_path
     the abandoned `.replay.rrd.*` folder and writes the .rrd."""
     out = tmp_path / "rec"
     env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "mcrr_core.cli", "replay", str(demo_checkpoint), "--task", "2s3z", "--out", str(out),
-           "--rrd"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mcrr_core.cli",
+        "replay",
+        str(demo_checkpoint),
+        "--task",
+        "2s3z",
+        "--out",
+        str(out),
+        "--rrd",
+    ]
     proc = subprocess.Popen(cmd + ["--episodes", "50"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 180

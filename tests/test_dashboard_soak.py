@@ -2,6 +2,7 @@
 grows a trace. Checks the run is clean (no HTTP error, no page or server error, every tab
 answers a step change at the end) and that its measurements exist; timings are the
 benchmark's business (`mcrr bench dashboard --soak`), not this test's."""
+
 import os
 from pathlib import Path
 
@@ -14,6 +15,7 @@ pytest.importorskip("playwright.sync_api", reason="playwright (python) is not in
 def test_one_minute_soak_is_clean():
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from viz_app.dashboard_soak import run_soak
+
     lines = []
     [row] = run_soak(minutes=1.0, tabs=4, seed=0, log=lines.append)
     assert row["errors"] == 0 and row["http_5xx"] == 0 and row["server_tracebacks"] == 0, "\n".join(lines)

@@ -2,6 +2,7 @@
 and .rrd files, and serves the dashboard on 127.0.0.1 (a short-lived process). It runs on an
 untrained checkpoint of the demo's tasks; that the default shipped checkpoint is there and
 replays is tests/test_shipped_checkpoints.py's."""
+
 import os
 import socket
 import subprocess
@@ -22,9 +23,25 @@ def free_port() -> int:
 def test_demo_writes_recordings_and_serves_the_dashboard(tmp_path, untrained_m_with_unseen):
     port = free_port()
     env = dict(os.environ, MCRR_THREADS="1")
-    proc = subprocess.Popen([sys.executable, "-m", "mcrr_core.cli", "demo", "--checkpoint", str(untrained_m_with_unseen),
-                             "--recordings", str(tmp_path), "--port", str(port)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mcrr_core.cli",
+            "demo",
+            "--checkpoint",
+            str(untrained_m_with_unseen),
+            "--recordings",
+            str(tmp_path),
+            "--port",
+            str(port),
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.time() + 120
         body = None
@@ -35,11 +52,13 @@ def test_demo_writes_recordings_and_serves_the_dashboard(tmp_path, untrained_m_w
                     break
             except OSError:
                 time.sleep(0.5)
-        assert body is not None, f"dashboard never answered; demo output:\n{proc.stdout.read() if proc.poll() is not None else ''}"
+        assert body is not None, (
+            f"dashboard never answered; demo output:\n{proc.stdout.read() if proc.poll() is not None else ''}"
+        )
         assert "_dash-config" in body or "dash" in body.lower()
         traces = list(tmp_path.rglob("*.trace.safetensors"))
         rrds = list(tmp_path.rglob("*.rrd"))
-        assert len(traces) >= 2 and len(rrds) >= 2      # a source and an unseen task
+        assert len(traces) >= 2 and len(rrds) >= 2  # a source and an unseen task
     finally:
         proc.terminate()
         try:

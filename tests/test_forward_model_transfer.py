@@ -25,13 +25,17 @@ def synthetic_task(k: int):
     """Task k's linear dynamics: next = x @ A_k for own / entity / state features, reward c_k."""
     g = torch.Generator().manual_seed(1000 + k)
     sign = [1.0, -1.0, 0.0][k]  # identity, reflection, and a fresh random map
+
     def linear_map(dim):
         if sign != 0.0:
             return sign * torch.eye(dim)
         q, _ = torch.linalg.qr(torch.randn(dim, dim, generator=g))
         return q
+
     return {
-        "own": linear_map(OWN), "ent": linear_map(ENT), "state": linear_map(SE),
+        "own": linear_map(OWN),
+        "ent": linear_map(ENT),
+        "state": linear_map(SE),
         "c": torch.randn(SE, generator=g) * 1.5,
     }
 
@@ -43,7 +47,7 @@ def synthetic_batch(task, b, n, m, gen, noise=0.01) -> TransitionBatch:
     mask = (torch.rand(b, n, e, generator=gen) > 0.3) & ally_alive.unsqueeze(-1)
     entities = torch.randn(b, n, e, ENT, generator=gen) * mask.unsqueeze(-1)
     own_in = torch.randn(b, n, layout.AGENT_OWN_INPUT_DIM, generator=gen)
-    own = own_in[..., layout.MOVE_DIM:layout.MOVE_DIM + OWN]
+    own = own_in[..., layout.MOVE_DIM : layout.MOVE_DIM + OWN]
     actions = torch.randint(0, layout.N_BASIC_ACTIONS + m, (b, n), generator=gen)
     slot_entity = (n - 1 + torch.arange(m)).expand(n, m)  # attack slots address enemies
     action_basic, action_target = encode_actions(actions, slot_entity, e)
@@ -51,10 +55,16 @@ def synthetic_batch(task, b, n, m, gen, noise=0.01) -> TransitionBatch:
     state_enemy = torch.randn(b, m, SE, generator=gen)
     eps = lambda *shape: noise * torch.randn(*shape, generator=gen)
     return TransitionBatch(
-        own_in=own_in, entities=entities, entity_mask=mask,
-        action_basic=action_basic, action_target=action_target,
-        state_env=torch.rand(b, 1, generator=gen), state_ally=state_ally, state_enemy=state_enemy,
-        ally_alive=ally_alive, enemy_alive=enemy_alive,
+        own_in=own_in,
+        entities=entities,
+        entity_mask=mask,
+        action_basic=action_basic,
+        action_target=action_target,
+        state_env=torch.rand(b, 1, generator=gen),
+        state_ally=state_ally,
+        state_enemy=state_enemy,
+        ally_alive=ally_alive,
+        enemy_alive=enemy_alive,
         next_own=own @ task["own"] + eps(b, n, OWN),
         next_entities=entities @ task["ent"] + eps(b, n, e, ENT),
         next_state_ally=state_ally @ task["state"] + eps(b, n, SE),
@@ -103,10 +113,16 @@ def test_forward_model_is_population_and_permutation_invariant():
     batch = synthetic_batch(task, 4, n, m, torch.Generator().manual_seed(5))
     perm = torch.randperm(m, generator=torch.Generator().manual_seed(0))
     ent_perm = torch.cat([torch.arange(n - 1), n - 1 + perm])
-    permuted = TransitionBatch(**{**batch.__dict__,
-        "entities": batch.entities[:, :, ent_perm], "entity_mask": batch.entity_mask[:, :, ent_perm],
-        "action_target": batch.action_target[:, :, ent_perm], "state_enemy": batch.state_enemy[:, perm],
-        "enemy_alive": batch.enemy_alive[:, perm]})
+    permuted = TransitionBatch(
+        **{
+            **batch.__dict__,
+            "entities": batch.entities[:, :, ent_perm],
+            "entity_mask": batch.entity_mask[:, :, ent_perm],
+            "action_target": batch.action_target[:, :, ent_perm],
+            "state_enemy": batch.state_enemy[:, perm],
+            "enemy_alive": batch.enemy_alive[:, perm],
+        }
+    )
     p, q = model(batch, z), model(permuted, z)
     torch.testing.assert_close(q["reward"], p["reward"], rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(q["next_state_enemy"], p["next_state_enemy"][:, perm], rtol=1e-5, atol=1e-5)
@@ -161,8 +177,7 @@ def test_simplex_weights_identify_the_source_task_of_new_data(one_thread):
 
     snapshot = {name: p.detach().clone() for name, p in model.named_parameters()}
     for k in range(n_tasks):
-        fresh = [synthetic_batch(tasks[k], b, n, m, torch.Generator().manual_seed(50 + k + 10 * i))
-                 for i in range(4)]
+        fresh = [synthetic_batch(tasks[k], b, n, m, torch.Generator().manual_seed(50 + k + 10 * i)) for i in range(4)]
         weights, z_new, history = fit_simplex_weights(model, reps, fresh, steps=60, lr=0.1, seed=k)
         assert weights.shape == (n_tasks,) and z_new.shape == (task_dim,) and len(history) == 60
         torch.testing.assert_close(weights.sum(), torch.tensor(1.0))

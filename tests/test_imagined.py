@@ -1,13 +1,19 @@
 """REFIL's imagined learning (variant refil): the random groups, the masks they make, the
 imagined mixer, and the combined loss against its parts."""
+
 import copy
 
 import numpy as np
 import pytest
 import torch
 
-from mcrr_core.learn.imagined import (AGENT_INPUTS, entity_units, group_observation_masks,
-                                      imagined_q_tot, sample_unit_groups)
+from mcrr_core.learn.imagined import (
+    AGENT_INPUTS,
+    entity_units,
+    group_observation_masks,
+    imagined_q_tot,
+    sample_unit_groups,
+)
 from mcrr_core.learn.learner import Learner
 from mcrr_core.learn.model import MCRRModel
 from mcrr_core.learn.td_loss import masked_td_error_sum
@@ -72,11 +78,11 @@ def test_an_agent_within_its_group_ignores_the_other_group():
     model, obs = trainer.model, batch.obs
     n, m = obs["ally_alive"].shape[-1], obs["enemy_alive"].shape[-1]
     group = torch.zeros(batch.actions.shape[0], n + m, dtype=torch.bool)
-    group[:, n:] = True                     # allies in one group, enemies in the other
+    group[:, n:] = True  # allies in one group, enemies in the other
     # What the enemies look like changes: the allies' "within" pass (masks and zeroed features
     # as imagined_q_tot builds them) does not see it; the imagined Q_tot does, by "interact".
     changed = dict(obs, obs_entities=obs["obs_entities"].clone())
-    changed["obs_entities"][..., n - 1:, :] += 1.0
+    changed["obs_entities"][..., n - 1 :, :] += 1.0
     within, _ = group_observation_masks(obs["obs_entity_mask"], group)
 
     def within_q(o):
@@ -97,7 +103,7 @@ def test_refil_loss_is_the_weighted_sum_of_its_parts(weight):
     cfg = copy.deepcopy(trainer.cfg.train)
     cfg.imagined_weight = weight
     learner = Learner(trainer.model, cfg, seed=3)
-    gen = lambda: torch.Generator().manual_seed(11)                     # noqa: E731
+    gen = lambda: torch.Generator().manual_seed(11)  # noqa: E731
     td_refil, _, _ = learner._td_chunk(batch, slot.slot_entity, None, gen())
 
     plain = MCRRModel(trainer.cfg.model, tiny_config("qmix", ("4m",)).flags)

@@ -1,6 +1,7 @@
 """Renaming a run's tasks (tools/rename_run_tasks.py): a run on a map file's collision
 variants becomes the run of the paper's tasks under the run rule unit_separation, plays exactly
 the same episodes, keeps every number, resumes, and is refused where the games would differ."""
+
 import importlib.util
 import json
 from pathlib import Path
@@ -30,14 +31,26 @@ def quiet(*_):
 def variant_run(tmp_path_factory):
     """A tiny mcrr run on two collision-variant maps, paused: resume/ and model/ (best/ once an evaluation wins)."""
     out = tmp_path_factory.mktemp("variant-run")
-    cfg = config_from_dict({
-        "run": {"name": "sep", "source_tasks": list(NAMES), "seed": 2, "total_env_steps": 1200, "threads": 1},
-        "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
-        "train": {"envs_per_task": 4, "episodes_per_iteration": 4, "batch_episodes": 4, "buffer_episodes": 32,
-                  "role_interval": 2, "target_update_episodes": 20, "eval_interval_steps": 300,
-                  "eval_episodes": 4, "save_interval_steps": 100_000, "save_buffers": False,
-                  "resume_exact": False},
-        "task_rep": {"explore_steps": 200, "explainer_iterations": 2, "explainer_batch": 16}})
+    cfg = config_from_dict(
+        {
+            "run": {"name": "sep", "source_tasks": list(NAMES), "seed": 2, "total_env_steps": 1200, "threads": 1},
+            "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
+            "train": {
+                "envs_per_task": 4,
+                "episodes_per_iteration": 4,
+                "batch_episodes": 4,
+                "buffer_episodes": 32,
+                "role_interval": 2,
+                "target_update_episodes": 20,
+                "eval_interval_steps": 300,
+                "eval_episodes": 4,
+                "save_interval_steps": 100_000,
+                "save_buffers": False,
+                "resume_exact": False,
+            },
+            "task_rep": {"explore_steps": 200, "explainer_iterations": 2, "explainer_batch": 16},
+        }
+    )
     Trainer(cfg, out, log=quiet).train(until_env_steps=600)
     return out
 
@@ -74,8 +87,11 @@ def test_the_renamed_run_is_the_same_run_under_the_rule(variant_run, tmp_path):
 
 
 def test_renaming_is_refused_where_the_games_differ(variant_run, tmp_path):
-    with pytest.raises(ValueError, match=r"5m_sep -> 5m: not the same game under the new rules "
-                                         r"\(differs in unit_separation\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"5m_sep -> 5m: not the same game under the new rules "
+        r"\(differs in unit_separation\)",
+    ):
         # the file's maps set collisions, the maps' default: turning them off makes another game
         rename_run_tasks(variant_run, tmp_path / "a", NAMES, {"unit_separation": False})
     with pytest.raises(ValueError, match=r"'3m' is not one of its source tasks"):
@@ -84,7 +100,7 @@ def test_renaming_is_refused_where_the_games_differ(variant_run, tmp_path):
         rename_run_tasks(variant_run, tmp_path / "c", NAMES, {"collide": True})
     with pytest.raises(ValueError, match=r"name one task twice"):
         rename_run_tasks(variant_run, tmp_path / "e", {f"{FILE}:5m_sep": f"{FILE}:5m_vs_6m_sep"})
-    assert not any((tmp_path / d).exists() for d in "abce")       # refused before writing anything
+    assert not any((tmp_path / d).exists() for d in "abce")  # refused before writing anything
     (tmp_path / "d").mkdir()
     with pytest.raises(ValueError, match=r"d: exists; give a new directory"):
         rename_run_tasks(variant_run, tmp_path / "d", NAMES, {"unit_separation": True})

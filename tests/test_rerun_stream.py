@@ -2,6 +2,7 @@
 Rerun's own reader (rerun.chunk.RrdReader, rerun-sdk 0.47) and checked entity by entity; the
 views' pieces (labels, bounds, blanked rows, the shared palette and projection) on hand-made and
 synthetic traces."""
+
 from __future__ import annotations
 
 import socket
@@ -31,6 +32,7 @@ EPISODES = 2
 
 # ----------------------------------------------------------------------------- fixtures
 
+
 @pytest.fixture(scope="module")
 def replay(tmp_path_factory):
     """Two greedy episodes of an untrained checkpoint on 2s3z, streamed to one .rrd file."""
@@ -42,12 +44,20 @@ def replay(tmp_path_factory):
     threads = torch.get_num_threads()
     root = tmp_path_factory.mktemp("rerun")
     ck = save_untrained_checkpoint(root / "untrained", "mcrr", ("2s3z", "3s5z"), seed=0)
-    torch.set_num_threads(1)          # Trainer.__init__ (inside save_untrained_checkpoint) sets 2
+    torch.set_num_threads(1)  # Trainer.__init__ (inside save_untrained_checkpoint) sets 2
     rrd = root / "recordings" / "replay.rrd"
     sink, close = rs.make_rerun_sink(rrd=str(rrd))
     try:
-        traces = replay_checkpoint(ck, TASK, episodes=EPISODES, seed=0, epsilon=0.0,
-                                   out_dir=root / "recordings", sinks=[sink], log=lambda *_: None)
+        traces = replay_checkpoint(
+            ck,
+            TASK,
+            episodes=EPISODES,
+            seed=0,
+            epsilon=0.0,
+            out_dir=root / "recordings",
+            sinks=[sink],
+            log=lambda *_: None,
+        )
     finally:
         close()
     yield traces, rrd
@@ -67,7 +77,7 @@ class Entity:
         names = [n for n in batch.schema.names if n != P.TIMELINE and not n.startswith("rerun.controls")]
         if chunk.is_static:
             for n in names:
-                value = batch.column(n).to_pylist()[-1]       # one row: a list of instances
+                value = batch.column(n).to_pylist()[-1]  # one row: a list of instances
                 self.static[n] = value[0] if isinstance(value, list) and len(value) == 1 else value
             return
         steps = batch.column(P.TIMELINE).to_pylist()
@@ -82,7 +92,7 @@ class Entity:
 def read_rrd(path: Path) -> dict[str, dict[str, Entity]]:
     """recording id -> entity path (no leading "/") -> Entity."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")        # files without footer (the --save of a gRPC server)
+        warnings.simplefilter("ignore")  # files without footer (the --save of a gRPC server)
         reader = RrdReader(path)
         out = {}
         for store in reader.recordings():
@@ -106,12 +116,33 @@ def blueprint_origins(path: Path) -> set[str]:
 
 
 def expected_paths(n_agents: int) -> list[str]:
-    paths = [P.BORDER, P.ALLIES, P.ENEMIES, P.ATTACKS, P.ROLE_POINTS, P.ROLE_TRAIL, P.ROLE_NAMES, P.ROLE_CAPTION,
-             P.ROLE_PROFILES, P.MIXER_ATTENTION, P.MIXER_TOKENS, P.REWARD, P.Q_TOT, P.RETURN, P.RETURN_TO_GO,
-             P.CLUSTER_QUALITY, P.INFO]
+    paths = [
+        P.BORDER,
+        P.ALLIES,
+        P.ENEMIES,
+        P.ATTACKS,
+        P.ROLE_POINTS,
+        P.ROLE_TRAIL,
+        P.ROLE_NAMES,
+        P.ROLE_CAPTION,
+        P.ROLE_PROFILES,
+        P.MIXER_ATTENTION,
+        P.MIXER_TOKENS,
+        P.REWARD,
+        P.Q_TOT,
+        P.RETURN,
+        P.RETURN_TO_GO,
+        P.CLUSTER_QUALITY,
+        P.INFO,
+    ]
     for i in range(n_agents):
-        paths += [P.agent_map_attention_path(i), P.agent_attention_path(i), P.agent_status_path(i),
-                  P.agent_heads_path(i), P.agent_q_path(i)]
+        paths += [
+            P.agent_map_attention_path(i),
+            P.agent_attention_path(i),
+            P.agent_status_path(i),
+            P.agent_heads_path(i),
+            P.agent_q_path(i),
+        ]
     return paths
 
 
@@ -127,6 +158,7 @@ def tensor_values(value: dict) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- palette and projection
 
+
 def test_cluster_colours_are_fixed_distinct_and_not_the_enemy_red():
     labels = np.array([[0, 1, 2, 1, -1], [2, 2, 0, 1, -1]])
     colors = palette.cluster_rgba(labels)
@@ -137,7 +169,9 @@ def test_cluster_colours_are_fixed_distinct_and_not_the_enemy_red():
     assert (colors[labels == -1] == palette.rgba(palette.NO_CLUSTER)).all()
     distinct = {tuple(x) for x in palette.cluster_rgba(np.arange(len(palette.CLUSTER)))}
     assert len(distinct) == len(palette.CLUSTER)
-    assert tuple(palette.rgba(palette.ENEMY)) not in distinct and tuple(palette.rgba(palette.NO_CLUSTER)) not in distinct
+    assert (
+        tuple(palette.rgba(palette.ENEMY)) not in distinct and tuple(palette.rgba(palette.NO_CLUSTER)) not in distinct
+    )
     # a fixed mapping: independent of which other labels are present, and it wraps past the palette
     assert (palette.cluster_rgba([3])[0] == palette.cluster_rgba([0, 1, 2, 3])[3]).all()
     assert (palette.cluster_rgba([len(palette.CLUSTER) + 1])[0] == palette.rgba(palette.CLUSTER[1])).all()
@@ -148,6 +182,7 @@ def test_cluster_colours_are_fixed_distinct_and_not_the_enemy_red():
 def test_dashboard_and_rerun_use_one_palette(replay):
     """The colour Rerun writes for an ally of cluster c is the dashboard's colour of cluster c."""
     from viz_app.dashboard import theme
+
     assert theme.CLUSTER == list(palette.CLUSTER) and theme.AGENTS == list(palette.AGENTS)
     assert theme.ENEMY_EDGE == palette.ENEMY and theme.HEAL == palette.HEAL and theme.DEAD == palette.DEAD
     traces, rrd = replay
@@ -156,7 +191,7 @@ def test_dashboard_and_rerun_use_one_palette(replay):
     colors = ents[P.ALLIES].at("Points2D:colors")
     alive = trace.unit_alive.astype(bool)
     t = 0
-    clusters = trace.cluster_step[t][alive[t, :trace.n_agents]]
+    clusters = trace.cluster_step[t][alive[t, : trace.n_agents]]
     # Rerun stores a colour as one packed 0xRRGGBBAA
     dashboard = [int(theme.CLUSTER[c % len(theme.CLUSTER)][1:] + "ff", 16) for c in clusters]
     assert colors[t] == dashboard
@@ -169,6 +204,7 @@ def test_pca_recovers_a_planted_axis_and_the_dashboard_uses_it():
     axis = np.array([3.0, 4.0, 0.0, 0.0]) / 5.0
     x = rng.normal(size=(400, 1)) * 5.0 * axis + rng.normal(size=(400, 4)) * 0.1 + 7.0
     from viz_app.projection import pca_2d
+
     pts, ratio = pca_2d(x)
     assert ratio[0] > 0.95 and ratio.sum() <= 1.0 + 1e-6
     # the first coordinate is the projection on the planted axis (largest loading positive: +)
@@ -178,17 +214,20 @@ def test_pca_recovers_a_planted_axis_and_the_dashboard_uses_it():
     mask = np.arange(400) < 200
     pts_m, _ = pca_2d(x, mask)
     assert np.allclose(pts_m[:200].mean(axis=0), 0.0, atol=1e-5) and pts_m.shape == (400, 2)
-    assert np.array_equal(pca_2d(x)[0], pts)          # deterministic
+    assert np.array_equal(pca_2d(x)[0], pts)  # deterministic
     from viz_app.dashboard.projections import fit_2d
+
     assert np.allclose(fit_2d(x, "pca"), pts, atol=1e-5)
     assert np.allclose(pca_2d(x[:, :1])[0][:, 1], 0.0) and pca_2d(x[:, :0])[0].shape == (400, 2)
 
 
 # ----------------------------------------------------------------------------- labels, bounds, blanked rows
 
+
 def _small_trace():
     """Synthetic MMM battle (10 v 10), 30 steps: agents 5 and 6 die at step 10, agent 9 at 11."""
     from viz_app.synthetic_traces import make_trace
+
     return make_trace(n_steps=30, seed=0)
 
 
@@ -259,30 +298,35 @@ def test_the_mixer_gives_dead_agents_no_weight():
 
     from mcrr_core.env import layout
     from mcrr_core.nets.mixer import RoleMixer
+
     torch.manual_seed(0)
     B, N, M, R = 6, 4, 3, 8
     mixer = RoleMixer(role_dim=R, embed=16)
-    inp = dict(q_chosen=torch.randn(B, N), state_env=torch.randn(B, layout.STATE_ENV_DIM),
-               state_ally=torch.randn(B, N, layout.STATE_ENTITY_DIM),
-               state_enemy=torch.randn(B, M, layout.STATE_ENTITY_DIM),
-               ally_alive=torch.tensor([True, False, True, True]).expand(B, N).clone(),
-               enemy_alive=torch.ones(B, M, dtype=torch.bool), role=torch.randn(B, N, R))
+    inp = dict(
+        q_chosen=torch.randn(B, N),
+        state_env=torch.randn(B, layout.STATE_ENV_DIM),
+        state_ally=torch.randn(B, N, layout.STATE_ENTITY_DIM),
+        state_enemy=torch.randn(B, M, layout.STATE_ENTITY_DIM),
+        ally_alive=torch.tensor([True, False, True, True]).expand(B, N).clone(),
+        enemy_alive=torch.ones(B, M, dtype=torch.bool),
+        role=torch.randn(B, N, R),
+    )
     q_tot, attn = mixer(**inp)
     other = dict(inp, q_chosen=inp["q_chosen"].clone(), role=inp["role"].clone())
     other["q_chosen"][:, 1] += 100.0
     other["role"][:, 1] = torch.randn(B, R) * 10
     q_other, attn_other = mixer(**other)
     torch.testing.assert_close(q_other, q_tot)
-    assert not torch.allclose(attn_other[:, 1], attn[:, 1])     # the dead agent's row moved, Q_tot did not
+    assert not torch.allclose(attn_other[:, 1], attn[:, 1])  # the dead agent's row moved, Q_tot did not
     live = dict(inp, q_chosen=inp["q_chosen"].clone())
     live["q_chosen"][:, 0] += 100.0
-    assert (mixer(**live)[0] > q_tot).all()                      # a living agent's Q does enter
+    assert (mixer(**live)[0] > q_tot).all()  # a living agent's Q does enter
 
 
 def test_attention_bars_lines_and_dead_mark():
     trace = _small_trace()
-    T, N = trace.n_steps, trace.n_agents
-    i = 5                                                       # dies at step 10
+    T, _N = trace.n_steps, trace.n_agents
+    i = 5  # dies at step 10
     centers, half, colors, labels, lengths = attention_view.attention_bars(trace, i)
     alive = trace.unit_alive[:T, i].astype(bool)
     E = trace.entity_attention.shape[-1]
@@ -302,7 +346,7 @@ def test_attention_bars_lines_and_dead_mark():
     pos = map_view.draw_pos(trace)
     j = int(np.flatnonzero(w0[0] >= map_view.ATTENTION_MIN)[0])
     assert np.allclose(strips[0], [pos[0, 0], pos[0, units[j]]])
-    assert np.all(np.diff(radii[:n_lines[0]][np.argsort(w0[0][w0[0] >= map_view.ATTENTION_MIN])]) >= 0)
+    assert np.all(np.diff(radii[: n_lines[0]][np.argsort(w0[0][w0[0] >= map_view.ATTENTION_MIN])]) >= 0)
 
 
 def test_role_caption_says_what_is_clustered_and_projected():
@@ -319,6 +363,7 @@ def test_role_caption_says_what_is_clustered_and_projected():
 def test_role_names_come_from_the_role_profiles_and_sit_at_their_clusters():
     from mcrr_core.roles import profile_recording, role_table_markdown
     from viz_app.rerun_views.role_names import episode_roles
+
     trace = _small_trace()
     roles = episode_roles(trace)
     profiles = profile_recording(trace)
@@ -341,8 +386,11 @@ def test_role_names_come_from_the_role_profiles_and_sit_at_their_clusters():
 def test_strips_column_matches_rerun_serialisation():
     x = np.random.default_rng(1).random((5, 2, 2)).astype(np.float32)
     col = rs_columns.strips_column(x).partition([2, 0, 3]).as_arrow_array()
-    official = next(b for b in rr.LineStrips2D(list(x)).as_component_batches()
-                    if "LineStrips2D:strips" in str(b.component_descriptor())).as_arrow_array()
+    official = next(
+        b
+        for b in rr.LineStrips2D(list(x)).as_component_batches()
+        if "LineStrips2D:strips" in str(b.component_descriptor())
+    ).as_arrow_array()
     assert len(col) == 3 and col[0].values.equals(official[:2]) and col[2].values.equals(official[2:])
 
 
@@ -362,6 +410,7 @@ def test_tensor_column_matches_rerun_serialisation():
 
 # ----------------------------------------------------------------------------- the .rrd of a replay
 
+
 def test_rrd_has_one_recording_per_episode_and_every_entity(replay):
     traces, rrd = replay
     recordings = read_rrd(rrd)
@@ -378,13 +427,29 @@ def test_step_timeline_one_row_per_step(replay):
     for trace in traces:
         T, ents = trace.n_steps, recordings[rs.recording_id(trace)]
         assert T > 0
-        for path in (P.ALLIES, P.ENEMIES, P.ATTACKS):           # the state before every step and after the last
+        for path in (P.ALLIES, P.ENEMIES, P.ATTACKS):  # the state before every step and after the last
             assert sorted(ents[path].steps) == list(range(T + 1)), path
-        per_step = [P.ROLE_POINTS, P.ROLE_TRAIL, P.MIXER_ATTENTION, P.REWARD, P.Q_TOT, P.RETURN, P.RETURN_TO_GO,
-                    P.CLUSTER_QUALITY]
-        per_step += [f(i) for i in range(trace.n_agents) for f in (P.agent_attention_path, P.agent_heads_path,
-                                                                    P.agent_q_path, P.agent_map_attention_path,
-                                                                    P.agent_status_path)]
+        per_step = [
+            P.ROLE_POINTS,
+            P.ROLE_TRAIL,
+            P.MIXER_ATTENTION,
+            P.REWARD,
+            P.Q_TOT,
+            P.RETURN,
+            P.RETURN_TO_GO,
+            P.CLUSTER_QUALITY,
+        ]
+        per_step += [
+            f(i)
+            for i in range(trace.n_agents)
+            for f in (
+                P.agent_attention_path,
+                P.agent_heads_path,
+                P.agent_q_path,
+                P.agent_map_attention_path,
+                P.agent_status_path,
+            )
+        ]
         for path in per_step:
             assert sorted(ents[path].steps) == list(range(T)), path
 
@@ -414,7 +479,9 @@ def test_units_are_the_living_units_with_short_labels_and_full_details(replay):
             assert enemies[t][0] == f"e{living_e[0]}"
     border = ents[P.BORDER].static["LineStrips2D:strips"]
     w = trace.header["map"]["width"]
-    assert np.allclose(np.asarray(border, np.float32).reshape(-1, 2), [(0, 0), (w, 0), (w, height), (0, height), (0, 0)])
+    assert np.allclose(
+        np.asarray(border, np.float32).reshape(-1, 2), [(0, 0), (w, 0), (w, height), (0, height), (0, 0)]
+    )
 
 
 def test_attack_arrows_match_unit_targets(replay):
@@ -499,7 +566,15 @@ def test_a_dead_agent_is_marked_in_its_attention_view(replay):
 def test_blueprint_is_in_the_file(replay):
     traces, rrd = replay
     origins = blueprint_origins(rrd)
-    assert {"/map", "/roles", "/q", f"/{P.VALUES}", f"/{P.PER_STEP}", f"/{P.MIXER_ATTENTION}", f"/{P.ROLE_CAPTION}"} <= origins
+    assert {
+        "/map",
+        "/roles",
+        "/q",
+        f"/{P.VALUES}",
+        f"/{P.PER_STEP}",
+        f"/{P.MIXER_ATTENTION}",
+        f"/{P.ROLE_CAPTION}",
+    } <= origins
     assert {f"/{P.agent_attention_root(i)}" for i in range(traces[0].n_agents)} <= origins
 
 
@@ -515,6 +590,7 @@ def test_role_view_falls_back_to_e_without_a_role_encoder(replay):
 
 
 # ----------------------------------------------------------------------------- live modes
+
 
 def test_sink_needs_a_destination():
     with pytest.raises(ValueError):
@@ -567,8 +643,11 @@ def test_connect_streams_to_a_grpc_server(replay, tmp_path):
         pytest.skip("no rerun binary")
     trace = replay[0][0]
     port, saved = _free_port(), tmp_path / "received.rrd"
-    server = subprocess.Popen([exe, "--serve-relay", "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [exe, "--serve-relay", "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.time() + 30
         _wait_for_port(port, server, deadline)
@@ -594,8 +673,9 @@ def test_spawn_starts_the_viewer_binary_and_streams_to_it(replay, tmp_path, monk
     trace = replay[0][0]
     port, saved, pidfile = _free_port(), tmp_path / "spawned.rrd", tmp_path / "viewer.pid"
     wrapper = tmp_path / "rerun"
-    wrapper.write_text(f"#!/bin/sh\necho $$ > '{pidfile}'\n"
-                       f"exec '{exe}' --serve-relay --bind 127.0.0.1 --save '{saved}' \"$@\"\n")
+    wrapper.write_text(
+        f"#!/bin/sh\necho $$ > '{pidfile}'\nexec '{exe}' --serve-relay --bind 127.0.0.1 --save '{saved}' \"$@\"\n"
+    )
     wrapper.chmod(0o755)
     monkeypatch.setattr(rs, "find_rerun_binary", lambda: str(wrapper))
     try:
@@ -609,6 +689,7 @@ def test_spawn_starts_the_viewer_binary_and_streams_to_it(replay, tmp_path, monk
         if pidfile.exists():
             import os
             import signal
+
             try:
                 os.kill(int(pidfile.read_text().strip()), signal.SIGTERM)
             except (ProcessLookupError, ValueError):
@@ -628,6 +709,7 @@ def test_connect_to_nothing_is_a_one_line_error():
 def test_spawn_without_a_display_is_a_one_line_error(monkeypatch):
     """The real viewer binary on a machine without a display exits at start; --spawn says so in one line."""
     import sys
+
     if not sys.platform.startswith("linux") or rs.find_rerun_binary() is None:
         pytest.skip("needs Linux and the rerun binary")
     for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
@@ -645,8 +727,11 @@ def test_rrd_together_with_connect(replay, tmp_path):
         pytest.skip("no rerun binary")
     trace = replay[0][0]
     port, saved, rrd = _free_port(), tmp_path / "received.rrd", tmp_path / "file.rrd"
-    server = subprocess.Popen([exe, "--serve-relay", "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [exe, "--serve-relay", "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.time() + 30
         _wait_for_port(port, server, deadline)
@@ -665,5 +750,8 @@ def test_rrd_together_with_connect(replay, tmp_path):
 
 def test_replay_cli_takes_rrd_connect_and_spawn_together():
     from mcrr_core.cli import build_parser
-    args = build_parser().parse_args(["replay", "ck", "--task", "2s3z", "--rrd", "x.rrd", "--connect", "9876", "--spawn"])
+
+    args = build_parser().parse_args(
+        ["replay", "ck", "--task", "2s3z", "--rrd", "x.rrd", "--connect", "9876", "--spawn"]
+    )
     assert (args.rrd, args.connect, args.spawn) == ("x.rrd", "9876", True)

@@ -4,6 +4,7 @@ software rasterizer fails with "createBuffer failed, size (33554432) is too larg
 waits until the viewer holds the recording and its layout, checks it did not crash, and saves a
 screenshot to test-artifacts/rerun/. Skipped without Chromium, Playwright or the rerun binary.
 """
+
 from __future__ import annotations
 
 import base64
@@ -23,11 +24,25 @@ from viz_app import rerun_stream as rs  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "test-artifacts" / "rerun"
-CHROMIUM = next((p for p in ("/usr/bin/chromium", shutil.which("chromium") or "", shutil.which("chromium-browser") or "")
-                 if p and Path(p).exists()), None)
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-LOAD_TIMEOUT_S = 420          # the wasm viewer on a software rasterizer; minutes on a busy 2-core machine
+CHROMIUM = next(
+    (
+        p
+        for p in ("/usr/bin/chromium", shutil.which("chromium") or "", shutil.which("chromium-browser") or "")
+        if p and Path(p).exists()
+    ),
+    None,
+)
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+LOAD_TIMEOUT_S = 420  # the wasm viewer on a software rasterizer; minutes on a busy 2-core machine
 CRASH_TEXTS = ("Rerun has crashed", "An error occurred during loading")
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no Chromium")
@@ -54,6 +69,7 @@ def _wait_for_port(port: int, proc: subprocess.Popen, deadline: float) -> None:
 def recording(tmp_path_factory):
     """A synthetic MMM battle (10 v 10, 40 steps) logged by the Rerun stream into an .rrd."""
     from viz_app.synthetic_traces import make_trace
+
     trace = make_trace(n_steps=40, seed=3)
     path = tmp_path_factory.mktemp("web") / "episode.rrd"
     rec = rr.RecordingStream(rs.APPLICATION_ID, recording_id=rs.recording_id(trace))
@@ -86,9 +102,21 @@ def test_web_viewer_opens_the_recording_without_crashing(recording):
     if exe is None:
         pytest.skip("no rerun binary")
     web_port, grpc_port = _free_port(), _free_port()
-    server = subprocess.Popen([exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port),
-                               "--port", str(grpc_port), str(rrd)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [
+            exe,
+            "--web-viewer",
+            "--bind",
+            "127.0.0.1",
+            "--web-viewer-port",
+            str(web_port),
+            "--port",
+            str(grpc_port),
+            str(rrd),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     console: list[str] = []
     try:
@@ -107,12 +135,12 @@ def test_web_viewer_opens_the_recording_without_crashing(recording):
             while time.time() < deadline:
                 assert not _crash_text(page), f"the web viewer crashed: {_crash_text(page)}; console: {console[-3:]}"
                 state = _viewer_state(page)
-                if rec_id in state and b"a0 attention" in state:      # the recording and its blueprint
+                if rec_id in state and b"a0 attention" in state:  # the recording and its blueprint
                     break
                 time.sleep(2)
             assert rec_id in state, f"the viewer did not load {rrd.name} in {LOAD_TIMEOUT_S} s"
             assert b"a0 attention" in state, "the recording's blueprint did not reach the viewer"
-            time.sleep(20)                                             # let the views draw the data
+            time.sleep(20)  # let the views draw the data
             assert not _crash_text(page), f"the web viewer crashed: {_crash_text(page)}"
             assert not any("Rerun has crashed" in m for m in console), console[-3:]
             # through CDP: page.screenshot() waits for web fonts, which the canvas app never settles

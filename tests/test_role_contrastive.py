@@ -1,4 +1,5 @@
 """Role encoder, contrastive role loss (ACORM convention), momentum update and k-means."""
+
 import math
 
 import torch
@@ -13,8 +14,10 @@ def hand_loss(q, k, labels, W, group=None):
     group = group or [0] * len(q)
     total = 0.0
     for i in range(len(q)):
+
         def s(j, i=i):
             return sum(q[i][a] * W[a][b] * k[j][b] for a in range(len(W)) for b in range(len(W)))
+
         same_set = [j for j in range(len(q)) if group[j] == group[i]]
         num = sum(math.exp(s(j)) for j in same_set if labels[j] == labels[i])
         den = sum(math.exp(s(j)) for j in same_set)
@@ -23,8 +26,12 @@ def hand_loss(q, k, labels, W, group=None):
 
 
 def as_tensors(q, k, labels, W):
-    return (torch.tensor(q, dtype=torch.float64), torch.tensor(k, dtype=torch.float64),
-            torch.tensor(labels), torch.tensor(W, dtype=torch.float64))
+    return (
+        torch.tensor(q, dtype=torch.float64),
+        torch.tensor(k, dtype=torch.float64),
+        torch.tensor(labels),
+        torch.tensor(W, dtype=torch.float64),
+    )
 
 
 def test_role_loss_closed_form():
@@ -38,8 +45,8 @@ def test_role_loss_closed_form():
 def test_role_loss_matches_hand_computation():
     q = [[0.3, -1.2], [1.5, 0.4], [-0.7, 0.9], [0.2, 0.25]]
     k = [[0.5, 0.1], [-0.3, 1.1], [0.8, -0.6], [1.0, 0.7]]
-    W = [[1.0, 0.5], [-0.25, 2.0]]               # not symmetric: catches q^T W^T k
-    labels = [0, 1, 0, 0]                        # query 1 is alone: only its own key is positive
+    W = [[1.0, 0.5], [-0.25, 2.0]]  # not symmetric: catches q^T W^T k
+    labels = [0, 1, 0, 0]  # query 1 is alone: only its own key is positive
     got = contrastive_role_loss(*as_tensors(q, k, labels, W)).item()
     assert math.isclose(got, hand_loss(q, k, labels, W), rel_tol=1e-10)
     # The example discriminates the convention: W transposed gives a different number.
@@ -59,7 +66,7 @@ def test_role_loss_stable_for_huge_logits_and_padding_groups():
     q.requires_grad_(True)
     W = torch.eye(3, requires_grad=True)
     labels = torch.tensor([0, 1, 0, 2, 1, 0, 0])
-    group = torch.tensor([5, 5, 5, 9, 9, 2, 5])   # uneven group sizes -> padded packing
+    group = torch.tensor([5, 5, 5, 9, 9, 2, 5])  # uneven group sizes -> padded packing
     loss = contrastive_role_loss(q, k, labels, W, group=group)
     loss.backward()
     assert torch.isfinite(loss) and loss >= 0
@@ -70,16 +77,16 @@ def test_momentum_update_arithmetic_and_no_key_gradients():
     torch.manual_seed(0)
     enc = RoleEncoder(hidden=4, role_dim=2)
     for p_key, p_online in zip(enc.key_encoder.parameters(), enc.encoder.parameters()):
-        assert torch.equal(p_key, p_online)                  # starts as a copy
+        assert torch.equal(p_key, p_online)  # starts as a copy
         assert not p_key.requires_grad
     with torch.no_grad():
         for p in enc.encoder.parameters():
             p.fill_(1.0)
         for p in enc.key_encoder.parameters():
             p.fill_(0.0)
-    enc.momentum_update(tau=0.1)                             # key = 0.1 * 1 + 0.9 * 0
+    enc.momentum_update(tau=0.1)  # key = 0.1 * 1 + 0.9 * 0
     assert all(torch.allclose(p, torch.full_like(p, 0.1)) for p in enc.key_encoder.parameters())
-    enc.momentum_update(tau=0.1)                             # key = 0.1 * 1 + 0.9 * 0.1
+    enc.momentum_update(tau=0.1)  # key = 0.1 * 1 + 0.9 * 0.1
     assert all(torch.allclose(p, torch.full_like(p, 0.19)) for p in enc.key_encoder.parameters())
     assert all(torch.equal(p, torch.ones_like(p)) for p in enc.encoder.parameters())
 
@@ -108,7 +115,7 @@ def test_kmeans_deterministic_under_seed():
     assert set(a.tolist()) == {0, 1, 2}
     state = torch.get_rng_state()
     kmeans_labels(x, 3, seed=5)
-    assert torch.equal(state, torch.get_rng_state())          # global RNG untouched
+    assert torch.equal(state, torch.get_rng_state())  # global RNG untouched
 
 
 def test_kmeans_recovers_separated_clusters_and_small_groups():
@@ -131,4 +138,4 @@ def test_kmeans_recovers_separated_clusters_and_small_groups():
     labels = kmeans_labels(x, 3, seed=0, group=group)
     assert adjusted_rand_score(ta, labels[:15]) == 1.0
     assert adjusted_rand_score(tb, labels[15:]) == 1.0
-    assert adjusted_rand_score(tb, kmeans_labels(x, 3, seed=0)[15:]) < 1.0   # the contrast
+    assert adjusted_rand_score(tb, kmeans_labels(x, 3, seed=0)[15:]) < 1.0  # the contrast

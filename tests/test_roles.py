@@ -1,6 +1,7 @@
 """Role profiles, names and matching: planted behaviour gives the hand-computed numbers and the
 planted names; a planted permutation of labels is recovered; the clustered space is recorded
 and shown; a real replay of an untrained checkpoint gives shares that sum to 1."""
+
 import json
 import math
 
@@ -9,8 +10,16 @@ import pytest
 
 from mcrr_core.env.layout import UNIT_TYPES
 from mcrr_core.replay.trace import TRACE_FORMAT, TRACE_VERSION, Trace, load_trace, save_trace
-from mcrr_core.roles import (ACTION_KINDS, match_recordings, profile_recording, profile_windows,
-                             role_table_markdown, sliding_profiles, sliding_windows, window_bounds)
+from mcrr_core.roles import (
+    ACTION_KINDS,
+    match_recordings,
+    profile_recording,
+    profile_windows,
+    role_table_markdown,
+    sliding_profiles,
+    sliding_windows,
+    window_bounds,
+)
 
 # ----------------------------------------------------------------------------- a planted battle
 # 7 agents vs 2 enemies, static positions (x right, y up), T steps, labels fixed:
@@ -27,8 +36,9 @@ HP_MAX = {"marine": 45.0, "marauder": 125.0, "medivac": 150.0}
 HP_NOW = {0: 30.0, 1: 30.0, 2: 30.0, 3: 45.0, 4: 45.0, 5: 75.0, 6: 75.0}
 
 
-def planted_trace(T: int = 10, labels=None, checkpoint="planted", seed=0, dead_from: dict | None = None,
-                  task="planted-map") -> Trace:
+def planted_trace(
+    T: int = 10, labels=None, checkpoint="planted", seed=0, dead_from: dict | None = None, task="planted-map"
+) -> Trace:
     """Agents behave as PLANTED says; `labels` [N] names their clusters (default PLANTED); the role
     vectors z (and e) sit around one point per planted behaviour."""
     labels = PLANTED if labels is None else np.asarray(labels)
@@ -53,14 +63,14 @@ def planted_trace(T: int = 10, labels=None, checkpoint="planted", seed=0, dead_f
                 j = 1 if (i == 2 and t % 2 == 0) else 0
                 action[t, i], target[t, i] = 6 + j, N + j
             elif c == 1:
-                action[t, i] = 5                              # move west
+                action[t, i] = 5  # move west
             else:
-                action[t, i], target[t, i] = 6, 0             # heal ally 0
+                action[t, i], target[t, i] = 6, 0  # heal ally 0
     living = alive[:T, :N].astype(bool)
     action = np.where(living, action, 0)
     target[:T, :N] = np.where(living, target[:T, :N], -1)
     avail = np.ones((T, N, A), np.uint8)
-    avail[:, :, 0] = 0                                        # no-op is for the dead only
+    avail[:, :, 0] = 0  # no-op is for the dead only
     avail[~living] = 0
     avail[~living, 0] = 1
     q = np.broadcast_to(np.arange(A, dtype=np.float32), (T, N, A)).copy()
@@ -70,23 +80,54 @@ def planted_trace(T: int = 10, labels=None, checkpoint="planted", seed=0, dead_f
     role = (centres[PLANTED][None] + 0.01 * rng.standard_normal((T, N, 8))).astype(np.float32)
     cluster = np.where(living, labels[None, :], -1).astype(np.int32)
     unit_names = [f"ally {u} ({n})" if u < N else f"enemy {u - N} ({n})" for u, n in enumerate(names)]
-    header = {"format": TRACE_FORMAT, "version": TRACE_VERSION, "status": "complete", "checkpoint": checkpoint,
-              "checkpoint_path": f"/ckpt/{checkpoint}", "variant": "mcrr", "series": "test", "task": task,
-              "task_kind": "source", "seed": seed, "episode": 0, "n_agents": N, "n_enemies": M, "n_steps": T,
-              "unit_names": unit_names, "unit_type_names": list(UNIT_TYPES),
-              "entity_names": [[unit_names[v] for v in range(U) if v != i] for i in range(N)],
-              "mixer_token_names": ["env"] + unit_names, "n_clusters": 3, "cluster_on": "role",
-              "won": True, "return": 1.0}
+    header = {
+        "format": TRACE_FORMAT,
+        "version": TRACE_VERSION,
+        "status": "complete",
+        "checkpoint": checkpoint,
+        "checkpoint_path": f"/ckpt/{checkpoint}",
+        "variant": "mcrr",
+        "series": "test",
+        "task": task,
+        "task_kind": "source",
+        "seed": seed,
+        "episode": 0,
+        "n_agents": N,
+        "n_enemies": M,
+        "n_steps": T,
+        "unit_names": unit_names,
+        "unit_type_names": list(UNIT_TYPES),
+        "entity_names": [[unit_names[v] for v in range(U) if v != i] for i in range(N)],
+        "mixer_token_names": ["env"] + unit_names,
+        "n_clusters": 3,
+        "cluster_on": "role",
+        "won": True,
+        "return": 1.0,
+    }
     arrays = {
-        "unit_pos": pos, "unit_hp": hp, "unit_shield": np.zeros((T + 1, U), np.float32), "unit_alive": alive,
-        "unit_target": target, "unit_hp_max": hp_max, "unit_shield_max": np.zeros(U, np.float32),
+        "unit_pos": pos,
+        "unit_hp": hp,
+        "unit_shield": np.zeros((T + 1, U), np.float32),
+        "unit_alive": alive,
+        "unit_target": target,
+        "unit_hp_max": hp_max,
+        "unit_shield_max": np.zeros(U, np.float32),
         "unit_type": np.array([UNIT_TYPES.index(n) for n in names], np.int32),
-        "unit_team": np.array([0] * N + [1] * M, np.int32), "action": action, "avail": avail, "q": q,
-        "q_chosen": q_chosen.astype(np.float32), "embedding": role.copy(), "role": role,
+        "unit_team": np.array([0] * N + [1] * M, np.int32),
+        "action": action,
+        "avail": avail,
+        "q": q,
+        "q_chosen": q_chosen.astype(np.float32),
+        "embedding": role.copy(),
+        "role": role,
         "entity_attention": np.full((T, N, 1, E), 1.0 / E, np.float32),
-        "mixer_attention": np.full((T, N, X), 1.0 / X, np.float32), "reward": np.zeros(T, np.float32),
-        "q_tot": np.zeros(T, np.float32), "cluster_step": cluster, "cluster_episode": cluster.copy(),
-        "cluster_quality": np.zeros(T, np.float32)}
+        "mixer_attention": np.full((T, N, X), 1.0 / X, np.float32),
+        "reward": np.zeros(T, np.float32),
+        "q_tot": np.zeros(T, np.float32),
+        "cluster_step": cluster,
+        "cluster_episode": cluster.copy(),
+        "cluster_quality": np.zeros(T, np.float32),
+    }
     return Trace(header=header, arrays=arrays)
 
 
@@ -111,7 +152,8 @@ def test_planted_profiles_are_the_hand_computed_numbers():
     assert [c0.dist_enemy, c1.dist_enemy, c2.dist_enemy] == pytest.approx([(10 + math.sqrt(26)) / 3, 15, 16])
     # team centroid (9, 11)
     assert [c0.dist_centroid, c1.dist_centroid, c2.dist_centroid] == pytest.approx(
-        [(2 * math.sqrt(37) + 6) / 3, math.sqrt(17), math.sqrt(26)])
+        [(2 * math.sqrt(37) + 6) / 3, math.sqrt(17), math.sqrt(26)]
+    )
     # distances to the enemy centroid (20, 11): median sqrt(226) (agents 3, 4): strictly closer = front
     assert [c0.front_share, c1.front_share, c2.front_share] == [1.0, 0.0, 0.0]
     assert c1.retreat == 1.0 and math.isnan(c0.retreat)
@@ -135,10 +177,10 @@ def test_deaths_dwell_transitions_and_windows():
     c0, c1 = rr.clusters[0], rr.clusters[1]
     assert c0.n_agent_steps == 10 + 5 + 10 + 4 and c0.share == pytest.approx(29 / living)
     assert sum(p.share for p in rr.clusters) == pytest.approx(1.0)
-    assert c0.dwell_steps == pytest.approx((10 + 5 + 10 + 4) / 4)      # runs: 10, 5, 10, 4
-    assert c1.dwell_steps == pytest.approx((6 + 10) / 2)               # runs: 6 (agent 3), 10 (agent 4)
+    assert c0.dwell_steps == pytest.approx((10 + 5 + 10 + 4) / 4)  # runs: 10, 5, 10, 4
+    assert c1.dwell_steps == pytest.approx((6 + 10) / 2)  # runs: 6 (agent 3), 10 (agent 4)
     assert rr.transition_counts[1, 0] == 1 and rr.transitions[1].sum() == pytest.approx(1.0)
-    assert rr.transitions[1, 0] == pytest.approx(1 / 15)               # agent 3: 5 stays + 1 leave; agent 4: 9 stays
+    assert rr.transitions[1, 0] == pytest.approx(1 / 15)  # agent 3: 5 stays + 1 leave; agent 4: 9 stays
     # windows: thirds follow Figure 3's stages; a window is clipped to the episode
     assert window_bounds(T, "early")[0] == (0, 3) and window_bounds(T, "late")[0] == (6, 10)
     late = profile_recording(tr, "late", labels=labels)
@@ -163,7 +205,7 @@ def test_tiny_recordings_dead_agents_and_any_k(T):
     dead = planted_trace(T, dead_from={i: 0 for i in range(7)})
     rr = profile_recording(dead)
     assert all(p.share == 0 and p.name == "unused" and math.isnan(p.hp) for p in rr.clusters)
-    json.dumps(rr.as_dicts())                                          # NaN -> null: valid JSON
+    json.dumps(rr.as_dicts())  # NaN -> null: valid JSON
     for k in (1, 5):
         lab = np.arange(7)[None, :].repeat(T, 0) % k
         rr = profile_recording(tr, labels=lab, k=k)
@@ -173,29 +215,43 @@ def test_tiny_recordings_dead_agents_and_any_k(T):
 
 @pytest.mark.parametrize("across_checkpoints", [False, True])
 def test_matching_recovers_a_planted_permutation(across_checkpoints):
-    perm = np.array([2, 0, 1])                                # cluster c of A is cluster perm[c] of B
+    perm = np.array([2, 0, 1])  # cluster c of A is cluster perm[c] of B
     a = planted_trace(12, seed=0)
-    b = planted_trace(12, labels=perm[PLANTED], seed=1,
-                      checkpoint="other" if across_checkpoints else "planted")
+    b = planted_trace(12, labels=perm[PLANTED], seed=1, checkpoint="other" if across_checkpoints else "planted")
     m = match_recordings([a, b])
     assert m.method == ("profile" if across_checkpoints else "centroid")
     assert m.maps[1] == {int(perm[c]): c for c in range(3)}
     assert sorted(p.clusters for p in m.pairs) == sorted((c, int(perm[c])) for c in range(3))
-    assert all(p.distance < 0.1 for p in m.pairs)            # planted behaviour and centroids are identical
+    assert all(p.distance < 0.1 for p in m.pairs)  # planted behaviour and centroids are identical
     np.testing.assert_array_equal(m.relabel(1, b.cluster_step), a.cluster_step)
 
 
 def test_roles_command_json_keys_and_match(tmp_path, capsys):
     from mcrr_core.cli import main
+
     pa = save_trace(planted_trace(8), tmp_path / "a" / "episode_000.trace.safetensors")
-    save_trace(planted_trace(8, labels=np.array([1, 1, 1, 2, 2, 0, 0]), seed=1),
-               tmp_path / "b" / "episode_000.trace.safetensors")
+    save_trace(
+        planted_trace(8, labels=np.array([1, 1, 1, 2, 2, 0, 0]), seed=1),
+        tmp_path / "b" / "episode_000.trace.safetensors",
+    )
     assert main(["roles", str(tmp_path), "--json", "--match", "--csv", str(tmp_path / "roles.csv")]) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     rows = [x for x in lines if "cluster" in x]
     matches = [x for x in lines if "match" in x]
-    required = {"recording", "cluster", "name", "share", "unit_types", "actions", "focus_fire", "hp", "dist_enemy",
-                "front_share", "q_chosen", "dwell_steps"}
+    required = {
+        "recording",
+        "cluster",
+        "name",
+        "share",
+        "unit_types",
+        "actions",
+        "focus_fire",
+        "hp",
+        "dist_enemy",
+        "front_share",
+        "q_chosen",
+        "dwell_steps",
+    }
     assert len(rows) == 6 and all(required <= set(r) for r in rows)
     assert all(sum(r["actions"].values()) == pytest.approx(1.0) for r in rows)
     assert {r["name"] for r in rows} == {"front-line focus fire", "back-line retreating", "back-line healer"}
@@ -213,38 +269,45 @@ def test_roles_command_json_keys_and_match(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def replays(tmp_path_factory):
     import torch
+
     from mcrr_core.learn.fresh import save_untrained_checkpoint
     from mcrr_core.replay.runner import replay_checkpoint
+
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("roles")
     ckpt = save_untrained_checkpoint(root / "fresh", source_tasks=("MMM",), hidden=32, heads=2, mixer_embed=16)
     out = {}
     for on in (None, "embedding"):
-        out[on or "default"] = replay_checkpoint(ckpt, "MMM", episodes=1, seed=0, out_dir=root / f"rec-{on}",
-                                                 cluster_on=on, log=lambda *_: None)[0]
+        out[on or "default"] = replay_checkpoint(
+            ckpt, "MMM", episodes=1, seed=0, out_dir=root / f"rec-{on}", cluster_on=on, log=lambda *_: None
+        )[0]
     return out
 
 
 def test_replay_clusters_z_by_default_and_e_when_asked(replays):
     from mcrr_core.roles.space import step_silhouettes
+
     z, e = replays["default"], replays["embedding"]
     assert z.header["cluster_on"] == "role" and e.header["cluster_on"] == "embedding"
     assert load_trace(z.path).header["cluster_on"] == "role"
     # cluster_quality is the silhouette in the clustered space
     np.testing.assert_allclose(z.cluster_quality, step_silhouettes(z.role, z.cluster_step), atol=1e-5, equal_nan=True)
-    np.testing.assert_allclose(e.cluster_quality, step_silhouettes(e.embedding, e.cluster_step), atol=1e-5,
-                               equal_nan=True)
+    np.testing.assert_allclose(
+        e.cluster_quality, step_silhouettes(e.embedding, e.cluster_step), atol=1e-5, equal_nan=True
+    )
 
 
 def test_replay_command_takes_cluster_on():
     from mcrr_core.cli import build_parser
+
     args = build_parser().parse_args(["replay", "CKPT", "--task", "MMM", "--cluster-on", "embedding"])
     assert args.cluster_on == "embedding"
-    assert build_parser().parse_args(["replay", "CKPT", "--task", "MMM"]).cluster_on is None   # z, or e without roles
+    assert build_parser().parse_args(["replay", "CKPT", "--task", "MMM"]).cluster_on is None  # z, or e without roles
 
 
 def test_cluster_on_changes_the_captions(replays):
     from viz_app.dashboard.roles_tab import cluster_caption
+
     z, e = replays["default"], replays["embedding"]
     assert cluster_caption(z.header, "t-SNE", "role") == "colour: k-means k=3 on z, per step; position: t-SNE of z"
     assert cluster_caption(e.header, "PCA", "role") == "colour: k-means k=3 on e, per step; position: PCA of z"
@@ -270,6 +333,7 @@ def test_real_replay_profiles_sum_to_one(replays):
 
 def test_recluster_without_a_new_replay(replays):
     from mcrr_core.replay.role_clusters import cluster_trace
+
     tr = replays["default"]
     labels, quality = cluster_trace(tr.arrays, "embedding", 3)
     T, N = tr.action.shape
@@ -304,6 +368,7 @@ def _text(component) -> str:
 
 def test_roles_tab_cards_caption_and_transfer_weights(planted_root):
     from viz_app.dashboard.roles_tab import roles_view, step_window
+
     cap, cards, trans, transfer = roles_view(planted_root, "a/episode_000.trace.safetensors", "all", 20, 0, "recorded")
     assert len(cards) == 3
     text = _text(cards)
@@ -329,16 +394,18 @@ def test_roles_tab_cards_caption_and_transfer_weights(planted_root):
 def test_matched_roles_and_hovers_in_the_views(planted_root):
     from viz_app.dashboard.data import load_view
     from viz_app.dashboard.roles_tab import with_matched_roles
+
     va = load_view(planted_root / "a" / "episode_000.trace.safetensors")
     vb = load_view(planted_root / "b" / "episode_000.trace.safetensors")
     (ma, mb), note = with_matched_roles([va, vb])
-    np.testing.assert_array_equal(mb.cluster, ma.cluster)       # b's permuted labels renumbered to a's roles
+    np.testing.assert_array_equal(mb.cluster, ma.cluster)  # b's permuted labels renumbered to a's roles
     assert "centroid distance in z" in note and note.endswith("position: PCA of z")
     # every point's hover says the action taken, its target and its Q
     assert "attack → enemy 0 (marine) · Q 6.00" in va.hover[1, 0]
     assert "heal → ally 0 (marine) · Q 6.00" in va.hover[0, 5]
     assert "move west · Q 5.00" in va.hover[0, 3]
     from viz_app.dashboard import figures as fg
+
     agents = next(d for d in fg.map_figure(va, 1)["data"] if d.get("name") == "agents")
     assert "attack → enemy 0 (marine) · Q 6.00" in agents["hovertext"][0]
     assert va.cluster_caption("t-SNE") == "colour: k-means k=3 on z, per step; position: t-SNE of z"
@@ -349,13 +416,23 @@ def test_every_map_of_the_simulator_profiles(tmp_path):
     shares over clusters and action shares sum to 1, heals come only from clusters with medivacs."""
     from mcrr_core.env.maps import get_map, maps_of_series
     from viz_app.synthetic_traces import make_trace
+
     names = [m.name for s in ("SZ", "M", "MMM") for m in maps_of_series(s)]
     assert "3m" in names and "MMM6" in names
     for name in names:
         m = get_map(name)
         for k in (3, 5):
-            tr = make_trace(n_steps=30, seed=len(name), allies=tuple(m.ally_units), enemies=tuple(m.enemy_units),
-                            n_clusters=k, task=name, role_dim=8, embed_dim=8, n_heads=1)
+            tr = make_trace(
+                n_steps=30,
+                seed=len(name),
+                allies=tuple(m.ally_units),
+                enemies=tuple(m.enemy_units),
+                n_clusters=k,
+                task=name,
+                role_dim=8,
+                embed_dim=8,
+                n_heads=1,
+            )
             rr = profile_recording(tr)
             assert rr.k >= k and sum(p.share for p in rr.clusters) == pytest.approx(1.0), name
             for p in rr.clusters:
@@ -381,8 +458,10 @@ def test_matching_chooses_the_distance_per_recording():
 def test_cluster_on_role_without_a_role_encoder_is_a_clear_error(tmp_path):
     from mcrr_core.learn.fresh import save_untrained_checkpoint
     from mcrr_core.replay.runner import replay_checkpoint
-    ck = save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("3m",), hidden=16, heads=2,
-                                   mixer_embed=8)
+
+    ck = save_untrained_checkpoint(
+        tmp_path / "q", variant="qmix", source_tasks=("3m",), hidden=16, heads=2, mixer_embed=8
+    )
     with pytest.raises(ValueError, match=r"cannot cluster on role \(z\): the checkpoint has no role encoder"):
         replay_checkpoint(ck, "3m", out_dir=tmp_path / "rec", cluster_on="role", log=lambda *_: None)
     tr = replay_checkpoint(ck, "3m", out_dir=tmp_path / "rec", log=lambda *_: None)[0]

@@ -1,5 +1,6 @@
 """A run's [env] rules (config section env) replace the maps' own rule fields on every task of the
 run: its training, its evaluations, and what its checkpoint later evaluates, transfers and replays."""
+
 import copy
 
 import pytest
@@ -32,8 +33,9 @@ def no_collisions_map(tmp_path) -> str:
 
 def untrained_5m_checkpoint(tmp_path):
     """A small random single-task (qmix) checkpoint on 5m, for playing episodes under rules."""
-    return save_untrained_checkpoint(tmp_path / "q", variant="qmix", source_tasks=("5m",),
-                                     hidden=16, heads=2, role_dim=8, mixer_embed=8)
+    return save_untrained_checkpoint(
+        tmp_path / "q", variant="qmix", source_tasks=("5m",), hidden=16, heads=2, role_dim=8, mixer_embed=8
+    )
 
 
 def test_rules_replace_the_maps_values_and_empty_rules_keep_them():
@@ -51,29 +53,41 @@ def test_rules_replace_the_maps_values_and_empty_rules_keep_them():
     assert cfg.task_map("3m").opponent == "hold_position" and cfg.task_map("3m").unit_separation
 
 
-@pytest.mark.parametrize("table, error", [
-    ({"opponent": "rush"}, r"env.opponent: expected one of attack_move, hold_position, smax_heuristic"),
-    ({"opponent_decides": "second"}, r"env.opponent_decides: expected one of loop, step"),
-    ({"unit_separation": "yes"}, r"env.unit_separation: expected bool"),
-    ({"collisions": True}, r"env.collisions: unknown field"),
-])
+@pytest.mark.parametrize(
+    "table, error",
+    [
+        ({"opponent": "rush"}, r"env.opponent: expected one of attack_move, hold_position, smax_heuristic"),
+        ({"opponent_decides": "second"}, r"env.opponent_decides: expected one of loop, step"),
+        ({"unit_separation": "yes"}, r"env.unit_separation: expected bool"),
+        ({"collisions": True}, r"env.collisions: unknown field"),
+    ],
+)
 def test_bad_rules_name_the_field(table, error):
     with pytest.raises(ValueError, match=error):
         config_from_dict({"run": {"source_tasks": ["3m"]}, "env": table})
 
 
 def test_a_run_trains_under_its_rules_and_its_checkpoint_keeps_them(tmp_path):
-    cfg = config_from_dict({
-        "run": {"name": "rules", "variant": "qmix", "source_tasks": ["3m"], "total_env_steps": 200, "threads": 1},
-        "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
-        "train": {"envs_per_task": 4, "episodes_per_iteration": 4, "batch_episodes": 4, "buffer_episodes": 16,
-                  "eval_interval_steps": 100_000, "eval_episodes": 4},
-        "env": {"unit_separation": False}})
+    cfg = config_from_dict(
+        {
+            "run": {"name": "rules", "variant": "qmix", "source_tasks": ["3m"], "total_env_steps": 200, "threads": 1},
+            "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
+            "train": {
+                "envs_per_task": 4,
+                "episodes_per_iteration": 4,
+                "batch_episodes": 4,
+                "buffer_episodes": 16,
+                "eval_interval_steps": 100_000,
+                "eval_episodes": 4,
+            },
+            "env": {"unit_separation": False},
+        }
+    )
     trainer = Trainer(cfg, tmp_path, log=lambda *_: None)
     assert not trainer.tasks[0].env.map.unit_separation and trainer.tasks[0].env.map.cooldown_jitter
     loaded = load_trained(trainer.train())
     assert loaded.cfg.env.unit_separation is False and not loaded.cfg.task_map("3m").unit_separation
-    assert loaded.cfg.task_map("3m").random_unit_order          # the switches it left unset: the maps'
+    assert loaded.cfg.task_map("3m").random_unit_order  # the switches it left unset: the maps'
     # a checkpoint from before the section (its config.json has no env table) keeps the rules of its
     # time: no collisions, exact cooldowns, simultaneous resolution
     old = read_checkpoint_config({k: v for k, v in loaded.cfg.to_dict().items() if k != "env"})
@@ -110,6 +124,7 @@ def test_evaluate_env_flag_plays_under_another_rule(tmp_path, capsys):
     import json
 
     from mcrr_core.cli import main
+
     path = untrained_5m_checkpoint(tmp_path)
     args = ["evaluate", str(path), "--task", "5m", "--episodes", "8", "--epsilon", "1", "--json"]
     assert main(args) == 0 and main(args + ["--env", "unit_separation=false"]) == 0
@@ -124,6 +139,7 @@ def test_evaluate_env_flag_plays_under_another_rule(tmp_path, capsys):
 def test_replays_name_the_rules_they_were_played_under(tmp_path):
     from mcrr_core.replay.runner import replay_checkpoint
     from viz_app.dashboard.data import scan_recordings
+
     loaded = load_trained(untrained_5m_checkpoint(tmp_path))
     plain = replay_checkpoint(loaded, "5m", out_dir=tmp_path / "rec" / "plain", log=lambda *_: None)[0]
     loaded.cfg.env.unit_separation = False

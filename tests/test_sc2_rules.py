@@ -1,5 +1,6 @@
 """SC2's randomness, collisions and heal timing, as the simulator plays them by default, and the
 rules a checkpoint keeps: each number here follows from the unit table and the rule it tests."""
+
 import json
 from dataclasses import replace
 
@@ -17,8 +18,9 @@ MARINE_COOLDOWN = 0.61
 
 
 def spec(allies, enemies, opponent="hold_position", **switches):
-    return MapSpec(name="t", series="t", allies=tuple(allies), enemies=tuple(enemies), limit=100,
-                   opponent=opponent, **switches)
+    return MapSpec(
+        name="t", series="t", allies=tuple(allies), enemies=tuple(enemies), limit=100, opponent=opponent, **switches
+    )
 
 
 def placed(map_spec, positions, batch=1, seed=0, **fields):
@@ -32,8 +34,14 @@ def test_the_maps_play_sc2s_randomness_and_collisions_unless_a_field_turns_them_
     m = get_map("3m")
     assert (m.unit_separation, m.cooldown_jitter, m.random_unit_order) == (True, True, True)
     assert m.describe_rules() == "-"
-    off = spec([("marine", 1)], [("marine", 1)], opponent="attack_move", unit_separation=False, cooldown_jitter=False,
-               random_unit_order=False)
+    off = spec(
+        [("marine", 1)],
+        [("marine", 1)],
+        opponent="attack_move",
+        unit_separation=False,
+        cooldown_jitter=False,
+        random_unit_order=False,
+    )
     assert off.describe_rules() == "unit separation off, cooldown jitter off, random unit order off"
 
 
@@ -43,24 +51,30 @@ def test_each_cooldown_varies_by_minus_one_to_plus_two_game_loops(jitter):
     # shot is >= 12.7 loops away, so after the step's 8 loops its cooldown is
     # 0.61 s + j loops - 8 loops, with j drawn from -1, 0, 1, 2 (always 0 without jitter)
     B = 400
-    env = placed(spec([("marine", 1)], [("zealot", 1)], cooldown_jitter=jitter, random_unit_order=False,
-                      unit_separation=False), [[10, 16], [15, 16]], batch=B)
+    env = placed(
+        spec([("marine", 1)], [("zealot", 1)], cooldown_jitter=jitter, random_unit_order=False, unit_separation=False),
+        [[10, 16], [15, 16]],
+        batch=B,
+    )
     env.step(np.full((B, 1), N_BASIC_ACTIONS))
-    assert np.all(env.shield[:, 1] == 50 - 6)                     # one hit of 6, on the shield
+    assert np.all(env.shield[:, 1] == 50 - 6)  # one hit of 6, on the shield
     j = (env.cooldown[:, 0] - MARINE_COOLDOWN) / LOOP + 8
     assert np.allclose(j, np.round(j), atol=1e-9)
     counts = {v: int((np.round(j) == v).sum()) for v in (-1, 0, 1, 2)}
     assert sum(counts.values()) == B
     if jitter:
-        assert all(60 <= c <= 140 for c in counts.values()), counts   # uniform: 100 each
+        assert all(60 <= c <= 140 for c in counts.values()), counts  # uniform: 100 each
     else:
         assert counts[0] == B
 
 
 def _duel(batch, **switches):
     """Two marines 5 apart, both ready, both attacking: 8 hits of 6 kill either (45 hp)."""
-    env = placed(spec([("marine", 1)], [("marine", 1)], opponent="attack_move", unit_separation=False,
-                      **switches), [[10, 16], [15, 16]], batch=batch)
+    env = placed(
+        spec([("marine", 1)], [("marine", 1)], opponent="attack_move", unit_separation=False, **switches),
+        [[10, 16], [15, 16]],
+        batch=batch,
+    )
     done = np.zeros(batch, bool)
     won = np.zeros(batch, bool)
     lost = np.zeros(batch, bool)
@@ -89,17 +103,26 @@ def test_in_a_random_unit_order_the_first_to_land_the_last_shot_wins_and_the_los
 def _medivac_beside_a_hit_marine(marine_hp, batch=1, random_order=False):
     """Agents: a marine at marine_hp (stopped) and a medivac healing it; an enemy marine 4 away
     shoots the agents' marine (6 damage) at loop 0 and not again within the step (0.61 s)."""
-    env = placed(spec([("marine", 1), ("medivac", 1)], [("marine", 1)], cooldown_jitter=False,
-                      random_unit_order=random_order, unit_separation=False),
-                 [[10, 16], [7, 16], [14, 16]], batch=batch, hp=[marine_hp, 150, 45])
-    env.step(np.tile([[STOP, N_BASIC_ACTIONS + 0]], (batch, 1)))    # medivac slot 0: the marine
+    env = placed(
+        spec(
+            [("marine", 1), ("medivac", 1)],
+            [("marine", 1)],
+            cooldown_jitter=False,
+            random_unit_order=random_order,
+            unit_separation=False,
+        ),
+        [[10, 16], [7, 16], [14, 16]],
+        batch=batch,
+        hp=[marine_hp, 150, 45],
+    )
+    env.step(np.tile([[STOP, N_BASIC_ACTIONS + 0]], (batch, 1)))  # medivac slot 0: the marine
     return env
 
 
 def test_a_heal_never_lands_on_a_marine_killed_in_the_same_loop():
-    env = _medivac_beside_a_hit_marine(5.8)               # 5.8 - 6 < 0: dead, the heal comes too late
+    env = _medivac_beside_a_hit_marine(5.8)  # 5.8 - 6 < 0: dead, the heal comes too late
     assert not env.alive[0, 0] and env.hp[0, 0] == 0.0
-    env = _medivac_beside_a_hit_marine(6.5)               # 0.5 left, then 8 loops of 12.6 hp/s
+    env = _medivac_beside_a_hit_marine(6.5)  # 0.5 left, then 8 loops of 12.6 hp/s
     assert env.alive[0, 0] and env.hp[0, 0] == pytest.approx(0.5 + 8 * 12.6 * LOOP)
 
 
@@ -125,7 +148,7 @@ def test_randomness_is_determined_by_the_seed_and_each_copy_has_its_own_stream()
     c = CombatEnv("3s5z", batch_size=8, seed=6)
     for env in (a, b, c):
         env.reset()
-    assert len(set(a.rng_state.tolist())) == 8                     # one stream per copy
+    assert len(set(a.rng_state.tolist())) == 8  # one stream per copy
     ta, tb, tc = (_play_random(env, 60, np.random.default_rng(1)) for env in (a, b, c))
     assert np.array_equal(ta, tb) and not np.array_equal(ta, tc)
 
@@ -134,13 +157,23 @@ def test_the_same_actions_from_the_same_start_differ_only_by_the_random_streams(
     """Copies started from the same placement with the same orders part ways through the
     random streams alone (jitter and order), and do not without them."""
     for random_rules, expect_equal in ((True, False), (False, True)):
-        env = placed(spec([("marine", 3)], [("marine", 3)], opponent="attack_move", unit_separation=False,
-                          cooldown_jitter=random_rules, random_unit_order=random_rules),
-                     [[10, 15], [10, 16], [10, 17], [14, 15], [14, 16], [14, 17]], batch=16)
+        env = placed(
+            spec(
+                [("marine", 3)],
+                [("marine", 3)],
+                opponent="attack_move",
+                unit_separation=False,
+                cooldown_jitter=random_rules,
+                random_unit_order=random_rules,
+            ),
+            [[10, 15], [10, 16], [10, 17], [14, 15], [14, 16], [14, 17]],
+            batch=16,
+        )
         for _ in range(6):
             env.step(closest(env.last_obs, env.slot_entity))
-        same = all(np.array_equal(env.hp[0], env.hp[k]) and np.array_equal(env.cooldown[0], env.cooldown[k])
-                   for k in range(16))
+        same = all(
+            np.array_equal(env.hp[0], env.hp[k]) and np.array_equal(env.cooldown[0], env.cooldown[k]) for k in range(16)
+        )
         assert same == expect_equal
 
 
@@ -167,8 +200,10 @@ def test_maps_without_randomness_draw_nothing_more_from_the_generator():
     first = env.pos.copy()
     reference = np.random.Generator(np.random.PCG64(3))
     from mcrr_core.env.spawn import formation_offsets, spawn_positions
-    expected = spawn_positions(reference, 4, formation_offsets(["marine"] * 3, 1.0),
-                               formation_offsets(["marine"] * 3, -1.0), 32.0, 32.0)
+
+    expected = spawn_positions(
+        reference, 4, formation_offsets(["marine"] * 3, 1.0), formation_offsets(["marine"] * 3, -1.0), 32.0, 32.0
+    )
     assert np.array_equal(first, expected) and not env.rng_state.any()
 
 
@@ -177,11 +212,12 @@ def test_the_ai_against_itself_from_a_mirrored_start_without_randomness_always_d
     m = get_map(name)
     for collisions in (False, True):
         rules = dict(cooldown_jitter=False, random_unit_order=False, unit_separation=collisions)
-        env = CombatEnv(replace(m, **rules), batch_size=64, seed=0, auto_reset=False,
-                        mirrored_start=True, agents_follow_ai=True)
+        env = CombatEnv(
+            replace(m, **rules), batch_size=64, seed=0, auto_reset=False, mirrored_start=True, agents_follow_ai=True
+        )
         o = play_scripted(env, "ai", np.random.default_rng(0))
         assert not o.won.any() and not o.lost.any()
-        assert np.allclose(o.health_removed, 1.0)              # both sides die in the same loop
+        assert np.allclose(o.health_removed, 1.0)  # both sides die in the same loop
 
 
 @pytest.mark.parametrize("name", ["3m", "8m", "2s3z", "3s5z"])
@@ -203,8 +239,24 @@ def test_mirrored_start_needs_the_same_units_on_both_sides():
 
 def test_play_json_prints_the_outcome_rates(capsys):
     from mcrr_core.cli import main
-    assert main(["play", "3m", "--policy", "ai", "--episodes", "16", "--mirrored-start",
-                 "--no-cooldown-jitter", "--no-random-unit-order", "--json"]) == 0
+
+    assert (
+        main(
+            [
+                "play",
+                "3m",
+                "--policy",
+                "ai",
+                "--episodes",
+                "16",
+                "--mirrored-start",
+                "--no-cooldown-jitter",
+                "--no-random-unit-order",
+                "--json",
+            ]
+        )
+        == 0
+    )
     row = json.loads(capsys.readouterr().out)
     assert (row["win_rate"], row["loss_rate"], row["draw_rate"]) == (0.0, 0.0, 1.0)
     assert row["enemy_health_removed"] == pytest.approx(1.0) and row["return"] > 0
@@ -216,26 +268,32 @@ def test_play_json_prints_the_outcome_rates(capsys):
 def test_closest_keeps_its_target_while_it_can_attack_it():
     # the agent attacks the farther enemy (slot 1) first; the nearer one (slot 0) is then still
     # the closest, but the script keeps the target it had
-    env = placed(spec([("marine", 1)], [("marine", 2)], unit_separation=False, cooldown_jitter=False,
-                      random_unit_order=False), [[10, 16], [13, 16], [15, 17]])
+    env = placed(
+        spec([("marine", 1)], [("marine", 2)], unit_separation=False, cooldown_jitter=False, random_unit_order=False),
+        [[10, 16], [13, 16], [15, 17]],
+    )
     assert closest(env.last_obs, env.slot_entity)[0, 0] == N_BASIC_ACTIONS + 0
     obs = env.step(np.array([[N_BASIC_ACTIONS + 1]])).obs
     assert closest(obs, env.slot_entity)[0, 0] == N_BASIC_ACTIONS + 1
-    obs = env.step(np.array([[STOP]])).obs                        # no target last step: the closest
+    obs = env.step(np.array([[STOP]])).obs  # no target last step: the closest
     assert closest(obs, env.slot_entity)[0, 0] == N_BASIC_ACTIONS + 0
 
 
 def test_a_checkpoint_config_without_the_rules_reads_the_rules_it_was_trained_with():
     run = {"source_tasks": ["5m"]}
-    old = read_checkpoint_config({"run": run})                               # no [env]
-    collisions = read_checkpoint_config({"run": run, "env": {"unit_separation": True,
-                                                             "idle_agents_attack": False}})
+    old = read_checkpoint_config({"run": run})  # no [env]
+    collisions = read_checkpoint_config({"run": run, "env": {"unit_separation": True, "idle_agents_attack": False}})
     new = read_checkpoint_config({"run": run, "env": {"unit_separation": None, "cooldown_jitter": None}})
     switches = ("unit_separation", "cooldown_jitter", "random_unit_order", "idle_agents_attack")
-    played = {k: [getattr(cfg.task_map("3m"), s) for s in switches] for k, cfg in
-              (("old", old), ("collisions", collisions), ("new", new))}
-    assert played == {"old": [False, False, False, False], "collisions": [True, False, False, False],
-                      "new": [True, True, True, False]}
+    played = {
+        k: [getattr(cfg.task_map("3m"), s) for s in switches]
+        for k, cfg in (("old", old), ("collisions", collisions), ("new", new))
+    }
+    assert played == {
+        "old": [False, False, False, False],
+        "collisions": [True, False, False, False],
+        "new": [True, True, True, False],
+    }
     # a map file that turned collisions on itself kept them in the runs of that time
     sep = old.task_map("examples/maps/unit_separation.toml:5m_sep")
     assert (sep.unit_separation, sep.cooldown_jitter, sep.random_unit_order) == (True, False, False)

@@ -1,6 +1,7 @@
 """Every checkpoint shipped under checkpoints/ loads, matches its config and replays, and the
 demo's default checkpoint is one of them. The only test that reads checkpoints/: every other
 test runs on checkpoints that tests/conftest.py makes."""
+
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,7 @@ SHIPPED = sorted(p.parent for p in ROOT.glob("*/manifest.json"))
 
 def test_checkpoints_are_shipped_with_the_demos_default():
     from viz_app.demo import DEFAULT_CHECKPOINT
+
     assert SHIPPED, "checkpoints/ holds no trained checkpoint; `make demo` needs one"
     assert ROOT.parent / DEFAULT_CHECKPOINT in SHIPPED, f"{DEFAULT_CHECKPOINT}: `make demo`'s checkpoint is not shipped"
 
@@ -40,6 +42,7 @@ def test_shipped_checkpoint_loads_matches_config_and_replays(path, tmp_path):
     prov = loaded.checkpoint.provenance
     assert prov["steps"]["env_steps"] > 0 and prov["command"] and prov["seeds"]
     assert not any(name.endswith("_buffer.safetensors") for name in loaded.checkpoint.manifest["files"])
-    trace = replay_checkpoint(loaded, loaded.source_tasks[0], episodes=1, seed=0, out_dir=tmp_path,
-                              fit_missing=False, log=lambda *_: None)[0]
+    trace = replay_checkpoint(
+        loaded, loaded.source_tasks[0], episodes=1, seed=0, out_dir=tmp_path, fit_missing=False, log=lambda *_: None
+    )[0]
     assert trace.n_steps > 0 and trace.header["checkpoint"] == path.name

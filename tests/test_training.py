@@ -1,5 +1,6 @@
 """The learning core end to end on tiny runs: every variant trains, resume is exact, the TD
 loss falls, checkpoints round-trip, and bad checkpoints fail with one clear line."""
+
 import copy
 import json
 import shutil
@@ -18,29 +19,62 @@ from mcrr_core.learn.trainer import Trainer
 
 def tiny_config(variant="mcrr", tasks=("3m", "4m"), steps=1500, **train):
     from mcrr_core.env.maps import get_map
-    return config_from_dict({
-        "run": {"name": f"t-{variant}", "variant": variant, "source_tasks": list(tasks), "seed": 3,
+
+    return config_from_dict(
+        {
+            "run": {
+                "name": f"t-{variant}",
+                "variant": variant,
+                "source_tasks": list(tasks),
+                "seed": 3,
                 "series": get_map(tasks[0]).series,
-                "total_env_steps": steps, "threads": 1},
-        "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
-        "train": {"envs_per_task": 4, "episodes_per_iteration": 4, "batch_episodes": 4,
-                  "buffer_episodes": 64, "eps_anneal_steps": 1000, "role_interval": 2,
-                  "target_update_episodes": 20, "eval_interval_steps": 1000, "eval_episodes": 4,
-                  "save_interval_steps": 100_000, **train},
-        "task_rep": {"explore_steps": 300, "explainer_iterations": 3, "explainer_batch": 32,
-                     "transfer_steps": 300, "transfer_iterations": 3}})
+                "total_env_steps": steps,
+                "threads": 1,
+            },
+            "model": {"hidden": 16, "heads": 2, "role_dim": 8, "task_dim": 4, "mixer_embed": 8},
+            "train": {
+                "envs_per_task": 4,
+                "episodes_per_iteration": 4,
+                "batch_episodes": 4,
+                "buffer_episodes": 64,
+                "eps_anneal_steps": 1000,
+                "role_interval": 2,
+                "target_update_episodes": 20,
+                "eval_interval_steps": 1000,
+                "eval_episodes": 4,
+                "save_interval_steps": 100_000,
+                **train,
+            },
+            "task_rep": {
+                "explore_steps": 300,
+                "explainer_iterations": 3,
+                "explainer_batch": 32,
+                "transfer_steps": 300,
+                "transfer_iterations": 3,
+            },
+        }
+    )
 
 
 def quiet(*_):
     pass
 
 
-@pytest.mark.parametrize("variant,tasks", [("mcrr", ("3m", "4m")), ("no_role", ("3m", "4m")),
-                                           ("mattar", ("3m", "4m")), ("qmix", ("3m",)),
-                                           # the paper's other baselines
-                                           ("refil", ("3m", "4m")), ("updet", ("3m",)),
-                                           # the other series: mixed unit types; medivacs heal (MMM2)
-                                           ("mcrr", ("2s3z", "3s5z_vs_3s6z")), ("mcrr", ("MMM", "MMM2"))])
+@pytest.mark.parametrize(
+    "variant,tasks",
+    [
+        ("mcrr", ("3m", "4m")),
+        ("no_role", ("3m", "4m")),
+        ("mattar", ("3m", "4m")),
+        ("qmix", ("3m",)),
+        # the paper's other baselines
+        ("refil", ("3m", "4m")),
+        ("updet", ("3m",)),
+        # the other series: mixed unit types; medivacs heal (MMM2)
+        ("mcrr", ("2s3z", "3s5z_vs_3s6z")),
+        ("mcrr", ("MMM", "MMM2")),
+    ],
+)
 def test_each_variant_trains_and_evaluates(tmp_path, variant, tasks):
     trainer = Trainer(tiny_config(variant, tasks, steps=800), tmp_path, log=quiet)
     path = trainer.train()
@@ -63,6 +97,7 @@ def test_each_variant_trains_and_evaluates(tmp_path, variant, tasks):
 
 def test_mcrr_runs_the_contrastive_update():
     from mcrr_core.learn.trainer import Trainer as T
+
     trainer = T(tiny_config("mcrr", steps=600), "/nonexistent-unused", log=quiet)
     trainer.prepare_task_representations()
     slot = trainer.tasks[0]
@@ -70,7 +105,7 @@ def test_mcrr_runs_the_contrastive_update():
     batch = slot.buffer.batch(np.arange(4))
     w_before = trainer.model.role.W.detach().clone()
     key_before = [p.clone() for p in trainer.model.role.key_encoder.parameters()]
-    trainer.learner.updates = 1        # the next update is a multiple of role_interval = 2
+    trainer.learner.updates = 1  # the next update is a multiple of role_interval = 2
     stats = trainer.learner.update(batch, slot.slot_entity, trainer.task_rep(0))
     assert "role_loss" in stats and np.isfinite(stats["role_loss"])
     assert not torch.equal(w_before, trainer.model.role.W)
@@ -93,7 +128,9 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, task_gradients):
     assert straight.last_eval == resumed.last_eval
     history = load_trained(tmp_path / "b" / "model").checkpoint.provenance["history"]
     assert [(h["from_env_steps"], h["to_env_steps"]) for h in history] == [
-        (0, history[0]["to_env_steps"]), (history[0]["to_env_steps"], resumed.env_steps)]
+        (0, history[0]["to_env_steps"]),
+        (history[0]["to_env_steps"], resumed.env_steps),
+    ]
     assert 0 < history[0]["to_env_steps"] < resumed.env_steps
     assert all("git_commit" in h and h["command"] for h in history)
 
@@ -102,8 +139,9 @@ def test_own_adam_keeps_each_tasks_moments_apart():
     """train.task_gradients = "own_adam": an update on one task moves the shared weights but
     only that task's Adam moments; "shared" has one Adam for all tasks."""
     for task_gradients, n_optimizers in (("shared", 1), ("own_adam", 2)):
-        trainer = Trainer(tiny_config("mattar", steps=600, task_gradients=task_gradients), "/nonexistent-unused",
-                          log=quiet)
+        trainer = Trainer(
+            tiny_config("mattar", steps=600, task_gradients=task_gradients), "/nonexistent-unused", log=quiet
+        )
         trainer.prepare_task_representations()
         learner = trainer.learner
         assert len(learner.optimizers) == n_optimizers
@@ -126,10 +164,11 @@ def test_balanced_gradients_follow_the_running_norms_by_hand():
     from mcrr_core.learn.config import ModelSection, TrainSection, VariantFlags
     from mcrr_core.learn.learner import Learner
     from mcrr_core.learn.model import MCRRModel
+
     model = MCRRModel(ModelSection(hidden=8, heads=2, role_dim=4, task_dim=2, mixer_embed=4), VariantFlags.of("mattar"))
     learner = Learner(model, TrainSection(task_gradients="balanced"), n_tasks=2)
 
-    def set_gradient(norm):          # a gradient of the given norm, all in the first parameter
+    def set_gradient(norm):  # a gradient of the given norm, all in the first parameter
         for p in learner.td_params:
             p.grad = torch.zeros_like(p)
         first = learner.td_params[0].grad.view(-1)
@@ -138,11 +177,11 @@ def test_balanced_gradients_follow_the_running_norms_by_hand():
 
     g = set_gradient(3.0)
     assert learner.balance_task_gradient(0) == pytest.approx(1.0) and float(g[0]) == pytest.approx(3.0)
-    g = set_gradient(1.0)            # n_0 = 9, n_1 = 1 (one update each: the correction undoes 1 - beta)
-    assert learner.balance_task_gradient(1) == pytest.approx(5.0 ** 0.5)
-    assert float(g[0]) == pytest.approx(5.0 ** 0.5)
-    g = set_gradient(2.0)            # n_0 = (0.99 * 0.01 * 9 + 0.01 * 4) / (1 - 0.99^2), n_1 = 1
-    n0 = (0.99 * 0.01 * 9 + 0.01 * 4) / (1 - 0.99 ** 2)
+    g = set_gradient(1.0)  # n_0 = 9, n_1 = 1 (one update each: the correction undoes 1 - beta)
+    assert learner.balance_task_gradient(1) == pytest.approx(5.0**0.5)
+    assert float(g[0]) == pytest.approx(5.0**0.5)
+    g = set_gradient(2.0)  # n_0 = (0.99 * 0.01 * 9 + 0.01 * 4) / (1 - 0.99^2), n_1 = 1
+    n0 = (0.99 * 0.01 * 9 + 0.01 * 4) / (1 - 0.99**2)
     assert learner.balance_task_gradient(0) == pytest.approx(((n0 + 1) / 2 / n0) ** 0.5)
     assert learner.balance_state()["task_grad_updates"] == [2, 1]
 
@@ -175,15 +214,14 @@ def test_model_checkpoint_round_trip_is_exact(tmp_path):
 
 
 def test_td_loss_falls_against_a_fixed_target(tmp_path):
-    cfg = tiny_config("mcrr", tasks=("3m",), steps=2500, target_update_episodes=10**9, batch_episodes=16,
-                      lr=2e-3)
+    cfg = tiny_config("mcrr", tasks=("3m",), steps=2500, target_update_episodes=10**9, batch_episodes=16, lr=2e-3)
     trainer = Trainer(cfg, tmp_path, log=quiet)
     trainer.prepare_task_representations()
     slot = trainer.tasks[0]
     slot.collector.collect(None, None, 1.0, 32, slot.buffer)
     held = slot.buffer.batch(np.arange(32))
 
-    def td_on_held():      # the TD loss of the held batch under the current weights (no step)
+    def td_on_held():  # the TD loss of the held batch under the current weights (no step)
         return trainer.learner.td_gradient(held, slot.slot_entity, trainer.task_rep(0))[0]["td_loss"]
 
     before = td_on_held()
@@ -232,6 +270,7 @@ def test_bad_checkpoints_fail_with_one_clear_line(tmp_path):
 
 def test_transfer_stores_simplex_weights(tmp_path):
     from mcrr_core.learn.transfer import transfer_tasks
+
     trainer = Trainer(tiny_config("mcrr", steps=300), tmp_path, log=quiet)
     path = trainer.train()
     fitted = transfer_tasks(load_trained(path), ["5m"], log=quiet)
@@ -263,7 +302,7 @@ def test_config_errors_name_the_field(tmp_path, text, error):
 
 
 def test_config_extends_merges_field_by_field_and_overrides_apply(tmp_path):
-    (tmp_path / "base.toml").write_text('[run]\nseed = 3\ntotal_env_steps = 500\n[train]\nlr = 1e-3\n')
+    (tmp_path / "base.toml").write_text("[run]\nseed = 3\ntotal_env_steps = 500\n[train]\nlr = 1e-3\n")
     (tmp_path / "child.toml").write_text('extends = "base.toml"\n[run]\nname = "child"\nseed = 4\n')
     cfg = load_config(tmp_path / "child.toml")
     assert (cfg.run.name, cfg.run.seed, cfg.run.total_env_steps, cfg.train.lr) == ("child", 4, 500, 1e-3)
@@ -282,6 +321,7 @@ def test_train_seed_flag_names_the_run_after_the_seed():
     import argparse
 
     from mcrr_core.cli import _train_config
+
     args = argparse.Namespace(config="configs/M-mattar.toml", seed=2, set=["run.total_env_steps=1000"])
     cfg = _train_config(args)
     assert (cfg.run.name, cfg.run.seed, cfg.run.variant, cfg.run.total_env_steps) == ("mattar-M-s2", 2, "mattar", 1000)
@@ -290,6 +330,7 @@ def test_train_seed_flag_names_the_run_after_the_seed():
 
 def test_shipped_configs_load():
     from pathlib import Path
+
     for path in sorted(Path("configs").glob("*.toml")):
         cfg = load_config(path)
         assert cfg.run.source_tasks
@@ -316,7 +357,7 @@ def test_small_resume_restarts_episodes_and_continues(tmp_path):
     paused = Trainer(cfg, tmp_path, log=quiet)
     paused.train(stop_after_iterations=2)
     c = ckpt.load_checkpoint(tmp_path / "resume")
-    assert not c.extra_tensors                       # no buffers, no simulator states
+    assert not c.extra_tensors  # no buffers, no simulator states
     resumed = Trainer.resume(tmp_path, log=quiet)
     assert resumed.iterations == 2 and resumed.learner.updates == paused.learner.updates
     resumed.train()
@@ -326,6 +367,7 @@ def test_small_resume_restarts_episodes_and_continues(tmp_path):
 def test_sigterm_stops_at_an_iteration_boundary_and_saves(tmp_path):
     import os
     import signal
+
     cfg = tiny_config("qmix", tasks=("3m",), steps=10**6)
     trainer = Trainer(cfg, tmp_path, log=quiet)
     original = trainer.learner.update
@@ -335,6 +377,7 @@ def test_sigterm_stops_at_an_iteration_boundary_and_saves(tmp_path):
         if trainer.learner.updates == 3:
             os.kill(os.getpid(), signal.SIGTERM)
         return out
+
     trainer.learner.update = update_then_signal
     trainer.train()
     assert trainer.env_steps < 10**6
@@ -345,12 +388,14 @@ def test_sigterm_stops_at_an_iteration_boundary_and_saves(tmp_path):
 
 def test_source_tasks_must_belong_to_the_series():
     import pytest as _pytest
+
     with _pytest.raises(ValueError, match="2s3z belongs to series SZ, not run.series 'M'"):
         config_from_dict({"run": {"series": "M", "source_tasks": ["3m", "2s3z"]}})
 
 
 def test_length_chunks_split_the_sample_where_padding_is_wasted():
     from mcrr_core.learn.episode_buffer import length_chunks
+
     lengths = np.array([10, 100, 10, 10, 12])
     # no overhead: the long episode alone, then the rest padded to 12 (cost 100 + 4 * 12)
     groups = length_chunks(lengths, max_chunks=2, overhead=0)
@@ -371,13 +416,15 @@ def test_chunked_update_equals_the_whole_batch_update(td_lambda):
     slot = trainer.tasks[0]
     slot.collector.collect(None, None, 1.0, 12, slot.buffer)
     idx = np.arange(12)
-    assert len(set(slot.buffer.length[idx].tolist())) > 1          # lengths differ: chunks do too
+    assert len(set(slot.buffer.length[idx].tolist())) > 1  # lengths differ: chunks do too
     chunks = slot.buffer.batches(idx, max_chunks=3, overhead=0)
     assert len(chunks) > 1
     learners = [trainer.learner, copy.deepcopy(trainer.learner)]
-    stats = [learners[0].update(slot.buffer.batch(idx), slot.slot_entity, trainer.task_rep(0)),
-             learners[1].update(chunks, slot.slot_entity, trainer.task_rep(0))]
-    assert "role_loss" not in stats[0]                                # update 1, role_interval 2
+    stats = [
+        learners[0].update(slot.buffer.batch(idx), slot.slot_entity, trainer.task_rep(0)),
+        learners[1].update(chunks, slot.slot_entity, trainer.task_rep(0)),
+    ]
+    assert "role_loss" not in stats[0]  # update 1, role_interval 2
     assert stats[0]["td_loss"] == pytest.approx(stats[1]["td_loss"], rel=1e-5)
     assert stats[0]["grad_norm"] == pytest.approx(stats[1]["grad_norm"], rel=1e-4)
     for (k, a), (_, b) in zip(learners[0].model.state_dict().items(), learners[1].model.state_dict().items()):
@@ -387,6 +434,7 @@ def test_chunked_update_equals_the_whole_batch_update(td_lambda):
 def test_transfer_unseen_fits_every_other_task_of_the_series(tmp_path, capsys):
     from mcrr_core.cli import main
     from mcrr_core.env.maps import maps_of_series
+
     path = Trainer(tiny_config("mcrr", steps=300), tmp_path, log=quiet).train()
     assert main(["transfer", str(path), "--unseen"]) == 0
     loaded = load_trained(path)
@@ -399,6 +447,7 @@ def test_transfer_unseen_fits_every_other_task_of_the_series(tmp_path, capsys):
 
 def test_transfer_from_one_source_task_is_the_source_representation(tmp_path):
     from mcrr_core.learn.transfer import transfer_tasks
+
     path = Trainer(tiny_config("mcrr", ("3m",), steps=200), tmp_path, log=quiet).train()
     lines = []
     fitted = transfer_tasks(load_trained(path), ["5m"], log=lines.append)
@@ -421,11 +470,13 @@ def test_until_pauses_at_a_step_budget_and_the_run_continues(tmp_path):
     assert again.env_steps >= 900 and again.stopped_by is None
 
 
-
 def test_resume_with_a_larger_total_trains_a_finished_run_further(tmp_path):
     from mcrr_core.cli import main
+
     Trainer(tiny_config("mattar", steps=300), tmp_path, log=quiet).train()
-    with pytest.raises(ValueError, match=r"--total 200: expected more env steps than the \d+ that .*resume already has"):
+    with pytest.raises(
+        ValueError, match=r"--total 200: expected more env steps than the \d+ that .*resume already has"
+    ):
         Trainer.resume(tmp_path, log=quiet, total_env_steps=200)
     with pytest.raises(SystemExit, match="--total: only with --resume"):
         main(["train", "--config", "configs/smoke.toml", "--total", "1000", "--out", str(tmp_path / "new")])
@@ -440,7 +491,7 @@ def test_resume_with_a_larger_total_trains_a_finished_run_further(tmp_path):
 def test_best_keeps_the_weights_of_the_best_evaluation_and_warns_after_a_collapse(tmp_path):
     lines = []
     trainer = Trainer(tiny_config("mattar", steps=300), tmp_path, log=lines.append)
-    rates = iter([0.25, 0.75, 0.25])               # greedy win rate of both tasks, per evaluation
+    rates = iter([0.25, 0.75, 0.25])  # greedy win rate of both tasks, per evaluation
 
     def scripted_evaluation():
         rate = next(rates)
@@ -449,7 +500,7 @@ def test_best_keeps_the_weights_of_the_best_evaluation_and_warns_after_a_collaps
     trainer.evaluate = scripted_evaluation
     saved = []
     for step in (100, 200, 300):
-        with torch.no_grad():                       # different weights at each evaluation
+        with torch.no_grad():  # different weights at each evaluation
             for p in trainer.model.parameters():
                 p.add_(0.01 * step)
         trainer.env_steps = step
@@ -473,7 +524,7 @@ def test_time_out_terminal_flag_reaches_the_learners_targets():
     slot = trainer.tasks[0]
     slot.collector.collect(None, None, 1.0, 16, slot.buffer)
     last = torch.from_numpy(slot.buffer.length[:16] - 1)
-    slot.buffer.terminated[np.arange(0, 16, 2), last[::2].numpy()] = False   # as if these had timed out
+    slot.buffer.terminated[np.arange(0, 16, 2), last[::2].numpy()] = False  # as if these had timed out
     batch = slot.buffer.batch(np.arange(16))
     timed_out = batch.terminated[torch.arange(16), last] == 0
     assert timed_out.sum() >= 8
@@ -483,16 +534,24 @@ def test_time_out_terminal_flag_reaches_the_learners_targets():
     bootstrapped = trainer.learner.td_targets(batch, online, slot.slot_entity, None)
     rows = torch.arange(16)[timed_out]
     r_last = batch.reward[rows, last[rows]]
-    assert torch.equal(ended[rows, last[rows]], r_last)       # nothing past the time-out
+    assert torch.equal(ended[rows, last[rows]], r_last)  # nothing past the time-out
     assert not torch.equal(bootstrapped[rows, last[rows]], r_last)
 
 
 def test_action_kinds_follow_the_action_layout():
     from mcrr_core.env.layout import MOVE_E, MOVE_N, MOVE_W, N_BASIC_ACTIONS, NOOP, STOP
     from mcrr_core.learn.collector import ACTION_KINDS, action_kind
+
     actions = np.array([NOOP, STOP, MOVE_N, MOVE_E, MOVE_W, N_BASIC_ACTIONS, N_BASIC_ACTIONS + 7])
-    assert [ACTION_KINDS[k] for k in action_kind(actions)] == ["stop", "stop", "move", "move", "move",
-                                                                "target", "target"]
+    assert [ACTION_KINDS[k] for k in action_kind(actions)] == [
+        "stop",
+        "stop",
+        "move",
+        "move",
+        "move",
+        "target",
+        "target",
+    ]
 
 
 def test_task_repeats_give_each_task_its_share_of_a_round(tmp_path):
@@ -512,10 +571,12 @@ def test_greedy_evaluation_discounts_the_return_it_sets_against_the_value(untrai
     q_tot_start is the mixer's value of the first step's greedy actions."""
     from mcrr_core.env.combat_env import CombatEnv
     from mcrr_core.learn.collector import evaluate_greedy, obs_tensors
+
     loaded = load_trained(untrained_3m)
     model, z = loaded.model, loaded.task_rep("3m")
-    play = lambda gamma: evaluate_greedy(model, CombatEnv("3m", batch_size=6, seed=4), z, gamma=gamma,
-                                         epsilon=1.0, seed=2)
+    play = lambda gamma: evaluate_greedy(
+        model, CombatEnv("3m", batch_size=6, seed=4), z, gamma=gamma, epsilon=1.0, seed=2
+    )
     plain = play(1.0)
     assert plain["return"] > 0 and plain["discounted_return"] == pytest.approx(plain["return"], abs=1e-3)
     discounted = play(0.9)
@@ -536,9 +597,12 @@ def test_greedy_evaluation_counts_time_outs(tmp_path, untrained_3m):
     (limit 60) the built-in AI ends every episode of random play well before the limit."""
     from mcrr_core.env.combat_env import CombatEnv
     from mcrr_core.learn.collector import evaluate_greedy
+
     loaded = load_trained(untrained_3m)
     model, z = loaded.model, loaded.task_rep("3m")
-    (tmp_path / "short.toml").write_text('[maps.3m_short]\nallies = { marine = 3 }\nenemies = { marine = 3 }\nlimit = 2\n')
+    (tmp_path / "short.toml").write_text(
+        "[maps.3m_short]\nallies = { marine = 3 }\nenemies = { marine = 3 }\nlimit = 2\n"
+    )
     short = evaluate_greedy(model, CombatEnv(f"{tmp_path / 'short.toml'}:3m_short", batch_size=5, seed=1), z)
     assert (short["time_out_rate"], short["win_rate"], short["length"]) == (1.0, 0.0, 2.0)
     full = evaluate_greedy(model, CombatEnv("3m", batch_size=5, seed=1), z, epsilon=1.0, seed=1)
@@ -550,6 +614,7 @@ def test_evaluation_with_epsilon_one_ignores_the_q_values(capsys, untrained_3m):
     the same episodes; epsilon = 0 is the greedy default and plays the network's own choices."""
     from mcrr_core.env.combat_env import CombatEnv
     from mcrr_core.learn.collector import evaluate_greedy
+
     loaded = load_trained(untrained_3m)
     model, z = loaded.model, loaded.task_rep("3m")
     other = copy.deepcopy(model)
@@ -560,11 +625,12 @@ def test_evaluation_with_epsilon_one_ignores_the_q_values(capsys, untrained_3m):
     random_a, random_b = play(model, 1.0), play(other, 1.0)
     for key in ("win_rate", "return", "length", "action_share"):
         assert random_a[key] == random_b[key]
-    assert random_a["q_tot_start"] != random_b["q_tot_start"]          # the values still differ
+    assert random_a["q_tot_start"] != random_b["q_tot_start"]  # the values still differ
     greedy = play(model, 0.0)
     assert greedy == evaluate_greedy(model, CombatEnv("3m", batch_size=8, seed=2), z)
-    assert greedy["action_share"] != random_a["action_share"]       # its own actions, not the draws
+    assert greedy["action_share"] != random_a["action_share"]  # its own actions, not the draws
     from mcrr_core.cli import main
+
     with pytest.raises(SystemExit):
         main(["evaluate", str(untrained_3m), "--task", "3m", "--epsilon", "1.5"])
     assert "--epsilon: expected a number from 0 to 1, got '1.5'" in capsys.readouterr().err
@@ -576,15 +642,19 @@ def test_values_above_the_largest_episode_return_are_flagged():
     records written before evaluations carried the bound are not judged."""
     from mcrr_core.learn.evaluation import values_above_bound
     from mcrr_core.learn.progress import value_warning
-    results = {"5m": {"q_tot_start": 23.4, "return_bound": 20.0},
-               "8m_vs_9m": {"q_tot_start": 21.0, "return_bound": 20.0},
-               "10m_vs_11m": {"q_tot_start": 99.0}}
+
+    results = {
+        "5m": {"q_tot_start": 23.4, "return_bound": 20.0},
+        "8m_vs_9m": {"q_tot_start": 21.0, "return_bound": 20.0},
+        "10m_vs_11m": {"q_tot_start": 99.0},
+    }
     assert values_above_bound(results) == {"5m": 23.4}
     trainer = Trainer(tiny_config("mcrr", steps=600), "/nonexistent-unused", log=quiet)
     assert value_warning(trainer) == ""
     trainer.last_eval = results
-    assert value_warning(trainer) == (" | WARNING: Q_tot of the first step (5m 23.4) is above 1.1 x the "
-                                       "largest episode return 20: values diverging")
+    assert value_warning(trainer) == (
+        " | WARNING: Q_tot of the first step (5m 23.4) is above 1.1 x the largest episode return 20: values diverging"
+    )
 
 
 def test_evaluate_flags_diverged_values_and_not_healthy_ones(capsys, diverged_5m, healthy_5m):
@@ -592,6 +662,7 @@ def test_evaluate_flags_diverged_values_and_not_healthy_ones(capsys, diverged_5m
     as in a run whose values diverged) is flagged by `mcrr evaluate`; the same weights without
     the offset are not."""
     from mcrr_core.cli import main
+
     flag = "the values have diverged"
     assert main(["evaluate", str(diverged_5m), "--task", "5m", "--episodes", "4"]) == 0
     assert flag in capsys.readouterr().out

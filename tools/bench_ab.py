@@ -8,6 +8,7 @@ a shared machine. Prints each run's env steps/s and the median per tree, and the
 Each tree must have `mcrr bench train --config`. Extra arguments after `--` go to the benchmark
 of both trees (e.g. `-- --set train.length_chunks=1`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,8 +22,19 @@ from pathlib import Path
 
 def run_bench(tree: Path, args, extra: list[str]) -> list[dict]:
     env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
-    cmd = [sys.executable, "-m", "mcrr_core.cli", "bench", "train", "--config", args.config,
-           "--iterations", str(args.iterations), "--json", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mcrr_core.cli",
+        "bench",
+        "train",
+        "--config",
+        args.config,
+        "--iterations",
+        str(args.iterations),
+        "--json",
+        *extra,
+    ]
     out = subprocess.run(cmd, env=env, cwd=tree, capture_output=True, text=True)
     if out.returncode != 0:
         raise SystemExit(f"bench in {tree} failed:\n{out.stderr[-2000:]}")
@@ -37,7 +49,7 @@ def main() -> int:
     p.add_argument("--iterations", type=int, default=4, help="timed rounds per benchmark run")
     p.add_argument("--repeats", type=int, default=2, help="A/B pairs")
     argv = sys.argv[1:]
-    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
     args = p.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
     trees = {"A": Path(args.tree_a), "B": Path(args.tree_b)}
     rates: dict[str, list[float]] = {"A": [], "B": []}
@@ -49,13 +61,18 @@ def main() -> int:
             rates[name].append(total["env_steps_per_s"])
             cpu_rates[name].append(total["env_steps_per_cpu_s"])
             per_task = ", ".join(f"{r['task']} {r['s_per_update']:.3f}" for r in rows if r["task"] != "all")
-            print(f"{name} run {repeat + 1}: {total['env_steps_per_s']:.1f} env steps/s, "
-                  f"{total['env_steps_per_cpu_s']:.1f} per CPU s, s per update {total['s_per_update']:.3f} "
-                  f"({per_task})", flush=True)
+            print(
+                f"{name} run {repeat + 1}: {total['env_steps_per_s']:.1f} env steps/s, "
+                f"{total['env_steps_per_cpu_s']:.1f} per CPU s, s per update {total['s_per_update']:.3f} "
+                f"({per_task})",
+                flush=True,
+            )
     for label, values in (("env steps/s", rates), ("env steps per CPU s", cpu_rates)):
         med = {name: statistics.median(v) for name, v in values.items()}
-        print(f"median {label}: A {med['A']:.1f} ({trees['A']}), B {med['B']:.1f} ({trees['B']}); "
-              f"B / A = {med['B'] / med['A']:.2f}")
+        print(
+            f"median {label}: A {med['A']:.1f} ({trees['A']}), B {med['B']:.1f} ({trees['B']}); "
+            f"B / A = {med['B'] / med['A']:.2f}"
+        )
     return 0
 
 

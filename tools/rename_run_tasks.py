@@ -25,6 +25,7 @@ configs/M-collisions.toml's tasks (docs/research/training-runs.md, "M with colli
         --env unit_separation=true --name mcrr-M-collisions-s1 \\
         $(for t in 5m 5m_vs_6m 8m_vs_9m 10m_vs_11m; do echo --task $P:${t}_sep=$t; done)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,7 +43,7 @@ from mcrr_core import atomic_io  # noqa: E402
 from mcrr_core import checkpoint as ckpt  # noqa: E402
 from mcrr_core.learn.config import RULE_FIELDS, read_checkpoint_config  # noqa: E402
 
-CHECKPOINT_PARTS = ("model", "best", "resume")   # the checkpoints a run directory holds
+CHECKPOINT_PARTS = ("model", "best", "resume")  # the checkpoints a run directory holds
 
 
 def rename_values(obj: Any, names: dict[str, str]) -> Any:
@@ -62,8 +63,9 @@ def _checkpoint_dirs(src: Path, dst: Path) -> list[tuple[Path, Path]]:
         return [(src, dst)]
     pairs = [(src / part, dst / part) for part in CHECKPOINT_PARTS if (src / part / ckpt.MANIFEST).exists()]
     if not pairs:
-        raise ckpt.CheckpointError(f"{src}: expected a checkpoint or a run directory holding "
-                                   f"{', '.join(CHECKPOINT_PARTS)}/")
+        raise ckpt.CheckpointError(
+            f"{src}: expected a checkpoint or a run directory holding {', '.join(CHECKPOINT_PARTS)}/"
+        )
     return pairs
 
 
@@ -92,8 +94,10 @@ def check_same_games(old_train_config: dict, new_train_config: dict, names: dict
         was, now = old_cfg.task_map(old).game(), new_cfg.task_map(new).game()
         if was != now:
             differ = [f.name for f in fields(was) if f.compare and getattr(was, f.name) != getattr(now, f.name)]
-            raise ValueError(f"{old} -> {new}: not the same game under the new rules (differs in "
-                             f"{', '.join(differ)}); set them with --env FIELD=VALUE")
+            raise ValueError(
+                f"{old} -> {new}: not the same game under the new rules (differs in "
+                f"{', '.join(differ)}); set them with --env FIELD=VALUE"
+            )
 
 
 def renamed_jsonl(records: list, names: dict[str, str]) -> str:
@@ -101,8 +105,9 @@ def renamed_jsonl(records: list, names: dict[str, str]) -> str:
     return "".join(json.dumps(rename_values(r, names), sort_keys=True) + "\n" for r in records)
 
 
-def rename_run_tasks(src: str | Path, dst: str | Path, names: dict[str, str], env: dict | None = None,
-                     run_name: str = "") -> list[Path]:
+def rename_run_tasks(
+    src: str | Path, dst: str | Path, names: dict[str, str], env: dict | None = None, run_name: str = ""
+) -> list[Path]:
     """Write the renamed copy of run or checkpoint `src` to `dst`; returns the checkpoints written."""
     src, dst = Path(src), Path(dst)
     if dst.exists():
@@ -110,17 +115,24 @@ def rename_run_tasks(src: str | Path, dst: str | Path, names: dict[str, str], en
     if not names:
         raise ValueError("expected at least one task to rename (OLD=NEW)")
     pairs = _checkpoint_dirs(src, dst)
-    src_is_run = pairs[0][0] != src                                 # a run directory, not one checkpoint
-    loaded = [(ckpt.load_checkpoint(a), b) for a, b in pairs]        # all read before anything is written
+    src_is_run = pairs[0][0] != src  # a run directory, not one checkpoint
+    loaded = [(ckpt.load_checkpoint(a), b) for a, b in pairs]  # all read before anything is written
     env = dict(env or {})
     for c, _ in loaded:
         if c.config.get("format") != "mcrr-run-config" or "train_config" not in c.config:
-            raise ckpt.CheckpointError(f"{c.path / ckpt.CONFIG}: format: expected 'mcrr-run-config' with a train_config")
+            raise ckpt.CheckpointError(
+                f"{c.path / ckpt.CONFIG}: format: expected 'mcrr-run-config' with a train_config"
+            )
     new_configs = [renamed_run_config(c.config, names, env, run_name) for c, _ in loaded]
     for (c, _), new in zip(loaded, new_configs):
         check_same_games(c.config["train_config"], new["train_config"], names, c.path)
-    record = {"from": str(src), "tasks": dict(names), "env": env, "by": "tools/rename_run_tasks.py",
-              "checked": "each renamed task under the new rules plays its old task's game under the old rules"}
+    record = {
+        "from": str(src),
+        "tasks": dict(names),
+        "env": env,
+        "by": "tools/rename_run_tasks.py",
+        "checked": "each renamed task under the new rules plays its old task's game under the old rules",
+    }
     dst.mkdir(parents=True)
     written = []
     run_log = src / "metrics.jsonl"
@@ -129,10 +141,19 @@ def rename_run_tasks(src: str | Path, dst: str | Path, names: dict[str, str], en
     for (c, target), config in zip(loaded, new_configs):
         metrics = renamed_jsonl(c.metrics, names).encode() if c.metrics is not None else None
         provenance = dict(rename_values(c.provenance, names), renamed=record)
-        written.append(ckpt.save_checkpoint(
-            target, config=config, weights=c.weights, task_reps=rename_values(c.task_reps, names),
-            train_state=rename_values(c.train_state, names), optimizer_state=c.optimizer_state,
-            provenance=provenance, extra_tensors=c.extra_tensors or None, metrics_jsonl=metrics))
+        written.append(
+            ckpt.save_checkpoint(
+                target,
+                config=config,
+                weights=c.weights,
+                task_reps=rename_values(c.task_reps, names),
+                train_state=rename_values(c.train_state, names),
+                optimizer_state=c.optimizer_state,
+                provenance=provenance,
+                extra_tensors=c.extra_tensors or None,
+                metrics_jsonl=metrics,
+            )
+        )
     return written
 
 
@@ -159,7 +180,7 @@ def main(argv=None) -> int:
             env[field] = value
     try:
         written = rename_run_tasks(args.src, args.dst, dict(args.task), env, args.name)
-    except ValueError as e:                       # CheckpointError and config errors: one line each
+    except ValueError as e:  # CheckpointError and config errors: one line each
         print(f"rename_run_tasks: {e}", file=sys.stderr)
         return 2
     for path in written:

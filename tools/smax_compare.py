@@ -12,6 +12,7 @@ counterpart here: `mcrr play MAP --policy closest --episodes 256` (and `--policy
 Prints win rate and the fraction of the enemies' health removed (SMAX's return without the
 win bonus of 1).
 """
+
 from __future__ import annotations
 
 import sys
@@ -20,8 +21,7 @@ import jax
 import jax.numpy as jnp
 from jaxmarl import make
 from jaxmarl.environments.smax import map_name_to_scenario
-from jaxmarl.environments.smax.heuristic_enemy import (create_heuristic_policy,
-                                                        get_heuristic_policy_initial_state)
+from jaxmarl.environments.smax.heuristic_enemy import create_heuristic_policy, get_heuristic_policy_initial_state
 
 
 def evaluate(map_name: str, policy_name: str, episodes: int = 256, seed: int = 0) -> tuple[float, float]:
@@ -35,15 +35,14 @@ def evaluate(map_name: str, policy_name: str, episodes: int = 256, seed: int = 0
             obs = jnp.stack([unit_obs[a] for a in env.agents])
             return jax.vmap(heuristic)(jax.random.split(key, n_agents), policy_state, obs)
         avail = env.get_avail_actions(state)
-        legal = jnp.stack([avail[a] for a in env.agents])                  # [N, A]
+        legal = jnp.stack([avail[a] for a in env.agents])  # [N, A]
         logits = jnp.where(legal > 0, 0.0, -jnp.inf)
         return jax.random.categorical(key, logits), policy_state
 
     def episode(key):
         key, reset_key = jax.random.split(key)
         _, state = env.reset(reset_key)
-        policy_state = jax.tree.map(lambda *xs: jnp.stack(xs),
-                                    *([get_heuristic_policy_initial_state()] * n_agents))
+        policy_state = jax.tree.map(lambda *xs: jnp.stack(xs), *([get_heuristic_policy_initial_state()] * n_agents))
 
         def step(carry, _):
             key, state, policy_state, done, ret = carry
@@ -57,7 +56,7 @@ def evaluate(map_name: str, policy_name: str, episodes: int = 256, seed: int = 0
         return carry[4]
 
     returns = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.PRNGKey(seed), episodes))
-    won = returns > 1.5                        # a win adds 1 to at most 1 of health removed
+    won = returns > 1.5  # a win adds 1 to at most 1 of health removed
     health_removed = jnp.where(won, returns - 1.0, returns)
     return float(won.mean()), float(health_removed.mean())
 

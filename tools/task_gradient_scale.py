@@ -25,6 +25,7 @@ The median runs below 1 even for a task trained alone (0.62 for a single-task 5m
 docs/research/diagnostics-5m_vs_6m.md section 8), so compare the tasks of one run. The run directory
 is not written to: its resume/ is copied to a temporary folder.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -49,7 +50,7 @@ def adam_second_moment(optimizer: torch.optim.Adam, params: list[torch.Tensor]) 
     for p in params:
         state = optimizer.state[p]
         step = float(state["step"])
-        parts.append((state["exp_avg_sq"] / (1 - beta2 ** step)).reshape(-1))
+        parts.append((state["exp_avg_sq"] / (1 - beta2**step)).reshape(-1))
     return torch.cat(parts)
 
 
@@ -71,28 +72,32 @@ def main() -> None:
         params = learner.td_params
         rng = np.random.default_rng(0)
         shares = trainer.task_repeats
-        print(f"{args.run}: {learner.updates:,} updates, task shares {shares}, "
-              f"{sum(p.numel() for p in params):,} TD parameters")
+        print(
+            f"{args.run}: {learner.updates:,} updates, task shares {shares}, "
+            f"{sum(p.numel() for p in params):,} TD parameters"
+        )
         print(f"{'task':<12} {'|g|':>7} {'v_task/v_adam':>14} {'step scale':>11} {'td loss':>8}")
         for slot in trainer.tasks:
             z = trainer.task_rep(slot.index)
             while slot.buffer.size < args.episodes:
                 slot.collector.collect(trainer.model, z, args.epsilon, tc.episodes_per_iteration, slot.buffer)
-            v_adam = adam_second_moment(learner.optimizer_of(slot.index), params)   # shared or the task's own
+            v_adam = adam_second_moment(learner.optimizer_of(slot.index), params)  # shared or the task's own
             squares, norms, losses = torch.zeros_like(v_adam), [], []
             for _ in range(args.batches):
                 batch = slot.buffer.batches(slot.buffer.sample_indices(tc.batch_episodes, rng), tc.length_chunks)
                 stats, _ = learner.td_gradient(batch, slot.slot_entity, z)
                 if tc.task_gradients == "balanced":
                     learner.scale_td_gradients(learner.balance_scale(slot.index))
-                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)      # as the update clips
+                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)  # as the update clips
                 g = flat_gradient(params)
                 squares += g * g
                 norms.append(float(g.norm()))
                 losses.append(stats["td_loss"])
             ratio = (squares / args.batches) / v_adam.clamp_min(1e-20)
-            print(f"{slot.name:<12} {np.mean(norms):7.3f} {float(ratio.median()):14.3f} "
-                  f"{float(ratio.sqrt().median()):11.3f} {np.mean(losses):8.4f}")
+            print(
+                f"{slot.name:<12} {np.mean(norms):7.3f} {float(ratio.median()):14.3f} "
+                f"{float(ratio.sqrt().median()):11.3f} {np.mean(losses):8.4f}"
+            )
 
 
 if __name__ == "__main__":

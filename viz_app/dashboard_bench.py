@@ -10,6 +10,7 @@ posting to `/_dash-update-component` exactly what the browser posts, so they inc
 request decoding, the callback and the JSON encoding of the figures; the browser's own drawing
 is not included. Prints a table, then one JSON line per measurement.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,6 +27,7 @@ TARGETS = {"step_change_ms": 100.0, "first_render_pca_ms": 2000.0, "first_render
 
 def _fixtures():
     from viz_app import synthetic_traces
+
     return synthetic_traces
 
 
@@ -50,12 +52,21 @@ class _Client:
         for part in key.strip(".").split("..."):
             cid, prop = part.rsplit(".", 1)
             outs.append({"id": cid, "property": prop})
-        ins = [{"id": i["id"], "property": i["property"], "value": inputs.get(f"{i['id']}.{i['property']}")}
-               for i in spec["inputs"]]
-        sts = [{"id": s["id"], "property": s["property"], "value": (state or {}).get(f"{s['id']}.{s['property']}")}
-               for s in spec["state"]]
-        body = {"output": key, "outputs": outs if len(outs) > 1 else outs[0], "inputs": ins, "state": sts,
-                "changedPropIds": changed or [next(iter(inputs))]}
+        ins = [
+            {"id": i["id"], "property": i["property"], "value": inputs.get(f"{i['id']}.{i['property']}")}
+            for i in spec["inputs"]
+        ]
+        sts = [
+            {"id": s["id"], "property": s["property"], "value": (state or {}).get(f"{s['id']}.{s['property']}")}
+            for s in spec["state"]
+        ]
+        body = {
+            "output": key,
+            "outputs": outs if len(outs) > 1 else outs[0],
+            "inputs": ins,
+            "state": sts,
+            "changedPropIds": changed or [next(iter(inputs))],
+        }
         t0 = time.perf_counter()
         r = self.http.post("/_dash-update-component", json=body)
         dt = time.perf_counter() - t0
@@ -89,22 +100,40 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
     resp, dt = c.call("focus.options", {"version.data": version}, {"focus.value": None})
     t_total += dt
     focus = _value(resp, "focus", "value")
-    resp, dt = c.call("proj.data", {"version.data": version, "method.value": method, "progress-tick.n_intervals": None},
-                      {"proj.data": None})
+    resp, dt = c.call(
+        "proj.data",
+        {"version.data": version, "method.value": method, "progress-tick.n_intervals": None},
+        {"proj.data": None},
+    )
     t_total += dt
     proj = _value(resp, "proj", "data")
-    _, dt = c.call("step.max", {"focus.value": focus, "version.data": version},
-                   {"step.value": 0, "follow.value": ["follow"], "agent.value": 0, "head.value": "mean"})
+    _, dt = c.call(
+        "step.max",
+        {"focus.value": focus, "version.data": version},
+        {"step.value": 0, "follow.value": ["follow"], "agent.value": 0, "head.value": "mean"},
+    )
     t_total += dt
-    common = {"step.value": 0, "proj.data": proj, "focus.value": focus, "colour.value": "cluster", "trail.value": 8,
-              "agent.value": 0, "head.value": "mean", "map-opts.value": ["attention"]}
+    common = {
+        "step.value": 0,
+        "proj.data": proj,
+        "focus.value": focus,
+        "colour.value": "cluster",
+        "trail.value": 8,
+        "agent.value": 0,
+        "head.value": "mean",
+        "map-opts.value": ["attention"],
+    }
     for first, inputs, state in (
-            ("role-graph.figure", common, None),
-            ("timeline-graph.figure", {"focus.value": focus, "agent.value": 0, "head.value": "mean",
-                                       "version.data": version}, None),
-            ("fig3-graph.figure", {"proj.data": proj, "focus.value": focus, "colour.value": "cluster"}, None),
-            ("compare-graph.figure", {"proj.data": proj, "compare-colour.value": "task", "compare-alive.value": []}, None),
-            ("paused.data", {"play.n_clicks": 0}, {"paused.data": True})):
+        ("role-graph.figure", common, None),
+        (
+            "timeline-graph.figure",
+            {"focus.value": focus, "agent.value": 0, "head.value": "mean", "version.data": version},
+            None,
+        ),
+        ("fig3-graph.figure", {"proj.data": proj, "focus.value": focus, "colour.value": "cluster"}, None),
+        ("compare-graph.figure", {"proj.data": proj, "compare-colour.value": "task", "compare-alive.value": []}, None),
+        ("paused.data", {"play.n_clicks": 0}, {"paused.data": True}),
+    ):
         _, dt = c.call(first, inputs, state)
         t_total += dt
     return t_total, {"focus": focus, "proj": proj, "version": version}
@@ -112,8 +141,16 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
 
 def step_change(app, ctx, repeats: int, T: int) -> list[float]:
     c = _Client(app)
-    base = {"step.value": 0, "proj.data": ctx["proj"], "focus.value": ctx["focus"], "colour.value": "cluster",
-            "trail.value": 8, "agent.value": 0, "head.value": "mean", "map-opts.value": ["attention"]}
+    base = {
+        "step.value": 0,
+        "proj.data": ctx["proj"],
+        "focus.value": ctx["focus"],
+        "colour.value": "cluster",
+        "trail.value": 8,
+        "agent.value": 0,
+        "head.value": "mean",
+        "map-opts.value": ["attention"],
+    }
     times = []
     for k in range(repeats):
         inputs = dict(base, **{"step.value": (7 * k + 3) % T})
@@ -129,6 +166,7 @@ def fit_time(method: str, n_points: int, dim: int = 16) -> float:
     import numpy as np
 
     from viz_app.dashboard.projections import fit_2d
+
     rng = np.random.default_rng(0)
     centres = rng.normal(0, 3, (4, dim))
     x = centres[rng.integers(0, 4, n_points)] + rng.normal(0, 0.8, (n_points, dim))
@@ -141,20 +179,31 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="mcrr bench dashboard", description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=150, help="steps of the synthetic recording (default 150)")
     ap.add_argument("--repeats", type=int, default=60, help="step changes to time (default 60)")
-    ap.add_argument("--points", type=int, default=1500, help="points for the UMAP timings (default 1500; t-SNE is "
-                                                             "timed on the recording's steps x 10 agents)")
+    ap.add_argument(
+        "--points",
+        type=int,
+        default=1500,
+        help="points for the UMAP timings (default 1500; t-SNE is timed on the recording's steps x 10 agents)",
+    )
     ap.add_argument("--no-tsne", action="store_true", help="skip the t-SNE timing")
     ap.add_argument("--no-umap", action="store_true", help="skip the UMAP timings")
-    ap.add_argument("--browser", action="store_true", help="measure in headless Chromium instead (what the user "
-                                                           "sees; viz_app/dashboard_browser_bench.py)")
+    ap.add_argument(
+        "--browser",
+        action="store_true",
+        help="measure in headless Chromium instead (what the user sees; viz_app/dashboard_browser_bench.py)",
+    )
     ap.add_argument("--json", action="store_true", help="with --browser: one JSON line per measurement")
     ap.add_argument("--quick", action="store_true", help="with --browser: the short CI mode")
     ap.add_argument("--plotly-js", help="with --browser: serve this plotly.js bundle (MCRR_PLOTLY_JS)")
     args = ap.parse_args(argv)
     if args.browser:
         from viz_app import dashboard_browser_bench
-        return dashboard_browser_bench.main((["--json"] if args.json else []) + (["--quick"] if args.quick else [])
-                                            + (["--plotly-js", args.plotly_js] if args.plotly_js else []))
+
+        return dashboard_browser_bench.main(
+            (["--json"] if args.json else [])
+            + (["--quick"] if args.quick else [])
+            + (["--plotly-js", args.plotly_js] if args.plotly_js else [])
+        )
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     from viz_app.dashboard.app import create_app
@@ -168,25 +217,40 @@ def main(argv=None) -> int:
         path = fx.write_recording(root, n_steps=args.steps, seed=0)
         rid = path.relative_to(root).as_posix()
         methods = ["pca"] + ([] if args.no_tsne else ["tsne"])
-        warm = ProjectionService()   # fit once and write the cache files, as an earlier process would
+        warm = ProjectionService()  # fit once and write the cache files, as an earlier process would
         for method in methods:
             st = warm.wait(root, [rid], method, timeout=900)
             assert st.state == "ready", st.error
             if method == "tsne":
                 n = st.projection.n_points
-                rows.append(("tsne_s", st.projection.seconds, f"{n} points ({args.steps} steps x 10 agents), 16-d role, "
-                                                                f"sklearn, 1 thread"))
+                rows.append(
+                    (
+                        "tsne_s",
+                        st.projection.seconds,
+                        f"{n} points ({args.steps} steps x 10 agents), 16-d role, sklearn, 1 thread",
+                    )
+                )
         for method in methods:
-            clear_cache()             # a fresh server: trace not yet loaded, projection on disk only
+            clear_cache()  # a fresh server: trace not yet loaded, projection on disk only
             app = create_app(root)
             t_first, ctx = first_render(app, root, method)
             assert ctx["proj"]["state"] == "ready", ctx["proj"]
-            rows.append((f"first_render_{method}_ms", 1000 * t_first,
-                         f"{method}: index + layout + 10 initial callbacks; projection from its cache file"))
+            rows.append(
+                (
+                    f"first_render_{method}_ms",
+                    1000 * t_first,
+                    f"{method}: index + layout + 10 initial callbacks; projection from its cache file",
+                )
+            )
         times = step_change(app, ctx, args.repeats, args.steps)
         ms = sorted(1000 * t for t in times)
-        rows.append(("step_change_ms", statistics.median(ms), f"{methods[-1]}: median of {len(ms)} "
-                                                              f"(p95 {ms[int(0.95 * (len(ms) - 1))]:.1f}, max {ms[-1]:.1f})"))
+        rows.append(
+            (
+                "step_change_ms",
+                statistics.median(ms),
+                f"{methods[-1]}: median of {len(ms)} (p95 {ms[int(0.95 * (len(ms) - 1))]:.1f}, max {ms[-1]:.1f})",
+            )
+        )
     if not args.no_umap:
         first = fit_time("umap", args.points)
         rows.append(("umap_first_s", first, f"{args.points} points, n_neighbors 15, includes numba compilation"))

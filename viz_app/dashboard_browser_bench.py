@@ -22,6 +22,7 @@ time in the browser, from the user's action to the page showing its answer:
 prints the figures without judging them). --repo PATH serves the dashboard of another checkout
 (an A/B against another version; the measurements use only what both versions have).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,11 +39,25 @@ import urllib.request
 from pathlib import Path
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-TARGETS = {"first_plot_ms": ("<=", 2000.0), "step_change_p50_ms": ("<=", 120.0), "step_change_p95_ms": ("<=", 250.0),
-           "agent_change_ms": ("<=", 300.0), "tsne_1500_s": ("<=", 10.0), "held_key_lag_steps": ("<=", 2.0),
-           "play_steps_per_s": (">=", 8.0)}
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+TARGETS = {
+    "first_plot_ms": ("<=", 2000.0),
+    "step_change_p50_ms": ("<=", 120.0),
+    "step_change_p95_ms": ("<=", 250.0),
+    "agent_change_ms": ("<=", 300.0),
+    "tsne_1500_s": ("<=", 10.0),
+    "held_key_lag_steps": ("<=", 2.0),
+    "play_steps_per_s": (">=", 8.0),
+}
 VIEWPORT = {"width": 1500, "height": 1000}
 
 
@@ -52,21 +67,37 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(root: Path, port: int, plotly_js: str | None = None, timeout: float = 60.0,
-                 repo: Path | None = None) -> subprocess.Popen:
+def start_server(
+    root: Path, port: int, plotly_js: str | None = None, timeout: float = 60.0, repo: Path | None = None
+) -> subprocess.Popen:
     """The dashboard over `root` in a subprocess, once it answers on 127.0.0.1:port."""
     repo = Path(repo) if repo else Path(__file__).resolve().parents[1]
-    env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1",
-               PYTHONPATH=os.pathsep.join([str(repo)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    env = dict(
+        os.environ,
+        OMP_NUM_THREADS="1",
+        NUMBA_NUM_THREADS="1",
+        PYTHONPATH=os.pathsep.join([str(repo)] + [p for p in [os.environ.get("PYTHONPATH")] if p]),
+    )
     if plotly_js:
         env["MCRR_PLOTLY_JS"] = plotly_js
     else:
         env.pop("MCRR_PLOTLY_JS", None)
     # the server's log goes to a file: a pipe nobody reads fills up and blocks the server
     log = tempfile.NamedTemporaryFile(prefix="mcrr-dashboard-", suffix=".log", delete=False)
-    proc = subprocess.Popen([sys.executable, "-c", "import sys; from viz_app.dashboard.app import run_dashboard; "
-                             "run_dashboard(sys.argv[1], port=int(sys.argv[2]))", str(root), str(port)],
-                            cwd=repo, env=env, stdout=log, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from viz_app.dashboard.app import run_dashboard; "
+            "run_dashboard(sys.argv[1], port=int(sys.argv[2]))",
+            str(root),
+            str(port),
+        ],
+        cwd=repo,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
     proc.log_path = Path(log.name)
     log.close()
     deadline = time.monotonic() + timeout
@@ -78,7 +109,7 @@ def start_server(root: Path, port: int, plotly_js: str | None = None, timeout: f
             if proc.poll() is not None or time.monotonic() > deadline:
                 proc.kill()
                 out = proc.log_path.read_text(errors="replace")[-2000:]
-                raise RuntimeError(f"dashboard did not start on port {port}: {out}")
+                raise RuntimeError(f"dashboard did not start on port {port}: {out}") from None
             time.sleep(0.2)
 
 
@@ -97,13 +128,18 @@ def _role_step(page) -> int | None:
 
 
 def _wait_role_step(page, step: int, timeout_ms: float = 30000):
-    page.wait_for_function("""(s) => { const t = document.querySelector('#role-graph .gtitle');
-        return t && new RegExp('step ' + s + '$').test(t.textContent); }""", arg=step, polling="raf",
-                           timeout=timeout_ms)
+    page.wait_for_function(
+        """(s) => { const t = document.querySelector('#role-graph .gtitle');
+        return t && new RegExp('step ' + s + '$').test(t.textContent); }""",
+        arg=step,
+        polling="raf",
+        timeout=timeout_ms,
+    )
 
 
 def measure(url: str, quick: bool, n_steps: int) -> dict:
     from playwright.sync_api import sync_playwright
+
     out: dict[str, float] = {}
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
@@ -114,13 +150,12 @@ def measure(url: str, quick: bool, n_steps: int) -> dict:
         page.goto(url, wait_until="commit")
         _wait_role_step(page, 0, 60000)
         out["first_plot_ms"] = 1000 * (time.perf_counter() - t0)
-        page.wait_for_function("() => /PCA ready/.test(document.querySelector('#progress').textContent)",
-                               timeout=60000)
-        page.wait_for_timeout(500)    # let the initial callbacks settle
+        page.wait_for_function("() => /PCA ready/.test(document.querySelector('#progress').textContent)", timeout=60000)
+        page.wait_for_timeout(500)  # let the initial callbacks settle
         # -- step changes: the right arrow, one at a time
         times = []
         page.locator("#step [role=slider]").focus()
-        for k in range(5 if quick else 30):
+        for _k in range(5 if quick else 30):
             want = (_role_step(page) or 0) + 1
             t0 = time.perf_counter()
             page.keyboard.press("ArrowRight")
@@ -134,13 +169,17 @@ def measure(url: str, quick: bool, n_steps: int) -> dict:
         page.wait_for_timeout(300)
         head_title = page.locator("#attn-heat .gtitle").first.text_content()
         page.locator("#agent").click()
-        options = page.get_by_role("option", name=re.compile(r"\d+ \(\w+\)"))   # the agents, "ally 1 (marine)"
+        options = page.get_by_role("option", name=re.compile(r"\d+ \(\w+\)"))  # the agents, "ally 1 (marine)"
         options.nth(1).wait_for(timeout=30000)
         pick = options.nth(2 if options.nth(1).get_attribute("aria-selected") == "true" else 1)
         t0 = time.perf_counter()
         pick.click()
-        page.wait_for_function("(old) => { const t = document.querySelector('#attn-heat .gtitle');"
-                               " return t && t.textContent !== old; }", arg=head_title, polling="raf", timeout=30000)
+        page.wait_for_function(
+            "(old) => { const t = document.querySelector('#attn-heat .gtitle'); return t && t.textContent !== old; }",
+            arg=head_title,
+            polling="raf",
+            timeout=30000,
+        )
         out["agent_change_ms"] = 1000 * (time.perf_counter() - t0)
         # -- held key: 20 presses 30 ms apart, then how far behind the drawn step is
         page.wait_for_timeout(500)
@@ -175,8 +214,9 @@ def measure(url: str, quick: bool, n_steps: int) -> dict:
         if not quick:
             t0 = time.perf_counter()
             page.locator("#method label", has_text="t-SNE").click()
-            page.wait_for_function("() => /t-SNE ready/.test(document.querySelector('#progress').textContent)",
-                                   timeout=600000, polling=100)
+            page.wait_for_function(
+                "() => /t-SNE ready/.test(document.querySelector('#progress').textContent)", timeout=600000, polling=100
+            )
             out["tsne_1500_s"] = time.perf_counter() - t0
         browser.close()
     return out
@@ -185,6 +225,7 @@ def measure(url: str, quick: bool, n_steps: int) -> dict:
 def run(quick: bool = False, plotly_js: str | None = None, as_json: bool = False, repo: str | None = None) -> dict:
     from viz_app.dashboard.projections import ProjectionService
     from viz_app.synthetic_traces import write_recording
+
     n_steps = 40 if quick else 150
     with tempfile.TemporaryDirectory(prefix="mcrr-dash-browser-") as tmp:
         root = Path(tmp)
@@ -198,16 +239,24 @@ def run(quick: bool = False, plotly_js: str | None = None, as_json: bool = False
         finally:
             stop_server(proc)
     bundle = "partial (" + Path(plotly_js).name + ")" if plotly_js else "full plotly.js (Dash's)"
-    print(f"mcrr bench dashboard --browser · headless {CHROMIUM} · {n_steps}-step 10-agent recording · "
-          f"plotly: {bundle} · load average {os.getloadavg()[0]:.1f}" + (f" · app from {repo}" if repo else ""))
+    print(
+        f"mcrr bench dashboard --browser · headless {CHROMIUM} · {n_steps}-step 10-agent recording · "
+        f"plotly: {bundle} · load average {os.getloadavg()[0]:.1f}" + (f" · app from {repo}" if repo else "")
+    )
     print(f"{'measurement':<22}{'value':>10}  {'target':>9}")
     for name, value in res.items():
         op, tgt = TARGETS.get(name, ("", None))
         print(f"{name:<22}{value:>10.2f}  {(op + ' ' + format(tgt, 'g')) if tgt is not None else '':>9}")
     if as_json:
         for name, value in res.items():
-            rec = {"bench": "dashboard-browser", "metric": name, "value": round(value, 3), "steps": n_steps,
-                   "plotly": bundle, "quick": quick}
+            rec = {
+                "bench": "dashboard-browser",
+                "metric": name,
+                "value": round(value, 3),
+                "steps": n_steps,
+                "plotly": bundle,
+                "quick": quick,
+            }
             if name in TARGETS:
                 op, tgt = TARGETS[name]
                 rec.update(target=tgt, ok=(value <= tgt) if op == "<=" else (value >= tgt))
@@ -224,8 +273,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not Path(CHROMIUM).exists():
         raise SystemExit(f"mcrr bench dashboard --browser: {CHROMIUM} not found (apt-get install -y chromium)")
-    run(quick=args.quick, plotly_js=args.plotly_js or os.environ.get("MCRR_PLOTLY_JS"), as_json=args.json,
-        repo=args.repo)
+    run(
+        quick=args.quick,
+        plotly_js=args.plotly_js or os.environ.get("MCRR_PLOTLY_JS"),
+        as_json=args.json,
+        repo=args.repo,
+    )
     return 0
 
 

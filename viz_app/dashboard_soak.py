@@ -15,6 +15,7 @@ measured it), errors (HTTP >= 400, failed requests, JavaScript errors, error lin
 a tab that stopped answering a step change at the end), and the server's resident memory:
 peak, at the end of the warm-up (the first quarter) and at the end.
 """
+
 from __future__ import annotations
 
 import json
@@ -31,11 +32,20 @@ import urllib.request
 from pathlib import Path
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 # every tab keeps polling and drawing as if it were in front (4 windows side by side)
-                 "--disable-background-timer-throttling", "--disable-backgrounding-occluded-windows",
-                 "--disable-renderer-backgrounding"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    # every tab keeps polling and drawing as if it were in front (4 windows side by side)
+    "--disable-background-timer-throttling",
+    "--disable-backgrounding-occluded-windows",
+    "--disable-renderer-backgrounding",
+]
 TASKS = ("2s3z", "3s5z")
 METHOD_WEIGHTS = {"PCA": 0.5, "t-SNE": 0.35, "UMAP": 0.15}
 ACTIONS = {"step": 0.4, "arrows": 0.15, "recording": 0.2, "projection": 0.1, "play": 0.08, "tab": 0.07}
@@ -72,7 +82,7 @@ class _MemoryProbe(threading.Thread):
     def __init__(self, pid: int, every_s: float = 1.0):
         super().__init__(daemon=True, name="mcrr-soak-memory")
         self.pid, self.every = pid, every_s
-        self.samples: list[tuple[float, int]] = []    # (seconds since start, RSS kB)
+        self.samples: list[tuple[float, int]] = []  # (seconds since start, RSS kB)
         self.stop = threading.Event()
         self.t0 = time.monotonic()
 
@@ -94,11 +104,13 @@ def _prepare(root: Path, log) -> Path:
 
     from mcrr_core.learn.fresh import save_untrained_checkpoint
     from mcrr_core.replay.runner import replay_checkpoint
+
     torch.set_num_threads(1)
     ckpt = save_untrained_checkpoint(root.parent / "soak-checkpoint", source_tasks=TASKS)
     for task in TASKS:
-        replay_checkpoint(ckpt, task, episodes=2, seed=0, epsilon=0.2, out_dir=root / f"soak-{task}-s0",
-                          log=lambda *_: None)
+        replay_checkpoint(
+            ckpt, task, episodes=2, seed=0, epsilon=0.2, out_dir=root / f"soak-{task}-s0", log=lambda *_: None
+        )
     log(f"soak: checkpoint and {2 * len(TASKS)} recordings written under {root}")
     return ckpt
 
@@ -123,13 +135,21 @@ class _Tab:
         self.times_ms: list[float] = []
         self.errors: list[str] = []
         page.on("requestfinished", self._finished)
-        page.on("requestfailed", lambda r: self.errors.append(f"tab {k}: request failed {r.url} {r.failure}")
-                if "_dash-update-component" in r.url else None)
-        page.on("response", lambda r: self.errors.append(f"tab {k}: HTTP {r.status} {r.url}")
-                if r.status >= 400 else None)
+        page.on(
+            "requestfailed",
+            lambda r: (
+                self.errors.append(f"tab {k}: request failed {r.url} {r.failure}")
+                if "_dash-update-component" in r.url
+                else None
+            ),
+        )
+        page.on(
+            "response", lambda r: self.errors.append(f"tab {k}: HTTP {r.status} {r.url}") if r.status >= 400 else None
+        )
         page.on("pageerror", lambda e: self.errors.append(f"tab {k}: page error {e}"))
-        page.on("console", lambda m: self.errors.append(f"tab {k}: console {m.text[:200]}")
-                if m.type == "error" else None)
+        page.on(
+            "console", lambda m: self.errors.append(f"tab {k}: console {m.text[:200]}") if m.type == "error" else None
+        )
 
     def _finished(self, req):
         if "_dash-update-component" in req.url:
@@ -177,14 +197,15 @@ def _act(tab: _Tab, rng: random.Random) -> str:
 def _still_answers(tab: _Tab, timeout_ms: int = 60_000) -> bool:
     """At the end: the tab shows the episode, and a typed step is drawn."""
     from playwright.sync_api import expect
+
     page = tab.page
     try:
         page.locator("#tabs .tab", has_text="Episode").click(timeout=10_000)
         follow = page.locator("#follow input")
         if follow.is_checked(timeout=10_000):
-            follow.click(timeout=10_000)   # a live focus recording would pull the step to its end
+            follow.click(timeout=10_000)  # a live focus recording would pull the step to its end
         rows = page.locator("#rec-list .rec-btn:not([disabled])")
-        page.wait_for_timeout(2500)        # the selection of the last clicks has come back
+        page.wait_for_timeout(2500)  # the selection of the last clicks has come back
         if page.locator("#rec-list .rec-btn.selected").count() == 0:
             rows.first.click(timeout=10_000)
         box = page.locator("#step input[type=number]")
@@ -192,13 +213,14 @@ def _still_answers(tab: _Tab, timeout_ms: int = 60_000) -> bool:
         box.press("Enter", timeout=10_000)
         expect(page.locator("#step-label")).to_contain_text("step 1 /", timeout=timeout_ms)
         return True
-    except Exception as e:       # a Playwright timeout: the tab no longer answers
+    except Exception as e:  # a Playwright timeout: the tab no longer answers
         try:
             shown = page.locator("#step-label").inner_text(timeout=5000)
         except Exception:
             shown = "?"
-        tab.errors.append(f"tab {tab.k}: did not answer a step change at the end ({type(e).__name__}; "
-                          f"it shows {shown!r})")
+        tab.errors.append(
+            f"tab {tab.k}: did not answer a step change at the end ({type(e).__name__}; it shows {shown!r})"
+        )
         return False
 
 
@@ -214,6 +236,7 @@ def _page_alerts(tab: _Tab) -> list[str]:
 
 def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> list[dict]:
     from playwright.sync_api import sync_playwright
+
     if not Path(CHROMIUM).exists():
         raise SystemExit(f"mcrr bench dashboard --soak: needs Chromium at {CHROMIUM} (apt-get install chromium)")
     duration = 60.0 * float(minutes)
@@ -229,12 +252,20 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
         ckpt = _prepare(root, log)
         port = _free_port()
         url = f"http://127.0.0.1:{port}/"
-        server = subprocess.Popen([sys.executable, "-m", "mcrr_core.cli", "dashboard", "--recordings", str(root),
-                                   "--port", str(port)], env=env, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.PIPE, text=True)
+        server = subprocess.Popen(
+            [sys.executable, "-m", "mcrr_core.cli", "dashboard", "--recordings", str(root), "--port", str(port)],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         procs.append(server)
-        live = subprocess.Popen([sys.executable, "-c", LIVE_REPLAY, str(ckpt), TASKS[1], str(root / "soak-live")],
-                                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        live = subprocess.Popen(
+            [sys.executable, "-c", LIVE_REPLAY, str(ckpt), TASKS[1], str(root / "soak-live")],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         procs.append(live)
         try:
             _wait_http(url, server)
@@ -253,8 +284,10 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
                     page.locator("#rec-list .rec-btn").first.wait_for(timeout=60_000)
                     page.locator("#step [role=slider]").wait_for(timeout=60_000)
                     open_tabs.append(tab)
-                log(f"soak: {tabs} tabs open on {url} after {time.monotonic() - probe.t0:.1f} s; "
-                    f"running {minutes:g} min")
+                log(
+                    f"soak: {tabs} tabs open on {url} after {time.monotonic() - probe.t0:.1f} s; "
+                    f"running {minutes:g} min"
+                )
                 t_end = time.monotonic() + duration
                 k = 0
                 while time.monotonic() < t_end:
@@ -262,9 +295,9 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
                     k += 1
                     try:
                         counts[_act(tab, rng)] += 1
-                    except Exception as e:     # a control that did not respond within 5 s
+                    except Exception as e:  # a control that did not respond within 5 s
                         action_errors.append(f"tab {tab.k}: {type(e).__name__}: {str(e).splitlines()[0][:160]}")
-                    tab.page.wait_for_timeout(rng.randint(100, 400))   # (Playwright delivers events meanwhile)
+                    tab.page.wait_for_timeout(rng.randint(100, 400))  # (Playwright delivers events meanwhile)
                 alive = [_still_answers(t) for t in open_tabs]
                 alerts = [a for t in open_tabs for a in _page_alerts(t)]
                 times = sorted(ms for t in open_tabs for ms in t.times_ms)
@@ -288,16 +321,30 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
 
     def pct(q):
         return times[min(n - 1, int(q * (n - 1)))] if n else float("nan")
+
     peak = max((kb for _, kb in probe.samples), default=0) / 1024
     at_warmup = probe.median_mb(warmup - 10, warmup + 10)
     at_end = probe.median_mb(duration - 20, duration + 60)
-    n_errors = len(errors) + tracebacks + (0 if server_alive else 1)   # a silent tab is in errors
-    row = {"bench": "dashboard-soak", "minutes": minutes, "tabs": tabs, "actions": sum(counts.values()),
-           "callbacks": n, "p50_ms": round(pct(0.5), 1), "p95_ms": round(pct(0.95), 1), "max_ms": round(pct(1.0), 1),
-           "errors": n_errors, "tabs_answering": sum(alive), "http_5xx": sum("HTTP 5" in e for e in errors),
-           "slow_controls": len(action_errors), "page_alerts": len(alerts), "server_tracebacks": tracebacks,
-           "peak_rss_mb": round(peak, 1), "rss_after_warmup_mb": None if at_warmup is None else round(at_warmup, 1),
-           "rss_end_mb": None if at_end is None else round(at_end, 1)}
+    n_errors = len(errors) + tracebacks + (0 if server_alive else 1)  # a silent tab is in errors
+    row = {
+        "bench": "dashboard-soak",
+        "minutes": minutes,
+        "tabs": tabs,
+        "actions": sum(counts.values()),
+        "callbacks": n,
+        "p50_ms": round(pct(0.5), 1),
+        "p95_ms": round(pct(0.95), 1),
+        "max_ms": round(pct(1.0), 1),
+        "errors": n_errors,
+        "tabs_answering": sum(alive),
+        "http_5xx": sum("HTTP 5" in e for e in errors),
+        "slow_controls": len(action_errors),
+        "page_alerts": len(alerts),
+        "server_tracebacks": tracebacks,
+        "peak_rss_mb": round(peak, 1),
+        "rss_after_warmup_mb": None if at_warmup is None else round(at_warmup, 1),
+        "rss_end_mb": None if at_end is None else round(at_end, 1),
+    }
     log(f"soak: actions {json.dumps(counts)}")
     for line in (errors + alerts + action_errors)[:40]:
         log(f"soak: {line}")
@@ -306,6 +353,7 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
 
 def main(argv=None) -> int:
     import argparse
+
     ap = argparse.ArgumentParser(prog="python -m viz_app.dashboard_soak", description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--tabs", type=int, default=4)

@@ -14,14 +14,35 @@ viewer and in the web app:
 Hex strings are what Plotly takes; ``rgba()`` and the ``*_rgba`` helpers give the RGBA uint8
 arrays Rerun takes.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-CLUSTER: tuple[str, ...] = ("#4cc9f0", "#f72585", "#ffd166", "#06d6a0", "#b388ff", "#ff9f1c", "#90be6d",
-                            "#4895ef", "#e0aaff", "#80ffdb")
-CLUSTER_NAMES: tuple[str, ...] = ("sky blue", "magenta", "yellow", "green", "lavender", "orange", "olive",
-                                  "blue", "lilac", "mint")
+CLUSTER: tuple[str, ...] = (
+    "#4cc9f0",
+    "#f72585",
+    "#ffd166",
+    "#06d6a0",
+    "#b388ff",
+    "#ff9f1c",
+    "#90be6d",
+    "#4895ef",
+    "#e0aaff",
+    "#80ffdb",
+)
+CLUSTER_NAMES: tuple[str, ...] = (
+    "sky blue",
+    "magenta",
+    "yellow",
+    "green",
+    "lavender",
+    "orange",
+    "olive",
+    "blue",
+    "lilac",
+    "mint",
+)
 AGENTS: tuple[str, ...] = CLUSTER + ("#f4a261", "#2ec4b6", "#c77dff", "#ffafcc", "#a8dadc", "#e9c46a")
 
 ALLY = "#58a6ff"
@@ -33,15 +54,15 @@ NO_CLUSTER = "#8b949e"
 
 
 def rgba(hex_colour: str, alpha: int = 255) -> np.ndarray:
-    """"#rrggbb" -> RGBA uint8 [4]."""
+    """ "#rrggbb" -> RGBA uint8 [4]."""
     h = hex_colour.lstrip("#")
     if len(h) != 6:
         raise ValueError(f"colour {hex_colour!r}: expected #rrggbb")
-    return np.array([int(h[k:k + 2], 16) for k in (0, 2, 4)] + [alpha], np.uint8)
+    return np.array([int(h[k : k + 2], 16) for k in (0, 2, 4)] + [alpha], np.uint8)
 
 
-CLUSTER_RGBA = np.stack([rgba(c) for c in CLUSTER])       # [10, 4]
-AGENTS_RGBA = np.stack([rgba(c) for c in AGENTS])         # [16, 4]
+CLUSTER_RGBA = np.stack([rgba(c) for c in CLUSTER])  # [10, 4]
+AGENTS_RGBA = np.stack([rgba(c) for c in AGENTS])  # [16, 4]
 
 
 def cluster_hex(c: int) -> str:

@@ -6,6 +6,7 @@ points are in PCA units (not rescaled), centred on the fitted rows' mean. The si
 component is fixed (its largest loading positive), so the same data always gives the same picture.
 D = 0 gives zeros; D = 1 gives a second axis of zeros.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -18,8 +19,9 @@ def _one_blas_thread():
     a busy 2-core machine instead of ~1 ms."""
     try:
         from threadpoolctl import threadpool_limits
+
         return threadpool_limits(limits=1)
-    except ImportError:   # pragma: no cover - scikit-learn depends on threadpoolctl
+    except ImportError:  # pragma: no cover - scikit-learn depends on threadpoolctl
         return contextlib.nullcontext()
 
 
@@ -32,7 +34,7 @@ def pca_components(fit: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         return mean, comps, ratio
     centred = fit - mean
     with _one_blas_thread():
-        evals, evecs = np.linalg.eigh(centred.T @ centred)      # D x D scatter matrix
+        evals, evecs = np.linalg.eigh(centred.T @ centred)  # D x D scatter matrix
     order = np.argsort(evals)[::-1]
     evals, evecs = np.clip(evals[order], 0, None), evecs[:, order]
     n = min(2, D)

@@ -11,6 +11,7 @@ id). Everything is sent column-wise (`rr.send_columns`) on one sequence timeline
 The views (entity paths, what each draws) are the modules of viz_app.rerun_views;
 docs/replay.md has the full table.
 """
+
 from __future__ import annotations
 
 import glob
@@ -23,8 +24,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 from urllib.parse import urlparse
 
 import rerun as rr
@@ -41,13 +42,25 @@ from .rerun_views.role_view import log_role_view, project_roles, role_caption_ma
 from .rerun_views.series_view import log_episode_series, log_q
 
 DEFAULT_PORT = 9876
-SPAWN_WAIT_S = 10.0          # for the spawned viewer's port to open
-SPAWN_SETTLE_S = 1.0         # a viewer that cannot open a window exits within ~0.1 s of opening its port
+SPAWN_WAIT_S = 10.0  # for the spawned viewer's port to open
+SPAWN_SETTLE_S = 1.0  # a viewer that cannot open a window exits within ~0.1 s of opening its port
 CONNECT_TIMEOUT_S = 2.0
 
-__all__ = ["APPLICATION_ID", "TIMELINE", "log_trace", "make_blueprint", "make_rerun_sink", "RerunSink",
-           "RerunSinkError", "ViewerUnreachable", "recording_id", "recording_name", "find_rerun_binary",
-           "merge_rrd", "viewer_url"]
+__all__ = [
+    "APPLICATION_ID",
+    "TIMELINE",
+    "log_trace",
+    "make_blueprint",
+    "make_rerun_sink",
+    "RerunSink",
+    "RerunSinkError",
+    "ViewerUnreachable",
+    "recording_id",
+    "recording_name",
+    "find_rerun_binary",
+    "merge_rrd",
+    "viewer_url",
+]
 
 
 def recording_id(trace: Trace) -> str:
@@ -60,8 +73,13 @@ def recording_name(trace: Trace) -> str:
     return f"{h['checkpoint']} {h['task']} seed {h['seed']} episode {h['episode']}"
 
 
-def log_trace(trace: Trace, rec: rr.RecordingStream, blueprint: bool = True, make_active: bool = True,
-              roles: EpisodeRoles | None = None) -> None:
+def log_trace(
+    trace: Trace,
+    rec: rr.RecordingStream,
+    blueprint: bool = True,
+    make_active: bool = True,
+    roles: EpisodeRoles | None = None,
+) -> None:
     """Log one whole episode column-wise into rec (blueprint first, so the viewer opens laid out).
     roles: the episode's role names (default: profiled with mcrr_core.roles when installed)."""
     roles = episode_roles(trace) if roles is None else roles
@@ -84,6 +102,7 @@ def log_trace(trace: Trace, rec: rr.RecordingStream, blueprint: bool = True, mak
 
 # --------------------------------------------------------------------------- sinks
 
+
 class RerunSinkError(OSError):
     """A Rerun destination that cannot be used; the message is one line saying why and what to do."""
 
@@ -98,6 +117,7 @@ def find_rerun_binary() -> str | None:
     starts the binary as a child, so stopping the launcher would leave the viewer running."""
     try:
         import rerun_cli
+
         exe = Path(rerun_cli.__file__).with_name("rerun.exe" if sys.platform == "win32" else "rerun")
         if exe.is_file():
             return str(exe)
@@ -130,7 +150,8 @@ def check_reachable(url: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
         reason = e.strerror or type(e).__name__
         raise ViewerUnreachable(
             f"no Rerun viewer at {url} ({reason}); start one there (`rerun`, or `rerun --serve-relay` without a "
-            f"display) or write a file with --rrd") from None
+            f"display) or write a file with --rrd"
+        ) from None
 
 
 def _port_open(port: int) -> bool:
@@ -148,7 +169,7 @@ def _last_error_line(log: Path) -> str:
         return ""
     errors = [ln for ln in lines if ln.startswith("Error") or " ERROR " in ln or "panicked" in ln]
     line = (errors or lines or [""])[-1]
-    return re.sub(r"(os error )?at /\S+\.rs:\d+:\s*", "", line)[-300:]      # drop the source location
+    return re.sub(r"(os error )?at /\S+\.rs:\d+:\s*", "", line)[-300:]  # drop the source location
 
 
 def spawn_viewer(port: int = DEFAULT_PORT) -> subprocess.Popen:
@@ -156,17 +177,25 @@ def spawn_viewer(port: int = DEFAULT_PORT) -> subprocess.Popen:
     that cannot start (no binary, no display, port taken) is a one-line RerunSinkError."""
     exe = find_rerun_binary()
     if exe is None:
-        raise RerunSinkError("--spawn needs the Rerun viewer binary `rerun`, which was not found on PATH or in "
-                             "the rerun-sdk package; install it with `pip install rerun-sdk` or write a file "
-                             "with --rrd and open it later")
+        raise RerunSinkError(
+            "--spawn needs the Rerun viewer binary `rerun`, which was not found on PATH or in "
+            "the rerun-sdk package; install it with `pip install rerun-sdk` or write a file "
+            "with --rrd and open it later"
+        )
     if _port_open(port):
-        raise RerunSinkError(f"--spawn: port {port} is already in use; stream to what listens there with "
-                             f"--connect {port}, or stop it")
+        raise RerunSinkError(
+            f"--spawn: port {port} is already in use; stream to what listens there with --connect {port}, or stop it"
+        )
     log = Path(tempfile.mkstemp(prefix="mcrr-rerun-viewer-", suffix=".log")[1])
     with open(log, "wb") as err:
-        proc = subprocess.Popen([exe, "--port", str(port), "--expect-data-soon", "--hide-welcome-screen"],
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
-                                env=dict(os.environ, RERUN_APP_ONLY="true"), start_new_session=True)
+        proc = subprocess.Popen(
+            [exe, "--port", str(port), "--expect-data-soon", "--hide-welcome-screen"],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            env=dict(os.environ, RERUN_APP_ONLY="true"),
+            start_new_session=True,
+        )
     deadline = time.monotonic() + SPAWN_WAIT_S
     while not _port_open(port):
         if proc.poll() is not None or time.monotonic() > deadline:
@@ -180,19 +209,24 @@ def spawn_viewer(port: int = DEFAULT_PORT) -> subprocess.Popen:
         proc.terminate()
     why = _last_error_line(log) or f"exit status {proc.returncode}"
     log.unlink(missing_ok=True)
-    raise RerunSinkError(f"--spawn: the Rerun viewer did not start ({why}); without a display, write a file with "
-                         f"--rrd and open it in a browser with `rerun --web-viewer FILE.rrd`")
+    raise RerunSinkError(
+        f"--spawn: the Rerun viewer did not start ({why}); without a display, write a file with "
+        f"--rrd and open it in a browser with `rerun --web-viewer FILE.rrd`"
+    )
 
 
 def _move_viewer_to_start(url: str, rec_id: str) -> None:
     """Best effort, in the background: put a viewer's time cursor on step 0 of the recording it
     just received (a plain relay has no viewer to answer; the call then fails quietly)."""
+
     def run():
         try:
-            rr.Viewer.connect(url).set_time(TIMELINE, sequence=0, play_state="paused",
-                                            recording=f"Recording:{APPLICATION_ID}:{rec_id}")
-        except Exception:   # noqa: BLE001 - a viewer that cannot be steered still has the data
+            rr.Viewer.connect(url).set_time(
+                TIMELINE, sequence=0, play_state="paused", recording=f"Recording:{APPLICATION_ID}:{rec_id}"
+            )
+        except Exception:  # noqa: BLE001 - a viewer that cannot be steered still has the data
             pass
+
     threading.Thread(target=run, daemon=True, name="rerun-cursor").start()
 
 
@@ -216,15 +250,15 @@ def remove_abandoned_parts(rrd: Path) -> list[Path]:
     for d in rrd.parent.glob(f".{glob.escape(rrd.name)}.*"):
         if not d.is_dir() or d.is_symlink():
             continue
-        pid = d.name[len(rrd.name) + 2:].split(".", 1)[0]
-        if pid.isdigit() and "." in d.name[len(rrd.name) + 2:]:
+        pid = d.name[len(rrd.name) + 2 :].split(".", 1)[0]
+        if pid.isdigit() and "." in d.name[len(rrd.name) + 2 :]:
             try:
                 os.kill(int(pid), 0)
-                continue          # its writer is alive
+                continue  # its writer is alive
             except ProcessLookupError:
                 pass
             except PermissionError:
-                continue          # alive, another user's
+                continue  # alive, another user's
         else:
             try:
                 if time.time() - d.stat().st_mtime < 3600:
@@ -241,8 +275,14 @@ class RerunSink:
     viewer. With several episodes and a file, each episode is written to a part file as it
     ends and the parts are merged into the .rrd on close()."""
 
-    def __init__(self, rrd: str | None = None, connect: str | None = None, spawn: bool = False,
-                 application_id: str = APPLICATION_ID, spawn_port: int = DEFAULT_PORT):
+    def __init__(
+        self,
+        rrd: str | None = None,
+        connect: str | None = None,
+        spawn: bool = False,
+        application_id: str = APPLICATION_ID,
+        spawn_port: int = DEFAULT_PORT,
+    ):
         if not (rrd or connect or spawn):
             raise ValueError("make_rerun_sink: give rrd=FILE, connect=URL or spawn=True")
         self.rrd = Path(rrd) if rrd else None
@@ -310,9 +350,13 @@ class RerunSink:
         shutil.rmtree(self._parts_dir, ignore_errors=True)
 
 
-def make_rerun_sink(rrd: str | None = None, connect: str | None = None, spawn: bool = False,
-                    application_id: str = APPLICATION_ID, spawn_port: int = DEFAULT_PORT
-                    ) -> tuple[Callable[[Trace], None], Callable[[], None]]:
+def make_rerun_sink(
+    rrd: str | None = None,
+    connect: str | None = None,
+    spawn: bool = False,
+    application_id: str = APPLICATION_ID,
+    spawn_port: int = DEFAULT_PORT,
+) -> tuple[Callable[[Trace], None], Callable[[], None]]:
     """(sink, close) for replay_checkpoint(..., sinks=[sink]); call close() when the replay ends.
 
     rrd: write FILE.rrd (all episodes of the replay, one recording each; complete after close()).

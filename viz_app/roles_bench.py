@@ -16,6 +16,7 @@ Rows (one per measurement, median of --repeats):
   roles_tab_recluster_ms the same on the other space, first time (per-step k-means of the whole episode)
 Targets: roles_cli_s < 1 s, Roles tab < 300 ms.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -27,20 +28,30 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGETS = {"roles_cli_s": 1.0, "roles_cli_json_match_s": 1.0, "roles_tab_cold_ms": 300.0,
-           "roles_tab_window_ms": 300.0, "roles_tab_recluster_ms": 300.0}
+TARGETS = {
+    "roles_cli_s": 1.0,
+    "roles_cli_json_match_s": 1.0,
+    "roles_tab_cold_ms": 300.0,
+    "roles_tab_window_ms": 300.0,
+    "roles_tab_recluster_ms": 300.0,
+}
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--traces", help="a folder of traces (default: replay an untrained checkpoint on MMM2, "
-                                         "3 episodes, into a temporary folder)")
+    parser.add_argument(
+        "--traces",
+        help="a folder of traces (default: replay an untrained checkpoint on MMM2, "
+        "3 episodes, into a temporary folder)",
+    )
     parser.add_argument("--repeats", type=int, default=5)
 
 
 def _make_traces(root: Path) -> Path:
     import torch
+
     from mcrr_core.learn.fresh import save_untrained_checkpoint
     from mcrr_core.replay.runner import replay_checkpoint
+
     torch.set_num_threads(1)
     ck = save_untrained_checkpoint(root / "untrained-MMM", source_tasks=("MMM", "MMM2"))
     out = root / "recordings" / "untrained-MMM2"
@@ -50,6 +61,7 @@ def _make_traces(root: Path) -> Path:
 
 def _cli(argv) -> float:
     from mcrr_core.cli import main
+
     t0 = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         rc = main(argv)
@@ -63,9 +75,18 @@ def _tab_times(recordings_root: Path, focus: str, repeats: int) -> dict:
     from viz_app.dashboard import roles_tab
     from viz_app.dashboard.app import create_app
     from viz_app.dashboard_bench import _Client
+
     c = _Client(create_app(recordings_root))
-    base = {"focus.value": focus, "roles-window.value": "all", "roles-width.value": 20, "step.value": 0,
-            "roles-space.value": "recorded", "tabs.value": "roles", "version.data": None, "proj.data": None}
+    base = {
+        "focus.value": focus,
+        "roles-window.value": "all",
+        "roles-width.value": 20,
+        "step.value": 0,
+        "roles-space.value": "recorded",
+        "tabs.value": "roles",
+        "version.data": None,
+        "proj.data": None,
+    }
     out = {"cold": [], "window": [], "recluster": []}
     for _ in range(repeats):
         for cache in (roles_tab._TRACES, roles_tab._LABELS, roles_tab._PROFILES, roles_tab._PLANE):
@@ -75,17 +96,20 @@ def _tab_times(recordings_root: Path, focus: str, repeats: int) -> dict:
         if not cards:
             raise RuntimeError(f"Roles tab answered without cards: {str(resp)[:300]}")
         out["cold"].append(dt)
-        _, dt = c.call("roles-caption.children", dict(base, **{"roles-window.value": "late"}),
-                       changed=["roles-window.value"])
+        _, dt = c.call(
+            "roles-caption.children", dict(base, **{"roles-window.value": "late"}), changed=["roles-window.value"]
+        )
         out["window"].append(dt)
-        _, dt = c.call("roles-caption.children", dict(base, **{"roles-space.value": "embedding"}),
-                       changed=["roles-space.value"])
+        _, dt = c.call(
+            "roles-caption.children", dict(base, **{"roles-space.value": "embedding"}), changed=["roles-space.value"]
+        )
         out["recluster"].append(dt)
     return {k: 1000 * statistics.median(v) for k, v in out.items()}
 
 
 def _bench(traces: Path, repeats: int) -> list[dict]:
     from mcrr_core.replay.trace import list_traces
+
     infos = [i for i in list_traces(traces) if i.header]
     steps = sum(int(i.header["n_steps"]) for i in infos)
     task = infos[0].header.get("task") if infos else "?"
@@ -94,22 +118,35 @@ def _bench(traces: Path, repeats: int) -> list[dict]:
 
     def row(name, value, unit, extra=""):
         target = TARGETS.get(name)
-        rows.append({"bench": "roles", "measurement": name, "value": round(value, 4), "unit": unit,
-                     "target": target, "ok": None if target is None else bool(value < target),
-                     "note": (note + (f"; {extra}" if extra else ""))})
+        rows.append(
+            {
+                "bench": "roles",
+                "measurement": name,
+                "value": round(value, 4),
+                "unit": unit,
+                "target": target,
+                "ok": None if target is None else bool(value < target),
+                "note": (note + (f"; {extra}" if extra else "")),
+            }
+        )
 
-    _cli(["roles", str(traces)])                                    # warm-up (imports)
+    _cli(["roles", str(traces)])  # warm-up (imports)
     row("roles_cli_s", statistics.median(_cli(["roles", str(traces)]) for _ in range(repeats)), "s")
-    row("roles_cli_json_match_s", statistics.median(_cli(["roles", str(traces), "--json", "--match"])
-                                                    for _ in range(repeats)), "s")
-    proc = {"roles": [], "maps": []}        # interleaved: mcrr roles and a trivial command (mcrr maps)
+    row(
+        "roles_cli_json_match_s",
+        statistics.median(_cli(["roles", str(traces), "--json", "--match"]) for _ in range(repeats)),
+        "s",
+    )
+    proc = {"roles": [], "maps": []}  # interleaved: mcrr roles and a trivial command (mcrr maps)
     for _ in range(3):
         for name, argv in (("roles", ["roles", str(traces)]), ("maps", ["maps", "--series", "MMM"])):
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "mcrr_core.cli", *argv], check=True, stdout=subprocess.DEVNULL)
             proc[name].append(time.perf_counter() - t0)
     row("roles_process_s", statistics.median(proc["roles"]), "s", "new process: interpreter start-up, imports, work")
-    row("cli_startup_s", statistics.median(proc["maps"]), "s", "new process running `mcrr maps`: the CLI's own start-up")
+    row(
+        "cli_startup_s", statistics.median(proc["maps"]), "s", "new process running `mcrr maps`: the CLI's own start-up"
+    )
     root = traces.parent
     focus = infos[0].path.resolve().relative_to(root.resolve()).as_posix()
     tab = _tab_times(root, focus, repeats)

@@ -1,6 +1,7 @@
 """A small static line chart as SVG: win-rate curves that stay readable in a repository
 (GitHub renders SVG inline) without a browser or an image library. The interactive
 version of the same curves is the Plotly HTML next to it."""
+
 from __future__ import annotations
 
 import math
@@ -16,9 +17,15 @@ def _nice_step(span: float, target_ticks: int = 5) -> float:
     return next(m * magnitude for m in (1, 2, 2.5, 5, 10) if raw <= m * magnitude)
 
 
-def line_chart_svg(curves: dict[str, list[tuple[float, float]]], title: str, x_label: str,
-                   y_label: str, y_range: tuple[float, float] = (0.0, 1.0),
-                   width: int = 760, height: int = 420) -> str:
+def line_chart_svg(
+    curves: dict[str, list[tuple[float, float]]],
+    title: str,
+    x_label: str,
+    y_label: str,
+    y_range: tuple[float, float] = (0.0, 1.0),
+    width: int = 760,
+    height: int = 420,
+) -> str:
     """curves: name -> [(x, y), ...]. Returns the SVG document as a string."""
     left, right, top, bottom = 64, 200, 40, 56
     plot_w, plot_h = width - left - right, height - top - bottom
@@ -32,10 +39,12 @@ def line_chart_svg(curves: dict[str, list[tuple[float, float]]], title: str, x_l
     def py(y: float) -> float:
         return top + (1 - (y - y_min) / (y_max - y_min)) * plot_h
 
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
-           f'viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="12">',
-           f'<rect width="{width}" height="{height}" fill="white"/>',
-           f'<text x="{left}" y="22" font-size="14" font-weight="bold">{escape(title)}</text>']
+    out = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+        f'viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="12">',
+        f'<rect width="{width}" height="{height}" fill="white"/>',
+        f'<text x="{left}" y="22" font-size="14" font-weight="bold">{escape(title)}</text>',
+    ]
     step = _nice_step(x_max - x_min)
     tick = 0.0
     while tick <= x_max + 1e-9:
@@ -51,16 +60,19 @@ def line_chart_svg(curves: dict[str, list[tuple[float, float]]], title: str, x_l
         out.append(f'<text x="{left - 8}" y="{y + 4:.1f}" text-anchor="end">{yv:.1f}</text>')
     out.append(f'<rect x="{left}" y="{top}" width="{plot_w}" height="{plot_h}" fill="none" stroke="#888"/>')
     out.append(f'<text x="{left + plot_w / 2}" y="{height - 14}" text-anchor="middle">{escape(x_label)}</text>')
-    out.append(f'<text transform="translate(18 {top + plot_h / 2}) rotate(-90)" '
-               f'text-anchor="middle">{escape(y_label)}</text>')
+    out.append(
+        f'<text transform="translate(18 {top + plot_h / 2}) rotate(-90)" text-anchor="middle">{escape(y_label)}</text>'
+    )
     for k, (name, pts) in enumerate(curves.items()):
         colour = PALETTE[k % len(PALETTE)]
         path = " ".join(f"{px(x):.1f},{py(y):.1f}" for x, y in pts)
         out.append(f'<polyline points="{path}" fill="none" stroke="{colour}" stroke-width="2"/>')
         out += [f'<circle cx="{px(x):.1f}" cy="{py(y):.1f}" r="3" fill="{colour}"/>' for x, y in pts]
         ly = top + 10 + 20 * k
-        out.append(f'<line x1="{left + plot_w + 14}" y1="{ly}" x2="{left + plot_w + 34}" y2="{ly}" '
-                   f'stroke="{colour}" stroke-width="2"/>')
+        out.append(
+            f'<line x1="{left + plot_w + 14}" y1="{ly}" x2="{left + plot_w + 34}" y2="{ly}" '
+            f'stroke="{colour}" stroke-width="2"/>'
+        )
         out.append(f'<text x="{left + plot_w + 40}" y="{ly + 4}">{escape(name)}</text>')
     out.append("</svg>")
     return "\n".join(out)

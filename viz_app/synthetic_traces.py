@@ -7,6 +7,7 @@ entity and mixer attention rows that sum to 1, and cluster labels that are -1 fo
 `write_recording()` saves one under `<root>/<checkpoint>-<task>-s<seed>/episode_000.trace.safetensors`
 (the replay runner's layout).
 """
+
 from __future__ import annotations
 
 import zlib
@@ -34,11 +35,24 @@ def unit_label(team: int, k: int, kind: str) -> str:
     return f"{'ally' if team == 0 else 'enemy'} {k} ({kind})"
 
 
-def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint: str = "mcrr-mmm",
-               task_kind: str = "source", status: str = "complete", allies=MMM_ALLIES,
-               enemies=MMM_ENEMIES, role_dim: int = 16, embed_dim: int = 32, n_heads: int = 4,
-               n_clusters: int = 3, episode: int = 0, series: str = "MMM", won: bool = True,
-               deaths: bool = True) -> Trace:
+def make_trace(
+    n_steps: int = 150,
+    seed: int = 0,
+    task: str = "MMM",
+    checkpoint: str = "mcrr-mmm",
+    task_kind: str = "source",
+    status: str = "complete",
+    allies=MMM_ALLIES,
+    enemies=MMM_ENEMIES,
+    role_dim: int = 16,
+    embed_dim: int = 32,
+    n_heads: int = 4,
+    n_clusters: int = 3,
+    episode: int = 0,
+    series: str = "MMM",
+    won: bool = True,
+    deaths: bool = True,
+) -> Trace:
     rng = np.random.default_rng(seed)
     T, N, M = int(n_steps), len(allies), len(enemies)
     U, E, X = N + M, N - 1 + M, 1 + N + M
@@ -65,8 +79,8 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
     start = np.zeros((U, 2), np.float32)
     for lo, n, x0, dx in ((0, N, 6.0, -1.8), (N, M, 26.0, 1.8)):
         k = np.arange(n)
-        start[lo:lo + n, 0] = x0 + dx * (k % 2)
-        start[lo:lo + n, 1] = 16 + 2.2 * (k // 2 - (n - 1) // 4)
+        start[lo : lo + n, 0] = x0 + dx * (k % 2)
+        start[lo : lo + n, 1] = 16 + 2.2 * (k // 2 - (n - 1) // 4)
     front = start.copy()
     front[:, 0] = np.where(team == 0, 13.0, 19.0) + (start[:, 0] - np.where(team == 0, 6.0, 26.0))
     advance = np.clip(steps / (0.3 * T), 0, 1)[:, :, None]
@@ -74,7 +88,7 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
     pos = (start[None] * (1 - advance) + front[None] * advance + walk).astype(np.float32)
     for u in range(U):  # dead units stay where they fell
         if death[u] <= T:
-            pos[death[u]:, u] = pos[death[u] - 1, u]
+            pos[death[u] :, u] = pos[death[u] - 1, u]
 
     # --- health falls towards zero at death
     frac = np.ones((T + 1, U), np.float32)
@@ -83,7 +97,7 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
             t0 = max(1, int(0.3 * T))
             ramp = np.clip((steps[:, 0] - t0) / max(1, death[u] - t0), 0, 1)
             frac[:, u] = 1.0 - 0.9 * ramp
-            frac[death[u]:, u] = 0.0
+            frac[death[u] :, u] = 0.0
     hp = (frac * hp_max[None]).astype(np.float32)
     shield = (np.minimum(1.0, frac * 1.2) * sh_max[None]).astype(np.float32)
     shield[alive == 0] = 0.0
@@ -114,7 +128,7 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
         member[:, i] = kind_cluster[names[i]] % n_clusters
     migrants = [i for i in range(N) if names[i] == "marine"][:3]
     for j, i in enumerate(migrants):
-        member[int(T * (0.45 + 0.1 * j)):, i] = 0  # marines taking on a frontline role
+        member[int(T * (0.45 + 0.1 * j)) :, i] = 0  # marines taking on a frontline role
     drift = np.cumsum(rng.normal(0, 0.08, size=(T, n_clusters + 1, role_dim)), axis=0).astype(np.float32)
     role = np.zeros((T, N, role_dim), np.float32)
     for t in range(T):
@@ -133,9 +147,11 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
     ent_alive = alive[:T, ent_unit].astype(bool)
     is_enemy = ent_unit >= N
     temps = np.linspace(0.5, 2.0, n_heads)
-    logits = (-dist[:, :, None, :] / (3.0 * temps[None, None, :, None])
-              + 1.5 * is_enemy[None, :, None, :]
-              + rng.normal(0, 0.3, size=(T, N, n_heads, E)))
+    logits = (
+        -dist[:, :, None, :] / (3.0 * temps[None, None, :, None])
+        + 1.5 * is_enemy[None, :, None, :]
+        + rng.normal(0, 0.3, size=(T, N, n_heads, E))
+    )
     logits = np.where(ent_alive[:, :, None, :], logits, -30.0)
     ent_att = _softmax(logits)
     mix_logits = rng.normal(0, 0.6, size=(T, N, X))
@@ -156,24 +172,55 @@ def make_trace(n_steps: int = 150, seed: int = 0, task: str = "MMM", checkpoint:
 
     labels = [unit_label(int(team[u]), u if u < N else u - N, names[u]) for u in range(U)]
     header = {
-        "format": TRACE_FORMAT, "version": TRACE_VERSION, "status": status, "checkpoint": checkpoint,
-        "variant": "mcrr", "series": series, "task": task, "task_kind": task_kind, "seed": int(seed),
-        "episode": int(episode), "n_agents": N, "n_enemies": M, "n_steps": T,
-        "unit_names": labels, "unit_type_names": list(UNIT_TYPES),
+        "format": TRACE_FORMAT,
+        "version": TRACE_VERSION,
+        "status": status,
+        "checkpoint": checkpoint,
+        "variant": "mcrr",
+        "series": series,
+        "task": task,
+        "task_kind": task_kind,
+        "seed": int(seed),
+        "episode": int(episode),
+        "n_agents": N,
+        "n_enemies": M,
+        "n_steps": T,
+        "unit_names": labels,
+        "unit_type_names": list(UNIT_TYPES),
         "entity_names": [[labels[u] for u in ent_unit[i]] for i in range(N)],
         "mixer_token_names": ["env"] + labels,
-        "n_clusters": int(n_clusters), "cluster_on": "embedding",
+        "n_clusters": int(n_clusters),
+        "cluster_on": "embedding",
         "won": bool(won) if status == "complete" else False,
-        "return": float(reward.sum()), "length": T, "epsilon": 0.0, "gamma": 0.99,
+        "return": float(reward.sum()),
+        "length": T,
+        "epsilon": 0.0,
+        "gamma": 0.99,
         "map": {"width": 32.0, "height": 32.0, "limit": 150},
     }
     arrays = {
-        "unit_pos": pos, "unit_hp": hp, "unit_shield": shield, "unit_alive": alive,
-        "unit_target": target, "unit_hp_max": hp_max, "unit_shield_max": sh_max,
-        "unit_type": utype, "unit_team": team, "action": action, "avail": avail, "q": q,
-        "q_chosen": q_chosen, "embedding": embedding, "role": role,
-        "entity_attention": ent_att, "mixer_attention": mix_att, "reward": reward, "q_tot": q_tot,
-        "cluster_step": cluster_step, "cluster_episode": cluster_episode, "cluster_quality": quality,
+        "unit_pos": pos,
+        "unit_hp": hp,
+        "unit_shield": shield,
+        "unit_alive": alive,
+        "unit_target": target,
+        "unit_hp_max": hp_max,
+        "unit_shield_max": sh_max,
+        "unit_type": utype,
+        "unit_team": team,
+        "action": action,
+        "avail": avail,
+        "q": q,
+        "q_chosen": q_chosen,
+        "embedding": embedding,
+        "role": role,
+        "entity_attention": ent_att,
+        "mixer_attention": mix_att,
+        "reward": reward,
+        "q_tot": q_tot,
+        "cluster_step": cluster_step,
+        "cluster_episode": cluster_episode,
+        "cluster_quality": quality,
     }
     return Trace(header=header, arrays=arrays)
 
@@ -194,8 +241,14 @@ def write_sample_root(root: str | Path) -> dict[str, Path]:
     """A small recordings folder: a source and an unseen task of one checkpoint, another seed."""
     return {
         "source": write_recording(root, task="MMM", task_kind="source", seed=0),
-        "unseen": write_recording(root, task="MMM1", task_kind="unseen", seed=1, won=False,
-                                  allies=("marauder",) + ("marine",) * 7 + ("medivac",),
-                                  enemies=("marauder",) * 2 + ("marine",) * 7 + ("medivac",)),
+        "unseen": write_recording(
+            root,
+            task="MMM1",
+            task_kind="unseen",
+            seed=1,
+            won=False,
+            allies=("marauder",) + ("marine",) * 7 + ("medivac",),
+            enemies=("marauder",) * 2 + ("marine",) * 7 + ("medivac",),
+        ),
         "seed2": write_recording(root, task="MMM", task_kind="source", seed=2),
     }

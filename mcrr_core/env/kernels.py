@@ -13,6 +13,7 @@ The kernels take the argument bundles of kernel_args.py. SC2's randomness (coold
 random unit order per game loop) draws from each copy's own stream, state.rng [B], which
 CombatEnv seeds at every episode start from its seeded generator.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,7 +31,9 @@ def compiled(kernel, *args):
     bundles of kernel_args.py, as much as a whole batch-1 step); the compiled entry point skips
     that. Every later call must pass arguments of the same types (CombatEnv's arrays do)."""
     return kernel.compile(tuple(typeof(a) for a in args))
-MOVE_DX = np.array([0.0, 0.0, 1.0, -1.0])   # north, south, east, west
+
+
+MOVE_DX = np.array([0.0, 0.0, 1.0, -1.0])  # north, south, east, west
 MOVE_DY = np.array([1.0, -1.0, 0.0, 0.0])
 
 
@@ -129,8 +132,30 @@ def _defeated(alive, healer, b, lo, hi):
 
 
 @njit(cache=True, nogil=True)
-def _ai_orders(b, lo, hi, olo, ohi, pos, hp, alive, order, target, move_point, hp_max, bio, air,
-               hits_air, weapon_range, radius, healer, destination, sight, hold_position, chase_by_moving):
+def _ai_orders(
+    b,
+    lo,
+    hi,
+    olo,
+    ohi,
+    pos,
+    hp,
+    alive,
+    order,
+    target,
+    move_point,
+    hp_max,
+    bio,
+    air,
+    hits_air,
+    weapon_range,
+    radius,
+    healer,
+    destination,
+    sight,
+    hold_position,
+    chase_by_moving,
+):
     """Scripted built-in AI, SMAC style, for the units lo..hi-1 against the units olo..ohi-1:
     attack-move toward `destination` (the other side's spawn centre).
 
@@ -181,8 +206,9 @@ def _ai_orders(b, lo, hi, olo, ohi, pos, hp, alive, order, target, move_point, h
         if t >= 0 and alive[b, t] and _in_reach(pos, b, u, t, weapon_range, radius):
             order[b, u] = ORDER_ATTACK
             continue
-        best_in_range, best_in_sight = _closest_targets(b, u, olo, ohi, pos, alive, air, hits_air,
-                                                        weapon_range, radius, sight)
+        best_in_range, best_in_sight = _closest_targets(
+            b, u, olo, ohi, pos, alive, air, hits_air, weapon_range, radius, sight
+        )
         if best_in_range >= 0:
             order[b, u] = ORDER_ATTACK
             target[b, u] = best_in_range
@@ -190,12 +216,12 @@ def _ai_orders(b, lo, hi, olo, ohi, pos, hp, alive, order, target, move_point, h
             order[b, u] = ORDER_STOP
             target[b, u] = -1
         elif best_in_sight >= 0 and chase_by_moving:
-            order[b, u] = ORDER_MOVE                      # walk toward it; fire only once in range
+            order[b, u] = ORDER_MOVE  # walk toward it; fire only once in range
             target[b, u] = -1
             move_point[b, u, 0] = pos[b, best_in_sight, 0]
             move_point[b, u, 1] = pos[b, best_in_sight, 1]
         elif best_in_sight >= 0:
-            order[b, u] = ORDER_ATTACK                    # attack-move: walk and fire on arrival
+            order[b, u] = ORDER_ATTACK  # attack-move: walk and fire on arrival
             target[b, u] = best_in_sight
         else:
             order[b, u] = ORDER_MOVE
@@ -205,8 +231,7 @@ def _ai_orders(b, lo, hi, olo, ohi, pos, hp, alive, order, target, move_point, h
 
 
 @njit(cache=True, nogil=True)
-def _idle_agents_acquire(b, n_agents, pos, alive, order, target, air, hits_air, weapon_range,
-                         radius, healer):
+def _idle_agents_acquire(b, n_agents, pos, alive, order, target, air, hits_air, weapon_range, radius, healer):
     """SC2's auto-acquire for the agents' combat units (map field idle_agents_attack).
 
     An agent is idle when it was told to stop or its attack target died during the step; an idle
@@ -226,8 +251,7 @@ def _idle_agents_acquire(b, n_agents, pos, alive, order, target, air, hits_air, 
             continue
         if t >= 0 and alive[b, t] and _in_reach(pos, b, i, t, weapon_range, radius):
             continue
-        target[b, i] = _closest_targets(b, i, n_agents, U, pos, alive, air, hits_air, weapon_range,
-                                        radius, -1.0)[0]
+        target[b, i] = _closest_targets(b, i, n_agents, U, pos, alive, air, hits_air, weapon_range, radius, -1.0)[0]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -269,10 +293,19 @@ def step_kernel(actions, active, n_agents, slot_unit, units, st, rules, out):
     pos, hp, shield, energy, cooldown, alive = st.pos, st.hp, st.shield, st.energy, st.cooldown, st.alive
     since_damage, order, target, move_point, rng = st.since_damage, st.order, st.target, st.move_point, st.rng
     hp_max, shield_max, armor, armored, bio = units.hp_max, units.shield_max, units.armor, units.armored, units.bio
-    air, hits_air, damage, bonus_vs_armored, hits = (units.air, units.hits_air, units.damage,
-                                                     units.bonus_vs_armored, units.hits)
-    weapon_cooldown, weapon_range, speed, radius = (units.weapon_cooldown, units.weapon_range, units.speed,
-                                                    units.radius)
+    air, hits_air, damage, bonus_vs_armored, hits = (
+        units.air,
+        units.hits_air,
+        units.damage,
+        units.bonus_vs_armored,
+        units.hits,
+    )
+    weapon_cooldown, weapon_range, speed, radius = (
+        units.weapon_cooldown,
+        units.weapon_range,
+        units.speed,
+        units.radius,
+    )
     healer, heal_rate, heal_hp_per_energy = units.healer, units.heal_rate, units.heal_hp_per_energy
     energy_max, energy_regen = units.energy_max, units.energy_regen
     dt, width, height, min_damage = rules.dt, rules.width, rules.height, rules.min_damage
@@ -318,21 +351,63 @@ def step_kernel(actions, active, n_agents, slot_unit, units, st, rules, out):
                 target[b, i] = -1
         for _loop in range(rules.loops_per_step):
             if _loop % rules.opponent_period == 0:
-                _ai_orders(b, n_agents, U, 0, n_agents, pos, hp, alive, order, target, move_point,
-                           hp_max, bio, air, hits_air, weapon_range, radius, healer,
-                           rules.destination, rules.sight, rules.hold_position, rules.chase_by_moving)
+                _ai_orders(
+                    b,
+                    n_agents,
+                    U,
+                    0,
+                    n_agents,
+                    pos,
+                    hp,
+                    alive,
+                    order,
+                    target,
+                    move_point,
+                    hp_max,
+                    bio,
+                    air,
+                    hits_air,
+                    weapon_range,
+                    radius,
+                    healer,
+                    rules.destination,
+                    rules.sight,
+                    rules.hold_position,
+                    rules.chase_by_moving,
+                )
                 if rules.agents_follow_ai:
-                    _ai_orders(b, 0, n_agents, n_agents, U, pos, hp, alive, order, target, move_point,
-                               hp_max, bio, air, hits_air, weapon_range, radius, healer,
-                               rules.agent_destination, rules.sight, rules.hold_position,
-                               rules.chase_by_moving)
+                    _ai_orders(
+                        b,
+                        0,
+                        n_agents,
+                        n_agents,
+                        U,
+                        pos,
+                        hp,
+                        alive,
+                        order,
+                        target,
+                        move_point,
+                        hp_max,
+                        bio,
+                        air,
+                        hits_air,
+                        weapon_range,
+                        radius,
+                        healer,
+                        rules.agent_destination,
+                        rules.sight,
+                        rules.hold_position,
+                        rules.chase_by_moving,
+                    )
             if rules.idle_agents_attack and not rules.agents_follow_ai:
-                _idle_agents_acquire(b, n_agents, pos, alive, order, target, air, hits_air,
-                                     weapon_range, radius, healer)
+                _idle_agents_acquire(
+                    b, n_agents, pos, alive, order, target, air, hits_air, weapon_range, radius, healer
+                )
             # --- this loop's order of the units: random, or every shot before every heal
             n_acting = 0
             if sequential:
-                for k in range(U):                    # Fisher-Yates shuffle of the units
+                for k in range(U):  # Fisher-Yates shuffle of the units
                     unit_order[b, k] = k
                 for k in range(U - 1, 0, -1):
                     j = _random_below(rng, b, k + 1)
@@ -352,12 +427,13 @@ def step_kernel(actions, active, n_agents, slot_unit, units, st, rules, out):
                 next_pos[b, u, 1] = pos[b, u, 1]
             for k in range(n_acting):
                 u = unit_order[b, k]
-                if not alive[b, u] or (sequential and hp[b, u] <= 0.0):   # dead, or killed earlier
+                if not alive[b, u] or (sequential and hp[b, u] <= 0.0):  # dead, or killed earlier
                     continue
                 o = order[b, u]
                 if o == ORDER_MOVE:
-                    _step_toward(next_pos, pos, b, u, move_point[b, u, 0], move_point[b, u, 1],
-                                 speed[u] * dt, width, height)
+                    _step_toward(
+                        next_pos, pos, b, u, move_point[b, u, 0], move_point[b, u, 1], speed[u] * dt, width, height
+                    )
                 elif o == ORDER_ATTACK or o == ORDER_HEAL or o == ORDER_STOP:
                     t = target[b, u]
                     if t < 0 or not alive[b, t] or (sequential and hp[b, t] <= 0.0):
@@ -368,11 +444,20 @@ def step_kernel(actions, active, n_agents, slot_unit, units, st, rules, out):
                     reach = weapon_range[u] + radius[u] + radius[t]
                     if d > reach:
                         if o != ORDER_STOP:
-                            _step_toward(next_pos, pos, b, u, pos[b, t, 0], pos[b, t, 1],
-                                         min(speed[u] * dt, d - reach + 1e-6), width, height)
+                            _step_toward(
+                                next_pos,
+                                pos,
+                                b,
+                                u,
+                                pos[b, t, 0],
+                                pos[b, t, 1],
+                                min(speed[u] * dt, d - reach + 1e-6),
+                                width,
+                                height,
+                            )
                     elif o != ORDER_HEAL and cooldown[b, u] <= 0.0:
                         cooldown[b, u] += weapon_cooldown[u]
-                        if jitter:                    # SC2: each cooldown varies by -1..+2 game loops
+                        if jitter:  # SC2: each cooldown varies by -1..+2 game loops
                             cooldown[b, u] += (_random_below(rng, b, 4) - 1) * dt
                         per_hit = damage[u] + (bonus_vs_armored[u] if armored[t] else 0.0)
                         for _h in range(hits[u]):
@@ -383,8 +468,7 @@ def step_kernel(actions, active, n_agents, slot_unit, units, st, rules, out):
                                 hp[b, t] -= max(rest - armor[t], min_damage)
                         since_damage[b, t] = 0.0
                     elif o == ORDER_HEAL and energy[b, u] > 0.0:
-                        amount = min(heal_rate[u] * dt, hp_max[t] - hp[b, t],
-                                     energy[b, u] * heal_hp_per_energy[u])
+                        amount = min(heal_rate[u] * dt, hp_max[t] - hp[b, t], energy[b, u] * heal_hp_per_energy[u])
                         hp[b, t] += amount
                         energy[b, u] -= amount / heal_hp_per_energy[u]
             # --- apply movement, deaths, cooldowns, regeneration
@@ -441,10 +525,32 @@ def step_kernel(actions, active, n_agents, slot_unit, units, st, rules, out):
 
 
 @njit(cache=True, nogil=True)
-def observe_kernel(rows, n_agents, slot_unit, slot_entity, entity_unit, units, st, width, height,
-                   limit, sight, shoot_range, move_amount,
-                   obs_move, obs_own, obs_entities, obs_entity_mask, avail_actions, prev_action,
-                   state_env, state_ally, state_enemy, ally_alive, enemy_alive):
+def observe_kernel(
+    rows,
+    n_agents,
+    slot_unit,
+    slot_entity,
+    entity_unit,
+    units,
+    st,
+    width,
+    height,
+    limit,
+    sight,
+    shoot_range,
+    move_amount,
+    obs_move,
+    obs_own,
+    obs_entities,
+    obs_entity_mask,
+    avail_actions,
+    prev_action,
+    state_env,
+    state_ally,
+    state_enemy,
+    ally_alive,
+    enemy_alive,
+):
     """Fill observations, available actions and state for copies with rows[b] True.
 
     units and st: the bundles of kernel_args.py. Output arrays must be zero where rows[b] is True
@@ -453,7 +559,13 @@ def observe_kernel(rows, n_agents, slot_unit, slot_entity, entity_unit, units, s
     """
     pos, hp, shield, energy, cooldown, alive = st.pos, st.hp, st.shield, st.energy, st.cooldown, st.alive
     steps, last_action = st.steps, st.last_action
-    type_id, hp_max, shield_max, air, hits_air = units.type_id, units.hp_max, units.shield_max, units.air, units.hits_air
+    type_id, hp_max, shield_max, air, hits_air = (
+        units.type_id,
+        units.hp_max,
+        units.shield_max,
+        units.air,
+        units.hits_air,
+    )
     bio, healer, weapon_cooldown, energy_max = units.bio, units.healer, units.weapon_cooldown, units.energy_max
     B, U = hp.shape
     N = n_agents
@@ -462,7 +574,7 @@ def observe_kernel(rows, n_agents, slot_unit, slot_entity, entity_unit, units, s
     n_types = obs_own.shape[2] - 2
     cx = width / 2.0
     cy = height / 2.0
-    half_move = move_amount / 2.0   # SMAC checks pathing half a move away
+    half_move = move_amount / 2.0  # SMAC checks pathing half a move away
     for b in range(B):
         if not rows[b]:
             continue
@@ -540,4 +652,3 @@ def observe_kernel(rows, n_agents, slot_unit, slot_entity, entity_unit, units, s
             for j in range(S):
                 if avail_actions[b, i, 6 + j]:
                     obs_entities[b, i, slot_entity[i, j], 2] = 1.0
-

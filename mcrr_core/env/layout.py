@@ -40,13 +40,13 @@ OWN_DIM = 2 + N_UNIT_TYPES  # health, shield, type one-hot
 # Entity feature columns
 ENT_VISIBLE = 0
 ENT_IS_ENEMY = 1
-ENT_TARGETABLE = 2   # my targeted action on this entity is available now
-ENT_DIST = 3         # distance / sight range
-ENT_DX = 4           # dx / sight range
-ENT_DY = 5           # dy / sight range
-ENT_HEALTH = 6       # health / max
-ENT_SHIELD = 7       # shield / max (0 for units without shields)
-ENT_TYPE = 8         # unit-type one-hot occupies ENT_TYPE .. ENT_TYPE + N_UNIT_TYPES - 1
+ENT_TARGETABLE = 2  # my targeted action on this entity is available now
+ENT_DIST = 3  # distance / sight range
+ENT_DX = 4  # dx / sight range
+ENT_DY = 5  # dy / sight range
+ENT_HEALTH = 6  # health / max
+ENT_SHIELD = 7  # shield / max (0 for units without shields)
+ENT_TYPE = 8  # unit-type one-hot occupies ENT_TYPE .. ENT_TYPE + N_UNIT_TYPES - 1
 ENT_TARGETED_LAST = ENT_TYPE + N_UNIT_TYPES  # I attacked/healed this entity last step
 ENTITY_DIM = ENT_TARGETED_LAST + 1  # 14
 

@@ -30,12 +30,13 @@ TOML file with the same shape in a folder named by the environment variable MCRR
                                        # loop, as SC2's, and a unit killed earlier does not fire)
 The last three are SC2's behaviour and on by default; docs/simulator.md describes each rule.
 """
+
 from __future__ import annotations
 
-import os
 import dataclasses
+import os
 from dataclasses import dataclass, replace
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 from ..toml_io import read_toml
@@ -43,13 +44,28 @@ from .layout import UNIT_TYPES
 
 PACKAGE_MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
 SERIES_ORDER = ("SZ", "M", "MMM")
-MAP_FIELDS = {"allies", "enemies", "limit", "difficulty", "paper_role", "width", "height", "series", "opponent",
-              "opponent_decides", *("idle_agents_attack", "unit_separation", "cooldown_jitter", "random_unit_order")}
+MAP_FIELDS = {
+    "allies",
+    "enemies",
+    "limit",
+    "difficulty",
+    "paper_role",
+    "width",
+    "height",
+    "series",
+    "opponent",
+    "opponent_decides",
+    *("idle_agents_attack", "unit_separation", "cooldown_jitter", "random_unit_order"),
+}
 # The map's true/false rules and their defaults (SC2's behaviour on, docs/simulator.md)
-SWITCH_DEFAULTS = {"idle_agents_attack": False, "unit_separation": True, "cooldown_jitter": True,
-                   "random_unit_order": True}
+SWITCH_DEFAULTS = {
+    "idle_agents_attack": False,
+    "unit_separation": True,
+    "cooldown_jitter": True,
+    "random_unit_order": True,
+}
 OPPONENTS = ("attack_move", "hold_position", "smax_heuristic")  # scripted enemy policies, kernels.py
-OPPONENT_CLOCKS = ("loop", "step")            # how often the scripted enemy chooses its orders
+OPPONENT_CLOCKS = ("loop", "step")  # how often the scripted enemy chooses its orders
 
 
 class MapError(ValueError):
@@ -60,21 +76,21 @@ class MapError(ValueError):
 class MapSpec:
     name: str
     series: str
-    allies: tuple[tuple[str, int], ...]     # (unit type, count) in spawn order
+    allies: tuple[tuple[str, int], ...]  # (unit type, count) in spawn order
     enemies: tuple[tuple[str, int], ...]
     limit: int
     difficulty: str = ""
-    paper_role: str | None = None           # "source" | "unseen" | None
+    paper_role: str | None = None  # "source" | "unseen" | None
     width: float = 32.0
     height: float = 32.0
-    opponent: str = "attack_move"           # the scripted enemy policy is part of the task
-    opponent_decides: str = "loop"          # "loop": every game loop (SC2) | "step": every env step
-    idle_agents_attack: bool = False        # idle agents fire at enemies in range (SC2's auto-acquire)
-    unit_separation: bool = True            # overlapping ground units push apart (SC2's collision)
-    cooldown_jitter: bool = True            # each weapon cooldown varies by -1..+2 game loops (SC2)
-    random_unit_order: bool = True          # units act in a random order every game loop (SC2)
+    opponent: str = "attack_move"  # the scripted enemy policy is part of the task
+    opponent_decides: str = "loop"  # "loop": every game loop (SC2) | "step": every env step
+    idle_agents_attack: bool = False  # idle agents fire at enemies in range (SC2's auto-acquire)
+    unit_separation: bool = True  # overlapping ground units push apart (SC2's collision)
+    cooldown_jitter: bool = True  # each weapon cooldown varies by -1..+2 game loops (SC2)
+    random_unit_order: bool = True  # units act in a random order every game loop (SC2)
     source_file: str = ""
-    set_fields: tuple[str, ...] = dataclasses.field(default=(), compare=False)   # the switches the map file sets
+    set_fields: tuple[str, ...] = dataclasses.field(default=(), compare=False)  # the switches the map file sets
 
     @property
     def ally_units(self) -> list[str]:
@@ -105,7 +121,7 @@ class MapSpec:
     def n_actions(self) -> int:
         return 6 + self.n_target_slots
 
-    def game(self) -> "MapSpec":
+    def game(self) -> MapSpec:
         """What is played, without what names it: two maps with equal games give the same episodes
         under the same seeds (their names, files and paper roles may differ)."""
         return replace(self, name="", source_file="", paper_role=None)
@@ -167,7 +183,7 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
         raise MapError(f"{where}.limit: expected a positive integer number of steps, got {limit!r}")
     role = table.get("paper_role")
     if role not in (None, "source", "unseen"):
-        raise MapError(f"{where}.paper_role: expected \"source\" or \"unseen\", got {role!r}")
+        raise MapError(f'{where}.paper_role: expected "source" or "unseen", got {role!r}')
     opponent = _choice(table, "opponent", OPPONENTS, where)
     opponent_decides = _choice(table, "opponent_decides", OPPONENT_CLOCKS, where)
     switches = {}
@@ -183,11 +199,18 @@ def parse_map_table(name: str, table, series: str, source: str) -> MapSpec:
             raise MapError(f"{where}.{field}: expected a number between 16 and 256, got {value!r}")
         size[field] = float(value)
     spec = MapSpec(
-        name=name, series=str(table.get("series", series)),
+        name=name,
+        series=str(table.get("series", series)),
         allies=_parse_side(table["allies"], f"{where}.allies"),
         enemies=_parse_side(table["enemies"], f"{where}.enemies"),
-        limit=limit, difficulty=str(table.get("difficulty", "")), paper_role=role, opponent=opponent,
-        opponent_decides=opponent_decides, source_file=source, **switches, **size,
+        limit=limit,
+        difficulty=str(table.get("difficulty", "")),
+        paper_role=role,
+        opponent=opponent,
+        opponent_decides=opponent_decides,
+        source_file=source,
+        **switches,
+        **size,
         set_fields=tuple(name for name in SWITCH_DEFAULTS if name in table),
     )
     if spec.n_agents + spec.n_enemies > 64:
@@ -226,7 +249,7 @@ def _user_map_files() -> list[Path]:
     return files
 
 
-@lru_cache(maxsize=None)
+@cache
 def _registry(user_path_key: str) -> dict[str, MapSpec]:
     registry: dict[str, MapSpec] = {}
     for path in sorted(PACKAGE_MAPS_DIR.glob("*.toml")):
@@ -236,8 +259,10 @@ def _registry(user_path_key: str) -> dict[str, MapSpec]:
         maps, replaces = _read_map_file(path)
         taken = sorted(set(maps) & builtin - set(replaces))
         if taken:
-            raise MapError(f"{path}: maps.{taken[0]}: a built-in map has this name; rename it, or list it "
-                           f"in replaces_builtin = [...] to redefine the built-in map")
+            raise MapError(
+                f"{path}: maps.{taken[0]}: a built-in map has this name; rename it, or list it "
+                f"in replaces_builtin = [...] to redefine the built-in map"
+            )
         registry.update(maps)
     return registry
 

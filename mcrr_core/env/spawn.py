@@ -6,6 +6,7 @@ melee units in the front column, medivacs at the back, centred at x = width/4 (a
 3*width/4 (enemies), with a seeded group offset in y (+-1.5) and per-unit jitter (+-0.3).
 The two groups start 16 apart, well outside each other's sight range (9).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,8 +32,14 @@ def formation_offsets(units: list[str], facing: float) -> np.ndarray:
     return offsets
 
 
-def spawn_positions(rng: np.random.Generator, n_copies: int, ally_offsets: np.ndarray,
-                    enemy_offsets: np.ndarray, width: float, height: float) -> np.ndarray:
+def spawn_positions(
+    rng: np.random.Generator,
+    n_copies: int,
+    ally_offsets: np.ndarray,
+    enemy_offsets: np.ndarray,
+    width: float,
+    height: float,
+) -> np.ndarray:
     """[n_copies, N+M, 2] start positions, drawn from rng in a fixed order."""
     centres = np.array([[width / 4, height / 2], [3 * width / 4, height / 2]])
     out = []

@@ -3,6 +3,7 @@
 The B copies run continuously (the simulator resets finished copies itself); each copy writes
 its current episode into a staging slot and hands it to the replay buffer when it ends.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -53,8 +54,14 @@ class EpisodeCollector:
             self.stage_obs[k][rows, self.t[rows]] = v[rows]
 
     @torch.no_grad()
-    def collect(self, model: MCRRModel | None, z_task: torch.Tensor | None, epsilon: float,
-                n_episodes: int, buffer: EpisodeBuffer | None = None) -> dict:
+    def collect(
+        self,
+        model: MCRRModel | None,
+        z_task: torch.Tensor | None,
+        epsilon: float,
+        n_episodes: int,
+        buffer: EpisodeBuffer | None = None,
+    ) -> dict:
         """Run until n_episodes episodes have finished; returns their stats.
         model None: uniformly random legal actions (the exploratory policy)."""
         env = self.env
@@ -67,7 +74,7 @@ class EpisodeCollector:
             else:
                 device = module_device(model)
                 z_task = None if z_task is None else z_task.to(device)
-                hidden = None if self.hidden is None else self.hidden.to(device)   # a resumed state is on the CPU
+                hidden = None if self.hidden is None else self.hidden.to(device)  # a resumed state is on the CPU
                 out = model.agent_step(obs_tensors(obs, device), self.slot_entity.to(device), z_task, hidden)
                 actions = epsilon_greedy(out.q, obs.avail_actions, epsilon, self.rng)
                 self.hidden = out.hidden
@@ -82,8 +89,14 @@ class EpisodeCollector:
                 for b in np.nonzero(done)[0]:
                     length = int(self.t[b])
                     if buffer is not None:
-                        buffer.add({k: v[b] for k, v in self.stage_obs.items()}, self.stage_actions[b],
-                                   self.stage_reward[b], bool(res.terminated[b]), bool(res.won[b]), length)
+                        buffer.add(
+                            {k: v[b] for k, v in self.stage_obs.items()},
+                            self.stage_actions[b],
+                            self.stage_reward[b],
+                            bool(res.terminated[b]),
+                            bool(res.won[b]),
+                            length,
+                        )
                     won.append(bool(res.won[b]))
                     returns.append(float(res.episode_return[b]))
                     lengths.append(length)
@@ -91,11 +104,16 @@ class EpisodeCollector:
                 if self.hidden is not None:
                     self.hidden[torch.from_numpy(done).to(self.hidden.device)] = 0.0
             self._write_obs(res.obs, self.rows)
-        return {"episodes": len(won), "env_steps": steps, "win_rate": float(np.mean(won)),
-                "return": float(np.mean(returns)), "length": float(np.mean(lengths))}
+        return {
+            "episodes": len(won),
+            "env_steps": steps,
+            "win_rate": float(np.mean(won)),
+            "return": float(np.mean(returns)),
+            "length": float(np.mean(lengths)),
+        }
 
 
-ACTION_KINDS = ("stop", "move", "target")     # STOP; MOVE_N..MOVE_W; attack or heal an entity
+ACTION_KINDS = ("stop", "move", "target")  # STOP; MOVE_N..MOVE_W; attack or heal an entity
 
 
 def action_kind(actions: np.ndarray) -> np.ndarray:
@@ -104,8 +122,14 @@ def action_kind(actions: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | None, gamma: float = 0.99,
-                    epsilon: float = 0.0, seed: int = 0) -> dict:
+def evaluate_greedy(
+    model: MCRRModel,
+    env: CombatEnv,
+    z_task: torch.Tensor | None,
+    gamma: float = 0.99,
+    epsilon: float = 0.0,
+    seed: int = 0,
+) -> dict:
     """Each of the env's B copies plays one greedy episode from a fresh reset (epsilon > 0:
     epsilon-greedy as training collects, random legal actions drawn from `seed`). Besides win
     rate, return and length: the share of episodes that ended by time-out (the map's step
@@ -138,8 +162,8 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
         hidden = out.hidden
         actions = epsilon_greedy(out.q, obs.avail_actions, epsilon, rng)
         if q_tot_start is None:
-            q_tot_start = model.mix(chosen_q(out.q, torch.from_numpy(actions).to(device)), tensors, out.role)[0]   # [B]
-        acting = obs.ally_alive & ~finished[:, None]                      # [B, N]
+            q_tot_start = model.mix(chosen_q(out.q, torch.from_numpy(actions).to(device)), tensors, out.role)[0]  # [B]
+        acting = obs.ally_alive & ~finished[:, None]  # [B, N]
         kind_counts += np.bincount(action_kind(actions[acting]), minlength=len(ACTION_KINDS))
         res = env.step(actions)
         discounted += np.where(finished, 0.0, discount * res.reward)
@@ -152,8 +176,14 @@ def evaluate_greedy(model: MCRRModel, env: CombatEnv, z_task: torch.Tensor | Non
         finished |= res.done
         obs = res.obs
     shares = kind_counts / max(1.0, kind_counts.sum())
-    return {"win_rate": float(won.mean()), "return": float(ret.mean()), "length": float(length.mean()),
-            "time_out_rate": float(timed_out.mean()),
-            "q_tot_start": round(float(q_tot_start.mean()), 4), "discounted_return": round(float(discounted.mean()), 4),
-            "return_bound": env.max_scaled_return,
-            "episodes": int(B), "action_share": dict(zip(ACTION_KINDS, shares.round(4).tolist()))}
+    return {
+        "win_rate": float(won.mean()),
+        "return": float(ret.mean()),
+        "length": float(length.mean()),
+        "time_out_rate": float(timed_out.mean()),
+        "q_tot_start": round(float(q_tot_start.mean()), 4),
+        "discounted_return": round(float(discounted.mean()), 4),
+        "return_bound": env.max_scaled_return,
+        "episodes": int(B),
+        "action_share": dict(zip(ACTION_KINDS, shares.round(4).tolist())),
+    }

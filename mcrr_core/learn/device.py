@@ -7,12 +7,13 @@ Collection moves one observation batch to the device per simulator step and the 
 an update moves its sampled batch once. On the CPU every move is a no-op, so a CPU run is the
 same computation as one that names no device.
 """
+
 from __future__ import annotations
 
 import re
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:       # torch is imported where a device is resolved: `mcrr --help` stays quick
+if TYPE_CHECKING:  # torch is imported where a device is resolved: `mcrr --help` stays quick
     import torch
 
 DEVICE_CHOICES = "auto, cpu, cuda or cuda:N"
@@ -35,6 +36,7 @@ def resolve_device(text: str | None = None) -> torch.device:
     """The torch device of a --device string (None: the CPU). auto: cuda when CUDA is
     available, else cpu. cuda without CUDA, or a cuda:N past the GPUs present, is a DeviceError."""
     import torch
+
     if text is None:
         return torch.device("cpu")
     value = parse_device(text)
@@ -43,12 +45,16 @@ def resolve_device(text: str | None = None) -> torch.device:
     if value == "cpu":
         return torch.device("cpu")
     if not torch.cuda.is_available():
-        raise DeviceError(f"--device {value}: CUDA is not available on this machine "
-                          f"(torch {torch.__version__}); use --device cpu or auto")
+        raise DeviceError(
+            f"--device {value}: CUDA is not available on this machine "
+            f"(torch {torch.__version__}); use --device cpu or auto"
+        )
     index = int(value.split(":")[1]) if ":" in value else 0
     if index >= torch.cuda.device_count():
-        raise DeviceError(f"--device {value}: this machine has {torch.cuda.device_count()} CUDA "
-                          f"device(s), 0 to {torch.cuda.device_count() - 1}")
+        raise DeviceError(
+            f"--device {value}: this machine has {torch.cuda.device_count()} CUDA "
+            f"device(s), 0 to {torch.cuda.device_count() - 1}"
+        )
     return torch.device("cuda", index)
 
 
@@ -57,6 +63,7 @@ def module_device(module: torch.nn.Module) -> torch.device:
     for p in module.parameters():
         return p.device
     import torch
+
     return torch.device("cpu")
 
 
@@ -67,6 +74,7 @@ def to_device(tensors: dict[str, torch.Tensor], device: torch.device) -> dict[st
 
 def _device_argument(text: str) -> str:
     import argparse
+
     try:
         return parse_device(text)
     except DeviceError as e:
@@ -75,9 +83,13 @@ def _device_argument(text: str) -> str:
 
 def add_device_argument(parser) -> None:
     """`--device auto|cpu|cuda[:N]` on an argparse parser (default: the CPU, as without it)."""
-    parser.add_argument("--device", type=_device_argument, metavar="auto|cpu|cuda[:N]",
-                        help="where the networks, sampled batches and losses run (default cpu; auto: "
-                             "cuda when available); the simulator and replay buffers stay on the CPU")
+    parser.add_argument(
+        "--device",
+        type=_device_argument,
+        metavar="auto|cpu|cuda[:N]",
+        help="where the networks, sampled batches and losses run (default cpu; auto: "
+        "cuda when available); the simulator and replay buffers stay on the CPU",
+    )
 
 
 def device_of(args) -> torch.device | None:

@@ -1,5 +1,6 @@
 """Greedy evaluation of a trained checkpoint and the rules that judge a run's evaluations
 (collapse, diverging values). Fitting unseen tasks is in transfer.py."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +9,7 @@ from ..env.combat_env import CombatEnv
 from .collector import evaluate_greedy
 from .loading import LoadedModel
 
-COLLAPSE_FRACTION = 0.5   # a run whose last evaluation is below this share of its best has collapsed
+COLLAPSE_FRACTION = 0.5  # a run whose last evaluation is below this share of its best has collapsed
 # a first-step Q_tot above this multiple of the largest episode return is a diverging value; the
 # margin covers shield regeneration and healing, which let a real return pass the bound a little
 VALUE_BOUND_MARGIN = 1.1
@@ -50,13 +51,25 @@ def evaluate_checkpoint(loaded: LoadedModel, task: str, episodes: int = 32, seed
     per_seed = []
     for seed in seeds:
         env = CombatEnv(loaded.cfg.task_map(task), batch_size=episodes, seed=50_000 + seed)
-        per_seed.append(evaluate_greedy(loaded.model, env, z, gamma=loaded.cfg.train.gamma,
-                                        epsilon=epsilon, seed=seed))
+        per_seed.append(evaluate_greedy(loaded.model, env, z, gamma=loaded.cfg.train.gamma, epsilon=epsilon, seed=seed))
     wins = np.array([r["win_rate"] for r in per_seed])
-    return {"checkpoint": str(loaded.path), "variant": loaded.cfg.run.variant, "task": task,
-            "kind": loaded.task_kind(task), "rules": loaded.cfg.task_map(task).describe_rules(), "win_rate": float(wins.mean()), "win_rate_std": float(wins.std()),
-            **{k: float(np.mean([r[k] for r in per_seed])) for k in ("return", "length", "time_out_rate", "q_tot_start",
-                                                                      "discounted_return", "return_bound")},
-            "action_share": {k: float(np.mean([r["action_share"][k] for r in per_seed]))
-                             for k in per_seed[0]["action_share"]},
-            "episodes": episodes, "epsilon": epsilon, "seeds": list(seeds), "per_seed": per_seed}
+    return {
+        "checkpoint": str(loaded.path),
+        "variant": loaded.cfg.run.variant,
+        "task": task,
+        "kind": loaded.task_kind(task),
+        "rules": loaded.cfg.task_map(task).describe_rules(),
+        "win_rate": float(wins.mean()),
+        "win_rate_std": float(wins.std()),
+        **{
+            k: float(np.mean([r[k] for r in per_seed]))
+            for k in ("return", "length", "time_out_rate", "q_tot_start", "discounted_return", "return_bound")
+        },
+        "action_share": {
+            k: float(np.mean([r["action_share"][k] for r in per_seed])) for k in per_seed[0]["action_share"]
+        },
+        "episodes": episodes,
+        "epsilon": epsilon,
+        "seeds": list(seeds),
+        "per_seed": per_seed,
+    }

@@ -2,6 +2,7 @@
 and settings on the task, one starting from the multi-task weights and the task's fitted
 representation ("role-aided initialisation"), one from scratch. Each arm's greedy win-rate curve
 is read back from its metrics log; `viz_app/finetune.py` plots them."""
+
 from __future__ import annotations
 
 import copy
@@ -28,8 +29,18 @@ def default_out(checkpoint: str | Path, task: str) -> Path:
     return Path(f"runs/finetune-{load_trained(checkpoint).name}-{task}")
 
 
-def finetune(checkpoint: str | Path, task: str, out: str | Path, *, steps: int, eval_interval: int, seed: int = 0,
-             init_epsilon: float | None = None, log=print, device=None) -> dict | None:
+def finetune(
+    checkpoint: str | Path,
+    task: str,
+    out: str | Path,
+    *,
+    steps: int,
+    eval_interval: int,
+    seed: int = 0,
+    init_epsilon: float | None = None,
+    log=print,
+    device=None,
+) -> dict | None:
     """Trains both arms under out/init and out/scratch and writes out/curves.json and curves.csv.
 
     init_epsilon: the initialised arm's constant exploration (None: the config's eps_end; it
@@ -44,9 +55,13 @@ def finetune(checkpoint: str | Path, task: str, out: str | Path, *, steps: int, 
     base["run"].update(source_tasks=[task], total_env_steps=steps, seed=seed, init_from="")
     base["train"].update(eval_interval_steps=eval_interval, save_buffers=False)
     init_eps = base["train"].get("eps_end", 0.05) if init_epsilon is None else init_epsilon
-    arms = {INIT_ARM: (dict(base["run"], init_from=str(init.path), name="init"),
-                       dict(base["train"], eps_start=init_eps, eps_end=init_eps)),
-            SCRATCH_ARM: (dict(base["run"], name="scratch"), base["train"])}
+    arms = {
+        INIT_ARM: (
+            dict(base["run"], init_from=str(init.path), name="init"),
+            dict(base["train"], eps_start=init_eps, eps_end=init_eps),
+        ),
+        SCRATCH_ARM: (dict(base["run"], name="scratch"), base["train"]),
+    }
     curves = {}
     for label, (run_section, train_section) in arms.items():
         cfg = config_from_dict(dict(base, run=run_section, train=train_section))
@@ -54,7 +69,7 @@ def finetune(checkpoint: str | Path, task: str, out: str | Path, *, steps: int, 
         log(f"finetune: {label} on {task} for {steps:,} steps -> {run_dir}")
         trainer = Trainer(cfg, run_dir, device=device)
         trainer.train()
-        if trainer.stopped_by:             # interrupted: stop here, not go on to the next arm
+        if trainer.stopped_by:  # interrupted: stop here, not go on to the next arm
             log(f"finetune: stopped by {trainer.stopped_by} during the {label} arm; no curves written")
             return None
         curves[label] = curves_of(run_dir, task)

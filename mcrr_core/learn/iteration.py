@@ -4,6 +4,7 @@ update on a batch of it (shared by the trainer and `mcrr bench train`).
 (Overlapping the collection with the update in a second thread does not pay:
 the acting loop is many small torch calls that hold the GIL. More simulator copies per task
 batch the acting instead: 16 copies give 1.4x the env steps/s of 8 on 3m.)"""
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,8 +15,15 @@ from .learner import Learner
 from .model import MCRRModel
 
 
-def run_task_iteration(slot, model: MCRRModel, learner: Learner, z_task: torch.Tensor | None,
-                       epsilon: float, tc: TrainSection, rng: np.random.Generator) -> tuple[dict, dict | None]:
+def run_task_iteration(
+    slot,
+    model: MCRRModel,
+    learner: Learner,
+    z_task: torch.Tensor | None,
+    epsilon: float,
+    tc: TrainSection,
+    rng: np.random.Generator,
+) -> tuple[dict, dict | None]:
     """Returns (collection stats, update losses or None while the buffer is too small)."""
     stats = slot.collector.collect(model, z_task, epsilon, tc.episodes_per_iteration, slot.buffer)
     losses = None

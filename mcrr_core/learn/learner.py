@@ -1,5 +1,6 @@
 """One learning update: QMIX TD loss on a task's batch, and every T_d updates the contrastive
 role loss (k-means on the agent embeddings) followed by the momentum-encoder update."""
+
 from __future__ import annotations
 
 import copy
@@ -33,8 +34,9 @@ class Learner:
         td_params = main + ([p for p in model.role.encoder.parameters()] if model.role is not None else [])
         # one Adam over the TD parameters, or one per source task (train.task_gradients =
         # "own_adam"): the parameters are shared either way, only the moments are the task's
-        self.optimizers = [torch.optim.Adam(td_params, lr=cfg.lr)
-                           for _ in range(n_tasks if cfg.task_gradients == "own_adam" else 1)]
+        self.optimizers = [
+            torch.optim.Adam(td_params, lr=cfg.lr) for _ in range(n_tasks if cfg.task_gradients == "own_adam" else 1)
+        ]
         self.td_params = td_params
         # "balanced": running mean of each task's squared TD gradient norm (before clipping),
         # as an exponential average with its update count (for the bias correction)
@@ -53,8 +55,13 @@ class Learner:
         """The Adam that steps TD updates on source task ``task`` (index in run.source_tasks)."""
         return self.optimizers[task if len(self.optimizers) > 1 else 0]
 
-    def update(self, batches: EpisodeBatch | list[EpisodeBatch], slot_entity: torch.Tensor,
-               z_task: torch.Tensor | None, task: int = 0) -> dict:
+    def update(
+        self,
+        batches: EpisodeBatch | list[EpisodeBatch],
+        slot_entity: torch.Tensor,
+        z_task: torch.Tensor | None,
+        task: int = 0,
+    ) -> dict:
         """One TD update on one task's sample (+ contrastive every role_interval updates).
 
         ``batches`` is one batch or the chunks of one sample (``EpisodeBuffer.batches``): the
@@ -95,7 +102,7 @@ class Learner:
 
     def balance_scale(self, task: int, beta: float = 0.99) -> float:
         """The "balanced" scale of ``task``'s gradients from the running norms as they stand."""
-        running = [sq / (1 - beta ** n) for sq, n in zip(self.task_grad_sq, self.task_grad_updates) if n > 0]
+        running = [sq / (1 - beta**n) for sq, n in zip(self.task_grad_sq, self.task_grad_updates) if n > 0]
         if self.task_grad_updates[task] == 0:
             return 1.0
         own = self.task_grad_sq[task] / (1 - beta ** self.task_grad_updates[task])
@@ -108,12 +115,13 @@ class Learner:
         self.task_grad_sq = [float(v) for v in state["task_grad_sq"]]
         self.task_grad_updates = [int(v) for v in state["task_grad_updates"]]
 
-    def td_gradient(self, batches: EpisodeBatch | list[EpisodeBatch], slot_entity: torch.Tensor,
-                    z_task: torch.Tensor | None) -> tuple[dict, list]:
+    def td_gradient(
+        self, batches: EpisodeBatch | list[EpisodeBatch], slot_entity: torch.Tensor, z_task: torch.Tensor | None
+    ) -> tuple[dict, list]:
         """The TD loss's gradient on one sample, left in the parameters' .grad (unclipped; no
         step). Returns ({"td_loss", "q_tot"}: means over the sample's real steps, and the
         (embedding, obs, filled) of each chunk for the contrastive update)."""
-        device = module_device(self.model)      # each sampled chunk moves there once
+        device = module_device(self.model)  # each sampled chunk moves there once
         chunks = [b.to(device) for b in ([batches] if isinstance(batches, EpisodeBatch) else batches)]
         slot_entity = slot_entity.to(device)
         z_task = None if z_task is None else z_task.to(device)
@@ -123,8 +131,11 @@ class Learner:
         td_total = q_tot_total = 0.0
         embeddings = []
         # refil's random groups: drawn from (seed, update) so a resumed run draws the same ones
-        groups = (torch.Generator().manual_seed(self.seed * 1_000_003 + self.updates)
-                  if self.model.flags.imagined_groups else None)
+        groups = (
+            torch.Generator().manual_seed(self.seed * 1_000_003 + self.updates)
+            if self.model.flags.imagined_groups
+            else None
+        )
         for batch in chunks:
             td_sum, q_tot_sum, embedding = self._td_chunk(batch, slot_entity, z_task, groups)
             (td_sum / denominator).backward()
@@ -133,15 +144,20 @@ class Learner:
             embeddings.append((embedding, batch.obs, batch.filled))
         return {"td_loss": td_total / denominator, "q_tot": q_tot_total / denominator}, embeddings
 
-    def _td_chunk(self, batch: EpisodeBatch, slot_entity: torch.Tensor, z_task: torch.Tensor | None,
-                  groups: torch.Generator | None) -> tuple[torch.Tensor, float, torch.Tensor]:
+    def _td_chunk(
+        self,
+        batch: EpisodeBatch,
+        slot_entity: torch.Tensor,
+        z_task: torch.Tensor | None,
+        groups: torch.Generator | None,
+    ) -> tuple[torch.Tensor, float, torch.Tensor]:
         """Sum of squared TD errors over the chunk's real steps (with its graph), the sum of
         its Q_tot, and the agent embeddings [B, T+1, N, H] (detached) for the role update.
         Variant refil: the sum is (1 - w) TD + w imagined TD (``imagined.py``)."""
         model, cfg = self.model, self.cfg
-        obs = batch.obs                                    # [B, T+1, ...]
+        obs = batch.obs  # [B, T+1, ...]
         online = model.agent_sequence(obs, slot_entity, z_task)
-        q_chosen = chosen_q(online.q[:, :-1], batch.actions)                       # [B,T,N]
+        q_chosen = chosen_q(online.q[:, :-1], batch.actions)  # [B,T,N]
         q_tot, _ = model.mix(q_chosen, _slice_time(obs, 0, -1), None if online.role is None else online.role[:, :-1])
         y = self.td_targets(batch, online.q, slot_entity, z_task)
         td_sum = masked_td_error_sum(q_tot, y, batch.filled)
@@ -155,32 +171,33 @@ class Learner:
         return td_sum, q_tot_sum, online.embedding.detach()
 
     @torch.no_grad()
-    def td_targets(self, batch: EpisodeBatch, online_q: torch.Tensor, slot_entity: torch.Tensor,
-                   z_task: torch.Tensor | None) -> torch.Tensor:
+    def td_targets(
+        self, batch: EpisodeBatch, online_q: torch.Tensor, slot_entity: torch.Tensor, z_task: torch.Tensor | None
+    ) -> torch.Tensor:
         """TD targets y [B, T]: double Q (argmax of the online Q [B, T+1, N, A] at t+1, valued
         by the target networks), the target mixer, one-step or TD(lambda) returns."""
         obs = batch.obs
         target = self.target.agent_sequence(obs, slot_entity, z_task)
         q_next = double_q_next(online_q[:, 1:].detach(), target.q[:, 1:], obs["avail_actions"][:, 1:])
-        q_tot_next, _ = self.target.mix(q_next, _slice_time(obs, 1, None),
-                                        None if target.role is None else target.role[:, 1:])
-        terminated = (time_outs_as_terminal(batch.terminated, batch.filled) if self.cfg.time_out_terminal
-                      else batch.terminated)
-        return td_lambda_targets(batch.reward, terminated, q_tot_next, batch.filled,
-                                 self.cfg.gamma, self.cfg.td_lambda)
+        q_tot_next, _ = self.target.mix(
+            q_next, _slice_time(obs, 1, None), None if target.role is None else target.role[:, 1:]
+        )
+        terminated = (
+            time_outs_as_terminal(batch.terminated, batch.filled) if self.cfg.time_out_terminal else batch.terminated
+        )
+        return td_lambda_targets(batch.reward, terminated, q_tot_next, batch.filled, self.cfg.gamma, self.cfg.td_lambda)
 
-    def contrastive_update(self, chunks: list[tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]]
-                           ) -> float:
+    def contrastive_update(self, chunks: list[tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]]) -> float:
         """k-means per (episode, step) over its living agents' embeddings, then L_role on the
         online role encoder against the momentum keys (ACORM; see role_encoder.py).
         ``chunks``: (embedding [B, T+1, N, H], obs, filled [B, T]) per chunk of the sample."""
         rows_e, rows_group, offset = [], [], 0
         for embedding, obs, filled in chunks:
             B, T1, N, H = embedding.shape
-            step_valid = torch.cat([filled, torch.zeros_like(filled[:, :1])], dim=1) > 0   # [B, T+1]
-            rows = step_valid.unsqueeze(-1) & obs["ally_alive"]                          # [B, T+1, N]
+            step_valid = torch.cat([filled, torch.zeros_like(filled[:, :1])], dim=1) > 0  # [B, T+1]
+            rows = step_valid.unsqueeze(-1) & obs["ally_alive"]  # [B, T+1, N]
             group = offset + torch.arange(B * T1, device=embedding.device).reshape(B, T1, 1).expand(B, T1, N)[rows]
-            rows_e.append(embedding[rows])                                               # [M, H]
+            rows_e.append(embedding[rows])  # [M, H]
             rows_group.append(group)
             offset += B * T1
         e, group = torch.cat(rows_e), torch.cat(rows_group)

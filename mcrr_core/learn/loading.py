@@ -1,4 +1,5 @@
 """Open a trained checkpoint: rebuild the networks from its config, pick a task's representation."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ class LoadedModel:
 
     @property
     def name(self) -> str:
-        if self.path.name == "best":                 # a run's best/ weights, beside its model/
+        if self.path.name == "best":  # a run's best/ weights, beside its model/
             return f"{self.path.parent.name}/best"
         return self.path.parent.name if self.path.name in ("model", "resume") else self.path.name
 
@@ -40,8 +41,10 @@ class LoadedModel:
     def check_task(self, task: str) -> None:
         spec = get_map(task)
         if spec.name not in self.source_tasks and spec.series != self.series:
-            raise MapError(f"task {task!r} (series {spec.series}) is outside checkpoint {self.path}'s "
-                           f"series {self.series}; its tasks: {', '.join(self.series_tasks)}")
+            raise MapError(
+                f"task {task!r} (series {spec.series}) is outside checkpoint {self.path}'s "
+                f"series {self.series}; its tasks: {', '.join(self.series_tasks)}"
+            )
 
     def task_kind(self, task: str) -> str:
         return "source" if task in self.source_tasks else "unseen"
@@ -56,8 +59,10 @@ class LoadedModel:
             return None
         entry = self.checkpoint.task_reps.get(task)
         if entry is None:
-            raise ValueError(f"{self.path}: no task representation for unseen task {task!r}; "
-                             f"run `mcrr transfer {self.path} --task {task}` first")
+            raise ValueError(
+                f"{self.path}: no task representation for unseen task {task!r}; "
+                f"run `mcrr transfer {self.path} --task {task}` first"
+            )
         return torch.tensor(entry["z"], dtype=torch.float32)
 
 
@@ -90,8 +95,9 @@ def load_trained(path: str | Path, device: torch.device | None = None) -> Loaded
         model = MCRRModel(cfg.model, cfg.flags)
         fm = make_explainer(cfg) if ckpt.weights_under(c.weights, "explainer") else None
     except (ValueError, RuntimeError) as e:
-        raise ckpt.CheckpointError(f"{config}: train_config.model: networks of these sizes cannot be "
-                                   f"built ({ckpt._short(e)})") from None
+        raise ckpt.CheckpointError(
+            f"{config}: train_config.model: networks of these sizes cannot be built ({ckpt._short(e)})"
+        ) from None
     for prefix, module in (("model", model), ("explainer", fm)):
         if module is None:
             continue
@@ -103,8 +109,10 @@ def load_trained(path: str | Path, device: torch.device | None = None) -> Loaded
     if cfg.flags.task_rep:
         wrong = [t for t, e in c.task_reps.items() if len(e["z"]) != cfg.model.task_dim]
         if wrong:
-            raise ckpt.CheckpointError(f"{p / ckpt.TASK_REPS}: {wrong[0]}.z: expected {cfg.model.task_dim} "
-                                       f"numbers (model.task_dim), got {len(c.task_reps[wrong[0]]['z'])}")
+            raise ckpt.CheckpointError(
+                f"{p / ckpt.TASK_REPS}: {wrong[0]}.z: expected {cfg.model.task_dim} "
+                f"numbers (model.task_dim), got {len(c.task_reps[wrong[0]]['z'])}"
+            )
     model.eval()
     if device is not None:
         model.to(device)

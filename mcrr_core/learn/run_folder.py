@@ -9,6 +9,7 @@ or a resume may find there.
 The lock is advisory and released by the kernel when its holder exits, however it exits
 (kill -9 included), so a crashed run never leaves a stale lock behind.
 """
+
 from __future__ import annotations
 
 import errno
@@ -49,7 +50,7 @@ class RunFolder:
         self.out = Path(out)
         self.metrics = self.out / METRICS
         self._lock_fd: int | None = None
-        self._last_step: int | None = None      # env_steps of the last record in metrics.jsonl
+        self._last_step: int | None = None  # env_steps of the last record in metrics.jsonl
 
     # ------------------------------------------------------------------ one writer
     @property
@@ -70,8 +71,10 @@ class RunFolder:
             holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
             os.close(fd)
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise RunFolderError(f"{self.out} is in use by another training process "
-                                     f"(pid {holder}, holding {path}); one writer per run folder") from None
+                raise RunFolderError(
+                    f"{self.out} is in use by another training process "
+                    f"(pid {holder}, holding {path}); one writer per run folder"
+                ) from None
             raise
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
@@ -79,7 +82,7 @@ class RunFolder:
 
     def unlock(self) -> None:
         if self._lock_fd is not None:
-            os.close(self._lock_fd)     # closing the descriptor releases the flock
+            os.close(self._lock_fd)  # closing the descriptor releases the flock
             self._lock_fd = None
 
     # ------------------------------------------------------------------ what is there
@@ -98,10 +101,15 @@ class RunFolder:
         if not records and not self.has_resume_state():
             return
         if not restart:
-            what = (f"a resume state ({self.out / RESUME})" if self.has_resume_state()
-                    else f"{len(records)} metric records in {self.metrics} and no resume state")
-            raise RunFolderError(f"{self.out} holds {what} of an earlier run; continue it with "
-                                 f"--resume, or start clean there with --restart")
+            what = (
+                f"a resume state ({self.out / RESUME})"
+                if self.has_resume_state()
+                else f"{len(records)} metric records in {self.metrics} and no resume state"
+            )
+            raise RunFolderError(
+                f"{self.out} holds {what} of an earlier run; continue it with "
+                f"--resume, or start clean there with --restart"
+            )
         for sub in (RESUME, "model", "best"):
             shutil.rmtree(self.out / sub, ignore_errors=True)
         self.metrics.unlink(missing_ok=True)
@@ -115,8 +123,9 @@ class RunFolder:
             self._last_step = records[-1].get("env_steps", -1) if records else -1
         step = record["env_steps"]
         if step <= self._last_step:
-            raise RunFolderError(f"{self.metrics}: step {step:,} is already logged (last step "
-                                 f"{self._last_step:,}); one record per step")
+            raise RunFolderError(
+                f"{self.metrics}: step {step:,} is already logged (last step {self._last_step:,}); one record per step"
+            )
         append_jsonl(self.metrics, record)
         self._last_step = step
 
@@ -132,4 +141,5 @@ class RunFolder:
 
 def _jsonl_line(record: dict) -> str:
     import json
+
     return json.dumps(record, sort_keys=True, separators=(",", ":")) + "\n"

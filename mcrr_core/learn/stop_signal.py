@@ -1,4 +1,5 @@
 """SIGTERM and Ctrl-C as a request to stop training at the next iteration boundary."""
+
 from __future__ import annotations
 
 import signal

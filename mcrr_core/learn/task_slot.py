@@ -1,4 +1,5 @@
 """One source task of a training run: its simulators, episode collector and replay buffer."""
+
 from __future__ import annotations
 
 from collections import deque
@@ -29,9 +30,13 @@ class TaskSlot:
         c = self.collector
         out = {f"env.{k}": torch.from_numpy(v) for k, v in self.env.state_arrays().items()}
         out.update({f"stage.{k}": torch.from_numpy(v.copy()) for k, v in c.stage_obs.items()})
-        out.update({"stage.actions": torch.from_numpy(c.stage_actions.copy()),
-                    "stage.reward": torch.from_numpy(c.stage_reward.copy()),
-                    "stage.t": torch.from_numpy(c.t.copy())})
+        out.update(
+            {
+                "stage.actions": torch.from_numpy(c.stage_actions.copy()),
+                "stage.reward": torch.from_numpy(c.stage_reward.copy()),
+                "stage.t": torch.from_numpy(c.t.copy()),
+            }
+        )
         if c.hidden is not None:
             out["stage.hidden"] = c.hidden.clone()
         return out

@@ -1,11 +1,11 @@
 """QMIX's TD loss on Q_tot with double Q, padding masks and truncation-aware bootstrapping."""
+
 from __future__ import annotations
 
 import torch
 
 
-def double_q_next(q_online_next: torch.Tensor, q_target_next: torch.Tensor,
-                  avail_next: torch.Tensor) -> torch.Tensor:
+def double_q_next(q_online_next: torch.Tensor, q_target_next: torch.Tensor, avail_next: torch.Tensor) -> torch.Tensor:
     """Per-agent Q of the next step: argmax by the online net, value by the target net.
 
     q_*_next [B, T, N, A], avail_next [B, T, N, A] bool -> [B, T, N].
@@ -14,8 +14,9 @@ def double_q_next(q_online_next: torch.Tensor, q_target_next: torch.Tensor,
     return torch.gather(q_target_next, -1, best).squeeze(-1)
 
 
-def td_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next: torch.Tensor,
-               gamma: float) -> torch.Tensor:
+def td_targets(
+    reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next: torch.Tensor, gamma: float
+) -> torch.Tensor:
     """y_t = r_t + gamma * (1 - terminated_t) * Q_tot^target(s_{t+1}).
 
     A time-out is not terminal (terminated_t = 0), so it bootstraps from the observation after
@@ -29,8 +30,14 @@ def next_step_is_real(filled: torch.Tensor) -> torch.Tensor:
     return torch.cat([filled[:, 1:], torch.zeros_like(filled[:, :1])], dim=1) > 0
 
 
-def td_lambda_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_target_next: torch.Tensor,
-                      filled: torch.Tensor, gamma: float, td_lambda: float) -> torch.Tensor:
+def td_lambda_targets(
+    reward: torch.Tensor,
+    terminated: torch.Tensor,
+    q_tot_target_next: torch.Tensor,
+    filled: torch.Tensor,
+    gamma: float,
+    td_lambda: float,
+) -> torch.Tensor:
     """TD(lambda) targets (pymarl2's trick for hard SMAC maps), backward over each episode:
 
         y_t = r_t + gamma * (1 - terminated_t) * [(1 - lambda) * Q_next_t + lambda * y_{t+1}]
@@ -47,8 +54,8 @@ def td_lambda_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_targ
     # y_t = base_t + carry_t * y_{t+1}: everything but the recursion computed for all t at once
     # (base: the reward and the (1 - lambda) or full share of Q_next; carry: lambda's share of
     # y_{t+1}, 0 at an episode's last step), so the time loop is one fused op per step.
-    base = (reward + discount * (1.0 - td_lambda * next_real) * q_tot_target_next).t().contiguous()   # [T, B]
-    carry = (discount * td_lambda * next_real).t().contiguous()                                        # [T, B]
+    base = (reward + discount * (1.0 - td_lambda * next_real) * q_tot_target_next).t().contiguous()  # [T, B]
+    carry = (discount * td_lambda * next_real).t().contiguous()  # [T, B]
     targets = torch.empty_like(base)
     y_next = torch.zeros_like(base[0])
     for t in range(T - 1, -1, -1):
@@ -68,7 +75,7 @@ def time_outs_as_terminal(terminated: torch.Tensor, filled: torch.Tensor) -> tor
 def masked_td_error_sum(q_tot: torch.Tensor, targets: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:
     """Sum of squared TD errors over real (filled) steps; padding contributes nothing. [B, T] -> []."""
     err = (q_tot - targets.detach()) * filled
-    return (err ** 2).sum()
+    return (err**2).sum()
 
 
 def masked_td_loss(q_tot: torch.Tensor, targets: torch.Tensor, filled: torch.Tensor) -> torch.Tensor:

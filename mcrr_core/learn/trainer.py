@@ -11,6 +11,7 @@ Run directory OUT/:
                    far (train.keep_best): a run whose values later diverge keeps what it learnt
     metrics.jsonl  one JSON object per evaluation
 """
+
 from __future__ import annotations
 
 import resource
@@ -33,8 +34,8 @@ from .model import MCRRModel
 from .progress import ProgressReporter, progress_line
 from .run_folder import RunFolder
 from .stop_signal import StopOnSignal
-from .transfer import train_task_representations
 from .task_slot import TaskSlot
+from .transfer import train_task_representations
 
 
 def cpu_seconds() -> float:
@@ -49,13 +50,20 @@ def epsilon(cfg: TrainConfig, task_steps: int) -> float:
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, out_dir: str | Path, log=print, command: list[str] | None = None,
-                 restart: bool = False, device: torch.device | None = None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        out_dir: str | Path,
+        log=print,
+        command: list[str] | None = None,
+        restart: bool = False,
+        device: torch.device | None = None,
+    ):
         self.cfg = cfg
         self.out = Path(out_dir)
         self.run_folder = RunFolder(self.out)
-        self.restart = restart      # a fresh start may clear an earlier run's metrics in out_dir
-        self.started = False        # train() ran, or the state was resumed: out_dir holds this run
+        self.restart = restart  # a fresh start may clear an earlier run's metrics in out_dir
+        self.started = False  # train() ran, or the state was resumed: out_dir holds this run
         self.log = log
         self.command = command
         torch.set_num_threads(cfg.run.threads)
@@ -67,7 +75,7 @@ class Trainer:
         self.tasks = [TaskSlot(k, name, cfg) for k, name in enumerate(cfg.run.source_tasks)]
         self.series = cfg.run.series
         self.rng = np.random.default_rng(cfg.run.seed + 17)
-        self.task_reps: torch.Tensor | None = None    # [K, task_dim] or None (qmix)
+        self.task_reps: torch.Tensor | None = None  # [K, task_dim] or None (qmix)
         self.forward_model = None
         self.env_steps = 0
         self.episodes = 0
@@ -84,12 +92,16 @@ class Trainer:
         self.loss_sums: dict[str, dict[str, list[float]]] = {}
         # the evaluation with the highest mean greedy win rate over the source tasks (best/)
         self.best: dict = {"mean_win_rate": 0.0, "env_steps": None}
-        self.stopped_by: str | None = None      # what stopped train() early (a signal, --until), if any
+        self.stopped_by: str | None = None  # what stopped train() early (a signal, --until), if any
         # Provenance of a run that spans several processes (resumes, machines, code versions):
         # one record per process, this one last. The code version is read now, at start.
         self.history: list[dict] = []
-        self.segment = {"command": list(sys.argv if command is None else command), **ckpt.git_info(),
-                        "from_env_steps": 0, "started_unix": time.time()}
+        self.segment = {
+            "command": list(sys.argv if command is None else command),
+            **ckpt.git_info(),
+            "from_env_steps": 0,
+            "started_unix": time.time(),
+        }
 
     # ------------------------------------------------------------------ stages
     def task_rep(self, k: int) -> torch.Tensor | None:
@@ -98,12 +110,15 @@ class Trainer:
     def initialise_from_checkpoint(self) -> None:
         """Role-aided initialisation (paper Figure 2): weights and task representations of a
         trained checkpoint; an unseen task without a fitted representation is fitted first."""
-        from .transfer import transfer_tasks
         from .loading import load_trained
+        from .transfer import transfer_tasks
+
         init = load_trained(self.cfg.run.init_from, self.device)
         if init.cfg.run.variant != self.cfg.run.variant or init.cfg.model != self.cfg.model:
-            raise ValueError(f"run.init_from: {init.path} is a {init.cfg.run.variant} model with other "
-                             f"network sizes; fine-tuning needs the same variant and [model] section")
+            raise ValueError(
+                f"run.init_from: {init.path} is a {init.cfg.run.variant} model with other "
+                f"network sizes; fine-tuning needs the same variant and [model] section"
+            )
         self.model.load_state_dict(init.model.state_dict())
         self.learner.target.load_state_dict(init.model.state_dict())
         if self.cfg.flags.task_rep:
@@ -112,18 +127,17 @@ class Trainer:
                 transfer_tasks(init, missing, log=self.log)
             self.task_reps = torch.stack([init.task_rep(t) for t in self.cfg.run.source_tasks])
             self.forward_model = init.forward_model
-        self.log(f"initialised from {init.path} ({init.cfg.run.variant}, trained on "
-                 f"{', '.join(init.source_tasks)})")
+        self.log(f"initialised from {init.path} ({init.cfg.run.variant}, trained on {', '.join(init.source_tasks)})")
 
     def prepare_task_representations(self) -> None:
         if self.cfg.run.init_from and self.env_steps == 0 and self.iterations == 0 and self.task_reps is None:
             self.initialise_from_checkpoint()
         if not self.cfg.flags.task_rep or self.task_reps is not None:
             return
-        self.forward_model, self.task_reps, info = train_task_representations(self.cfg, log=self.log,
-                                                                              device=self.device)
-        self.log(f"task representations ready ({info['seconds']:.0f} s, explainer loss "
-                 f"{info['explainer_loss']:.4f})")
+        self.forward_model, self.task_reps, info = train_task_representations(
+            self.cfg, log=self.log, device=self.device
+        )
+        self.log(f"task representations ready ({info['seconds']:.0f} s, explainer loss {info['explainer_loss']:.4f})")
 
     @property
     def task_repeats(self) -> list[int]:
@@ -139,8 +153,11 @@ class Trainer:
         tc = self.cfg.train
         results = {}
         for slot in self.tasks:
-            env = CombatEnv(self.cfg.task_map(slot.name), batch_size=tc.eval_episodes,
-                            seed=10_000 + self.cfg.run.seed * 100 + self.evaluations)
+            env = CombatEnv(
+                self.cfg.task_map(slot.name),
+                batch_size=tc.eval_episodes,
+                seed=10_000 + self.cfg.run.seed * 100 + self.evaluations,
+            )
             results[slot.name] = evaluate_greedy(self.model, env, self.task_rep(slot.index), gamma=tc.gamma)
         self.evaluations += 1
         return results
@@ -188,8 +205,10 @@ class Trainer:
                 stop.requested = f"--until {until_env_steps:,}"
             if stop.requested:
                 self.stopped_by = stop.requested
-                self.log(f"stopping at step {self.env_steps:,} ({stop.requested}); "
-                         f"continue with: mcrr train --resume --out {self.out}")
+                self.log(
+                    f"stopping at step {self.env_steps:,} ({stop.requested}); "
+                    f"continue with: mcrr train --resume --out {self.out}"
+                )
                 self.save_resume()
                 return self.save_model()
         self.save_resume()
@@ -198,8 +217,15 @@ class Trainer:
     def run_round(self) -> None:
         """One iteration of each source task (train.task_repeats of them per task)."""
         for slot in self.round_slots:
-            stats, losses = run_task_iteration(slot, self.model, self.learner, self.task_rep(slot.index),
-                                               epsilon(self.cfg, slot.env_steps), self.cfg.train, self.rng)
+            stats, losses = run_task_iteration(
+                slot,
+                self.model,
+                self.learner,
+                self.task_rep(slot.index),
+                epsilon(self.cfg, slot.env_steps),
+                self.cfg.train,
+                self.rng,
+            )
             slot.env_steps += stats["env_steps"]
             self.episodes += stats["episodes"]
             self.env_steps += stats["env_steps"]
@@ -221,19 +247,27 @@ class Trainer:
         {task: {"td_loss", "grad_norm", "q_tot", "role_loss" (over the updates that ran it),
         "updates"}}. grad_norm is before clipping; in a train.task_gradients = "balanced" run it
         is after the scale "grad_scale" (divide by it for the raw norm)."""
-        out = {task: {key: total / n for key, (total, n) in sums.items()} | {"updates": sums["td_loss"][1]}
-               for task, sums in self.loss_sums.items()}
+        out = {
+            task: {key: total / n for key, (total, n) in sums.items()} | {"updates": sums["td_loss"][1]}
+            for task, sums in self.loss_sums.items()
+        }
         self.loss_sums = {}
         return out
 
     def record_evaluation(self) -> None:
         results = self.evaluate()
         self.last_eval = results
-        record = {"env_steps": self.env_steps, "iterations": self.iterations,
-                  "updates": self.learner.updates, "wall_s": round(self.wall_time, 2),
-                  "env_steps_per_s": round(self.env_steps / max(1e-9, self.wall_time), 1),
-                  "eval": results, "losses": self.last_losses, "task_losses": self.take_task_losses(),
-                  "task_steps": {s.name: s.env_steps for s in self.tasks}}
+        record = {
+            "env_steps": self.env_steps,
+            "iterations": self.iterations,
+            "updates": self.learner.updates,
+            "wall_s": round(self.wall_time, 2),
+            "env_steps_per_s": round(self.env_steps / max(1e-9, self.wall_time), 1),
+            "eval": results,
+            "losses": self.last_losses,
+            "task_losses": self.take_task_losses(),
+            "task_steps": {s.name: s.env_steps for s in self.tasks},
+        }
         self.run_folder.append_metrics(record)
         mean = mean_win_rate(results)
         if self.cfg.train.keep_best and mean > self.best["mean_win_rate"]:
@@ -259,8 +293,15 @@ class Trainer:
         return run_checkpoints.save_resume(self, self.out / "resume")
 
     @classmethod
-    def resume(cls, out_dir: str | Path, log=print, command=None, threads: int | None = None,
-               total_env_steps: int | None = None, device: torch.device | None = None) -> "Trainer":
+    def resume(
+        cls,
+        out_dir: str | Path,
+        log=print,
+        command=None,
+        threads: int | None = None,
+        total_env_steps: int | None = None,
+        device: torch.device | None = None,
+    ) -> Trainer:
         """Continue the run saved in out_dir/resume (on ``device``, whichever the run started
         on). total_env_steps raises the run's budget
         (run.total_env_steps) to train a finished or paused run further; nothing else of its
@@ -273,19 +314,23 @@ class Trainer:
             cfg = run_checkpoints.read_resume_config(c)
             ts = run_checkpoints.check_train_state(c, len(cfg.run.source_tasks))
             if threads:
-                cfg.run.threads = threads      # a runtime setting; the run's results do not depend on it
+                cfg.run.threads = threads  # a runtime setting; the run's results do not depend on it
             self = cls(cfg, out_dir, log=log, command=command, device=device)
             self.run_folder, self.started = folder, True
             run_checkpoints.restore_resume(self, c, ts)
             if total_env_steps is not None:
                 if total_env_steps <= self.env_steps:
-                    raise ValueError(f"--total {total_env_steps:,}: expected more env steps than the "
-                                     f"{self.env_steps:,} that {path} already has")
+                    raise ValueError(
+                        f"--total {total_env_steps:,}: expected more env steps than the "
+                        f"{self.env_steps:,} that {path} already has"
+                    )
                 self.cfg.run.total_env_steps = total_env_steps
             folder.trim_metrics(self.env_steps)
         except BaseException:
             folder.unlock()
             raise
-        log(f"resumed {path} at step {self.env_steps:,} (iteration {self.iterations})"
-            + ("" if ts["buffers_saved"] else "; replay buffers were not saved and start empty"))
+        log(
+            f"resumed {path} at step {self.env_steps:,} (iteration {self.iterations})"
+            + ("" if ts["buffers_saved"] else "; replay buffers were not saved and start empty")
+        )
         return self

@@ -16,6 +16,7 @@ to unseen tasks (the MATTAR stage of MCRR), in one place.
 The explainer is duck-typed in the fitting functions: anything with
 ``loss(batch, z_task) -> {"total": scalar, ...}`` (``mcrr_core.nets.forward_model.EntityForwardModel``).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -50,8 +51,8 @@ def orthogonal_task_representations(n_tasks: int, dim: int, seed: int = 0) -> to
         raise ValueError(f"n_tasks must be >= 1, got {n_tasks}")
     if dim < n_tasks:
         raise ValueError(
-            f"cannot make {n_tasks} orthogonal task representations in dimension {dim}: "
-            f"need dim >= n_tasks")
+            f"cannot make {n_tasks} orthogonal task representations in dimension {dim}: need dim >= n_tasks"
+        )
     gen = torch.Generator().manual_seed(seed)
     gauss = torch.randn(dim, n_tasks, generator=gen, dtype=torch.float64)
     q, r = torch.linalg.qr(gauss)  # q [dim, n_tasks], orthonormal columns
@@ -162,7 +163,6 @@ def train_explainer_step(
     return out
 
 
-
 class TransitionSource:
     """Exploratory transitions of one task, stored compactly (no padding), sampled as TransitionBatch."""
 
@@ -178,8 +178,10 @@ class TransitionSource:
         names = list(self._episodes[0][0])
         # obs at t and t+1 of every step, concatenated over episodes
         self.now = {k: np.concatenate([ep[0][k][:-1] for ep in self._episodes]) for k in names}
-        self.next = {k: np.concatenate([ep[0][k][1:] for ep in self._episodes])
-                     for k in ("obs_own", "obs_entities", "state_ally", "state_enemy")}
+        self.next = {
+            k: np.concatenate([ep[0][k][1:] for ep in self._episodes])
+            for k in ("obs_own", "obs_entities", "state_ally", "state_enemy")
+        }
         self.actions = np.concatenate([ep[1] for ep in self._episodes])
         self.reward = np.concatenate([ep[2] for ep in self._episodes])
         self.size = len(self.reward)
@@ -187,9 +189,16 @@ class TransitionSource:
 
     def add(self, obs, actions, reward, terminated, won, length) -> None:
         """Episode sink for EpisodeCollector: keeps the real steps only (entities in float16)."""
-        self._episodes.append(({k: (v[: length + 1].astype(np.float16) if k == "obs_entities"
-                                    else v[: length + 1].copy()) for k, v in obs.items()},
-                               actions[:length].copy(), reward[:length].copy()))
+        self._episodes.append(
+            (
+                {
+                    k: (v[: length + 1].astype(np.float16) if k == "obs_entities" else v[: length + 1].copy())
+                    for k, v in obs.items()
+                },
+                actions[:length].copy(),
+                reward[:length].copy(),
+            )
+        )
 
     def sample(self, n: int, rng: np.random.Generator) -> TransitionBatch:
         idx = rng.integers(self.size, size=n)
@@ -197,25 +206,37 @@ class TransitionSource:
         def pick(arrays, name):
             arr = arrays[name][idx]
             return torch.from_numpy(arr.astype(np.float32) if arr.dtype == np.float16 else arr)
+
         now = {name: pick(self.now, name) for name in self.now}
         actions = torch.from_numpy(self.actions[idx].astype(np.int64))
         action_basic, action_target = encode_actions(actions, self.slot_entity, self.n_entities)
         return TransitionBatch(
-            own_in=own_input(now), entities=now["obs_entities"], entity_mask=now["obs_entity_mask"],
-            action_basic=action_basic, action_target=action_target, state_env=now["state_env"],
-            state_ally=now["state_ally"], state_enemy=now["state_enemy"], ally_alive=now["ally_alive"],
-            enemy_alive=now["enemy_alive"], next_own=pick(self.next, "obs_own"),
-            next_entities=pick(self.next, "obs_entities"), next_state_ally=pick(self.next, "state_ally"),
+            own_in=own_input(now),
+            entities=now["obs_entities"],
+            entity_mask=now["obs_entity_mask"],
+            action_basic=action_basic,
+            action_target=action_target,
+            state_env=now["state_env"],
+            state_ally=now["state_ally"],
+            state_enemy=now["state_enemy"],
+            ally_alive=now["ally_alive"],
+            enemy_alive=now["enemy_alive"],
+            next_own=pick(self.next, "obs_own"),
+            next_entities=pick(self.next, "obs_entities"),
+            next_state_ally=pick(self.next, "state_ally"),
             next_state_enemy=pick(self.next, "state_enemy"),
-            reward=torch.from_numpy(self.reward[idx]))
+            reward=torch.from_numpy(self.reward[idx]),
+        )
 
 
 def transition_batch_to(batch: TransitionBatch, device: torch.device) -> TransitionBatch:
     """The batch's tensors on ``device`` (the batch itself where they are there already)."""
     if batch.own_in.device == device:
         return batch
-    return replace(batch, **{f.name: getattr(batch, f.name).to(device) for f in fields(batch)
-                             if getattr(batch, f.name) is not None})
+    return replace(
+        batch,
+        **{f.name: getattr(batch, f.name).to(device) for f in fields(batch) if getattr(batch, f.name) is not None},
+    )
 
 
 def make_explainer(cfg: TrainConfig) -> EntityForwardModel:
@@ -224,17 +245,24 @@ def make_explainer(cfg: TrainConfig) -> EntityForwardModel:
 
 
 def _stage_key(cfg: TrainConfig) -> str:
-    fields = {"sources": list(cfg.run.source_tasks), "seed": cfg.run.seed, "task_dim": cfg.model.task_dim,
-              "hidden": cfg.model.hidden, "task_rep": {k: v for k, v in asdict(cfg.task_rep).items()
-                                                       if k.startswith(("explore", "explainer"))},
-              "version": __version__}
-    if cfg.env != EnvSection(**LEGACY_ENV):     # rules enter the key only where they differ from the rules of configs without [env]
+    fields = {
+        "sources": list(cfg.run.source_tasks),
+        "seed": cfg.run.seed,
+        "task_dim": cfg.model.task_dim,
+        "hidden": cfg.model.hidden,
+        "task_rep": {k: v for k, v in asdict(cfg.task_rep).items() if k.startswith(("explore", "explainer"))},
+        "version": __version__,
+    }
+    if cfg.env != EnvSection(
+        **LEGACY_ENV
+    ):  # rules enter the key only where they differ from the rules of configs without [env]
         fields["env"] = asdict(cfg.env)
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def train_task_representations(cfg: TrainConfig, log=print, device: torch.device | None = None
-                               ) -> tuple[EntityForwardModel, torch.Tensor, dict]:
+def train_task_representations(
+    cfg: TrainConfig, log=print, device: torch.device | None = None
+) -> tuple[EntityForwardModel, torch.Tensor, dict]:
     """Stage 1, through the cache when task_rep.cache_dir is set. The explainer is trained and
     returned on ``device`` (None: the CPU); the representations [K, task_dim] are on the CPU."""
     device = torch.device("cpu") if device is None else device
@@ -249,16 +277,21 @@ def train_task_representations(cfg: TrainConfig, log=print, device: torch.device
         log(f"task representations: reusing the stage computed in {path}")
         return model.to(device), reps, dict(c.config["info"], cached=str(path))
     model, reps, info = _train_task_representations(cfg, log, device)
-    ckpt.save_checkpoint(path, config={"format": "mcrr-task-rep-cache", "info": info},
-                         weights=model.state_dict(),
-                         task_reps={t: {"z": reps[k].tolist(), "weights": None, "kind": "source"}
-                                    for k, t in enumerate(cfg.run.source_tasks)},
-                         provenance={"seeds": {"run": cfg.run.seed}})
+    ckpt.save_checkpoint(
+        path,
+        config={"format": "mcrr-task-rep-cache", "info": info},
+        weights=model.state_dict(),
+        task_reps={
+            t: {"z": reps[k].tolist(), "weights": None, "kind": "source"} for k, t in enumerate(cfg.run.source_tasks)
+        },
+        provenance={"seeds": {"run": cfg.run.seed}},
+    )
     return model, reps, info
 
 
-def _train_task_representations(cfg: TrainConfig, log=print, device: torch.device | None = None
-                                ) -> tuple[EntityForwardModel, torch.Tensor, dict]:
+def _train_task_representations(
+    cfg: TrainConfig, log=print, device: torch.device | None = None
+) -> tuple[EntityForwardModel, torch.Tensor, dict]:
     """Stage 1: orthogonal source representations [K, task_dim] and the trained explainer
     (on ``device``; None: the CPU)."""
     device = torch.device("cpu") if device is None else device
@@ -269,8 +302,10 @@ def _train_task_representations(cfg: TrainConfig, log=print, device: torch.devic
     sources = {}
     for k, task in enumerate(tasks):
         sources[k] = TransitionSource(cfg.task_map(task), tr.explore_steps, seed + 1000 * k)
-        log(f"task representations: {tr.explore_steps} exploratory steps of {task} collected "
-            f"({time.perf_counter() - start:.0f} s)")
+        log(
+            f"task representations: {tr.explore_steps} exploratory steps of {task} collected "
+            f"({time.perf_counter() - start:.0f} s)"
+        )
     torch.manual_seed(seed)
     model = make_explainer(cfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=tr.explainer_lr)
@@ -281,24 +316,30 @@ def _train_task_representations(cfg: TrainConfig, log=print, device: torch.devic
         batches = {k: transition_batch_to(src.sample(tr.explainer_batch, rng), device) for k, src in sources.items()}
         losses = train_explainer_step(model, opt, batches, device_reps)
         if (it + 1) % max(1, tr.explainer_iterations // 5) == 0:
-            log(f"task representations: explainer iteration {it + 1}/{tr.explainer_iterations}, "
-                f"forward-model loss {losses['total']:.4f}")
+            log(
+                f"task representations: explainer iteration {it + 1}/{tr.explainer_iterations}, "
+                f"forward-model loss {losses['total']:.4f}"
+            )
     return model, reps, {"explainer_loss": losses.get("total"), "seconds": time.perf_counter() - start}
 
 
-def fit_unseen_task(model: EntityForwardModel, reps: torch.Tensor, task: str, cfg: TrainConfig, seed: int = 0,
-                    log=print) -> tuple[torch.Tensor, torch.Tensor, list[float]]:
+def fit_unseen_task(
+    model: EntityForwardModel, reps: torch.Tensor, task: str, cfg: TrainConfig, seed: int = 0, log=print
+) -> tuple[torch.Tensor, torch.Tensor, list[float]]:
     """z_new = sum_i w_i z_i with w on the simplex, explainer frozen (MATTAR transfer)."""
     tr = cfg.task_rep
     log(f"transfer: collecting {tr.transfer_steps} exploratory steps of {task}")
     source = TransitionSource(cfg.task_map(task), tr.transfer_steps, seed + 7)
     rng = np.random.default_rng(seed)
-    device = module_device(model)          # the batches and the weights' logits live where the explainer does
-    batches = [transition_batch_to(source.sample(tr.explainer_batch, rng), device)
-               for _ in range(min(tr.transfer_iterations, 200))]
+    device = module_device(model)  # the batches and the weights' logits live where the explainer does
+    batches = [
+        transition_batch_to(source.sample(tr.explainer_batch, rng), device)
+        for _ in range(min(tr.transfer_iterations, 200))
+    ]
     log(f"transfer: fitting simplex weights for {task} ({tr.transfer_iterations} steps)")
-    weights, z_new, history = fit_simplex_weights(model, reps.to(device), batches, steps=tr.transfer_iterations,
-                                                  lr=tr.transfer_lr, seed=seed)
+    weights, z_new, history = fit_simplex_weights(
+        model, reps.to(device), batches, steps=tr.transfer_iterations, lr=tr.transfer_lr, seed=seed
+    )
     return weights.cpu(), z_new.cpu(), history
 
 
@@ -315,14 +356,17 @@ def transfer_tasks(loaded: LoadedModel, tasks: list[str], seed: int = 0, log=pri
         loaded.check_task(task)
         if task in sources:
             raise ValueError(f"{task} is a source task of {loaded.path}; transfer fits unseen tasks")
-        if len(sources) == 1:      # the simplex over one source is a point: w = 1, nothing to fit
+        if len(sources) == 1:  # the simplex over one source is a point: w = 1, nothing to fit
             log(f"transfer: {task}: one source task ({sources[0]}), so w = 1 without fitting")
             weights, z_new, history = [1.0], reps[0], []
         else:
-            weights, z_new, history = fit_unseen_task(loaded.forward_model, reps, task, loaded.cfg, seed=seed,
-                                                      log=log)
-        fitted[task] = {"z": z_new.tolist(), "weights": {s: float(w) for s, w in zip(sources, weights)},
-                        "kind": "fitted", "fit_loss": history[-1] if history else None}
+            weights, z_new, history = fit_unseen_task(loaded.forward_model, reps, task, loaded.cfg, seed=seed, log=log)
+        fitted[task] = {
+            "z": z_new.tolist(),
+            "weights": {s: float(w) for s, w in zip(sources, weights)},
+            "kind": "fitted",
+            "fit_loss": history[-1] if history else None,
+        }
     save_fitted_task_reps(loaded, fitted)
     return fitted
 
@@ -332,9 +376,16 @@ def save_fitted_task_reps(loaded: LoadedModel, fitted: dict[str, dict]) -> None:
     c = loaded.checkpoint
     task_reps = dict(c.task_reps)
     task_reps.update(fitted)
-    metrics = loaded.path / "metrics.jsonl"      # read into memory before the directory swap
-    ckpt.save_checkpoint(loaded.path, config=c.config, weights=c.weights, task_reps=task_reps,
-                         train_state=c.train_state, optimizer_state=c.optimizer_state,
-                         provenance=c.provenance, extra_tensors=c.extra_tensors or None,
-                         metrics_jsonl=metrics if metrics.exists() else None)
+    metrics = loaded.path / "metrics.jsonl"  # read into memory before the directory swap
+    ckpt.save_checkpoint(
+        loaded.path,
+        config=c.config,
+        weights=c.weights,
+        task_reps=task_reps,
+        train_state=c.train_state,
+        optimizer_state=c.optimizer_state,
+        provenance=c.provenance,
+        extra_tensors=c.extra_tensors or None,
+        metrics_jsonl=metrics if metrics.exists() else None,
+    )
     c.task_reps = task_reps

@@ -15,6 +15,7 @@ is the same computation with T = 1, through the same code and the same GRU weigh
 MLP and the attention run on the present entity slots only (``packed_entities.py``): the
 same numbers as on all E slots, at a quarter of the work on the M maps.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -30,8 +31,7 @@ from mcrr_core.nets.packed_entities import PackedEntities, encode_entities
 
 def mlp(in_dim: int, hidden_dim: int, out_dim: int, out_activation: bool = False) -> nn.Sequential:
     """Two-layer ReLU MLP ``in -> hidden -> out`` (optionally ReLU on the output too)."""
-    layers: list[nn.Module] = [nn.Linear(in_dim, hidden_dim), nn.ReLU(),
-                               nn.Linear(hidden_dim, out_dim)]
+    layers: list[nn.Module] = [nn.Linear(in_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, out_dim)]
     if out_activation:
         layers.append(nn.ReLU())
     return nn.Sequential(*layers)
@@ -39,11 +39,12 @@ def mlp(in_dim: int, hidden_dim: int, out_dim: int, out_activation: bool = False
 
 class AgentNetOutput(NamedTuple):
     """Outputs of :class:`AgentNet`. Shapes for ``forward_sequence``; ``step`` drops the T dim."""
-    embedding: torch.Tensor         # e_i^t            [B, T, N, H]
-    hidden: torch.Tensor            # last GRU state   [B, N, H]   (== embedding[:, -1])
-    entity_embedding: torch.Tensor | PackedEntities   # entity encodings [B, T, N, E, H] (keys
-                                                      # for targeted Q; AgentNet's are packed)
-    attention: torch.Tensor         # weights          [B, T, N, heads, E]
+
+    embedding: torch.Tensor  # e_i^t            [B, T, N, H]
+    hidden: torch.Tensor  # last GRU state   [B, N, H]   (== embedding[:, -1])
+    entity_embedding: torch.Tensor | PackedEntities  # entity encodings [B, T, N, E, H] (keys
+    # for targeted Q; AgentNet's are packed)
+    attention: torch.Tensor  # weights          [B, T, N, heads, E]
 
 
 class SequenceAgentNet(nn.Module):
@@ -53,17 +54,20 @@ class SequenceAgentNet(nn.Module):
     def forward_sequence(self, own_in, entities, mask, h0=None) -> AgentNetOutput:
         raise NotImplementedError
 
-    def step(self, own_in: torch.Tensor, entities: torch.Tensor, mask: torch.Tensor,
-             h: torch.Tensor | None = None) -> AgentNetOutput:
+    def step(
+        self, own_in: torch.Tensor, entities: torch.Tensor, mask: torch.Tensor, h: torch.Tensor | None = None
+    ) -> AgentNetOutput:
         """One timestep for acting: own_in [B, N, 18], entities [B, N, E, 14], mask [B, N, E],
         h [B, N, H] or None. Returns the outputs without the T dim (embedding [B, N, H], ...)."""
-        out = self.forward_sequence(own_in.unsqueeze(1), entities.unsqueeze(1),
-                                    mask.unsqueeze(1), h)
+        out = self.forward_sequence(own_in.unsqueeze(1), entities.unsqueeze(1), mask.unsqueeze(1), h)
         ent = out.entity_embedding
-        ent = (ent.reshaped(ent.slots[:1] + ent.slots[2:]) if isinstance(ent, PackedEntities)
-               else ent.squeeze(1))
-        return AgentNetOutput(embedding=out.embedding.squeeze(1), hidden=out.hidden, entity_embedding=ent,
-                              attention=out.attention.squeeze(1))
+        ent = ent.reshaped(ent.slots[:1] + ent.slots[2:]) if isinstance(ent, PackedEntities) else ent.squeeze(1)
+        return AgentNetOutput(
+            embedding=out.embedding.squeeze(1),
+            hidden=out.hidden,
+            entity_embedding=ent,
+            attention=out.attention.squeeze(1),
+        )
 
 
 class AgentNet(SequenceAgentNet):
@@ -80,12 +84,14 @@ class AgentNet(SequenceAgentNet):
         self.heads = heads
         self.own_mlp = mlp(layout.AGENT_OWN_INPUT_DIM, hidden, hidden, out_activation=True)
         self.entity_mlp = mlp(layout.ENTITY_DIM, hidden, hidden, out_activation=True)
-        self.attention = EntityAttention(query_dim=hidden, key_dim=hidden, embed_dim=hidden,
-                                         heads=heads, out_dim=hidden)
+        self.attention = EntityAttention(
+            query_dim=hidden, key_dim=hidden, embed_dim=hidden, heads=heads, out_dim=hidden
+        )
         self.gru = nn.GRU(input_size=2 * hidden, hidden_size=hidden, batch_first=True)
 
-    def forward_sequence(self, own_in: torch.Tensor, entities: torch.Tensor, mask: torch.Tensor,
-                         h0: torch.Tensor | None = None) -> AgentNetOutput:
+    def forward_sequence(
+        self, own_in: torch.Tensor, entities: torch.Tensor, mask: torch.Tensor, h0: torch.Tensor | None = None
+    ) -> AgentNetOutput:
         """Run T timesteps at once.
 
         Args:
@@ -95,15 +101,16 @@ class AgentNet(SequenceAgentNet):
             h0:       [B, N, H] initial recurrent state, or None for zeros.
         """
         b, t, n = own_in.shape[:3]
-        own = self.own_mlp(own_in)                              # [B, T, N, H]
+        own = self.own_mlp(own_in)  # [B, T, N, H]
         ent = encode_entities(self.entity_mlp, entities, mask)  # [B, T, N, E, H] packed
-        rel, weights = self.attention.forward_packed(own, ent, mask)   # [B, T, N, H], [B, T, N, h, E]
-        x = torch.cat([own, rel], dim=-1)                       # [B, T, N, 2H]
+        rel, weights = self.attention.forward_packed(own, ent, mask)  # [B, T, N, H], [B, T, N, h, E]
+        x = torch.cat([own, rel], dim=-1)  # [B, T, N, 2H]
 
         # One GRU call over time with batch B*N: [B, T, N, 2H] -> [B*N, T, 2H].
         x = x.permute(0, 2, 1, 3).reshape(b * n, t, 2 * self.hidden)
         h = None if h0 is None else h0.reshape(b * n, self.hidden)
-        seq, h_last = gru_sequence(self.gru, x, h)              # [B*N, T, H], [1, B*N, H]
-        emb = seq.reshape(b, n, t, self.hidden).permute(0, 2, 1, 3)   # [B, T, N, H]
-        return AgentNetOutput(embedding=emb, hidden=h_last.reshape(b, n, self.hidden),
-                              entity_embedding=ent, attention=weights)
+        seq, h_last = gru_sequence(self.gru, x, h)  # [B*N, T, H], [1, B*N, H]
+        emb = seq.reshape(b, n, t, self.hidden).permute(0, 2, 1, 3)  # [B, T, N, H]
+        return AgentNetOutput(
+            embedding=emb, hidden=h_last.reshape(b, n, self.hidden), entity_embedding=ent, attention=weights
+        )

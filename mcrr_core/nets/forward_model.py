@@ -75,11 +75,13 @@ class TransitionBatch:
     def n_enemies(self) -> int:
         return self.state_enemy.shape[1]
 
-    def to(self, device) -> "TransitionBatch":
-        return TransitionBatch(**{
-            f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
-            for f in fields(self)
-        })
+    def to(self, device) -> TransitionBatch:
+        return TransitionBatch(
+            **{
+                f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
+                for f in fields(self)
+            }
+        )
 
     def validate(self) -> None:
         """Raise ValueError on inconsistent shapes (cheap; call once per new data source)."""
@@ -173,7 +175,7 @@ class TaskHyperLinear(nn.Module):
             raise ValueError(f"z_task must be [task_dim], got {tuple(z_task.shape)}")
         params = self.hyper(z_task)  # [D_in * D_out + D_out]
         weight = params[: self.in_dim * self.out_dim].view(self.in_dim, self.out_dim)
-        bias = params[self.in_dim * self.out_dim:]
+        bias = params[self.in_dim * self.out_dim :]
         return x @ weight + bias
 
 
@@ -235,27 +237,30 @@ class EntityForwardModel(nn.Module):
         n, m = batch.n_agents, batch.n_enemies
         # ---- observation branch ----
         own_tok = self.own_encoder(torch.cat([batch.own_in, batch.action_basic], -1))  # [B,N,D]
-        ent_tok = self.entity_encoder(
-            torch.cat([batch.entities, batch.action_target.unsqueeze(-1)], -1))  # [B,N,E,D]
+        ent_tok = self.entity_encoder(torch.cat([batch.entities, batch.action_target.unsqueeze(-1)], -1))  # [B,N,E,D]
         keys = torch.cat([own_tok.unsqueeze(2), ent_tok], dim=2)  # [B,N,1+E,D]
         key_mask = torch.cat([torch.ones_like(batch.entity_mask[..., :1]), batch.entity_mask], -1)
         rel, _ = self.obs_attention(own_tok, keys, key_mask.bool())  # [B,N,D]
         agent = relu(self.agent_merge(torch.cat([own_tok, rel], -1)))  # [B,N,D]
         agent_h = relu(self.task_agent(agent, z_task))  # [B,N,D]
-        pair = relu(self.pair_merge(
-            torch.cat([agent.unsqueeze(2).expand_as(ent_tok), ent_tok], -1)))  # [B,N,E,D]
+        pair = relu(self.pair_merge(torch.cat([agent.unsqueeze(2).expand_as(ent_tok), ent_tok], -1)))  # [B,N,E,D]
         pair_h = relu(self.task_pair(pair, z_task))  # [B,N,E,D]
 
         # ---- state branch ----
         ally_cnt, enemy_cnt = targeted_counts(batch.action_target, n)  # [B,N], [B,M]
-        s_tokens = torch.cat([
-            self.env_encoder(batch.state_env).unsqueeze(1),  # [B,1,D]
-            self.ally_encoder(torch.cat(
-                [batch.state_ally, batch.action_basic, ally_cnt.unsqueeze(-1)], -1)),  # [B,N,D]
-            self.enemy_encoder(torch.cat([batch.state_enemy, enemy_cnt.unsqueeze(-1)], -1)),
-        ], dim=1)  # [B, 1+N+M, D]
-        s_mask = torch.cat([torch.ones_like(batch.ally_alive[:, :1]), batch.ally_alive,
-                            batch.enemy_alive], dim=1).bool()  # [B, 1+N+M]
+        s_tokens = torch.cat(
+            [
+                self.env_encoder(batch.state_env).unsqueeze(1),  # [B,1,D]
+                self.ally_encoder(
+                    torch.cat([batch.state_ally, batch.action_basic, ally_cnt.unsqueeze(-1)], -1)
+                ),  # [B,N,D]
+                self.enemy_encoder(torch.cat([batch.state_enemy, enemy_cnt.unsqueeze(-1)], -1)),
+            ],
+            dim=1,
+        )  # [B, 1+N+M, D]
+        s_mask = torch.cat(
+            [torch.ones_like(batch.ally_alive[:, :1]), batch.ally_alive, batch.enemy_alive], dim=1
+        ).bool()  # [B, 1+N+M]
         ctx, _ = self.state_attention(s_tokens, s_tokens, s_mask)
         s_h = relu(self.task_state(relu(self.state_merge(torch.cat([s_tokens, ctx], -1))), z_task))
         sm = s_mask.unsqueeze(-1).to(s_h.dtype)
@@ -264,25 +269,35 @@ class EntityForwardModel(nn.Module):
         return {
             "next_own": batch.own_in[..., OWN_SLICE] + self.own_head(agent_h),
             "next_entities": batch.entities + self.entity_head(pair_h),
-            "next_state_ally": batch.state_ally + self.ally_head(s_h[:, 1:1 + n]),
-            "next_state_enemy": batch.state_enemy + self.enemy_head(s_h[:, 1 + n:1 + n + m]),
+            "next_state_ally": batch.state_ally + self.ally_head(s_h[:, 1 : 1 + n]),
+            "next_state_enemy": batch.state_enemy + self.enemy_head(s_h[:, 1 + n : 1 + n + m]),
             "reward": self.reward_head(pooled).squeeze(-1),
         }
 
     def loss(self, batch: TransitionBatch, z_task: torch.Tensor) -> dict[str, torch.Tensor]:
         pred = self(batch, z_task)
-        valid = (torch.ones(batch.batch_size, dtype=torch.bool, device=batch.reward.device)
-                 if batch.valid is None else batch.valid.bool())  # [B]
+        valid = (
+            torch.ones(batch.batch_size, dtype=torch.bool, device=batch.reward.device)
+            if batch.valid is None
+            else batch.valid.bool()
+        )  # [B]
         ally_alive = batch.ally_alive.bool() & valid[:, None]  # [B, N]
         enemy_alive = batch.enemy_alive.bool() & valid[:, None]  # [B, M]
         visible = batch.entity_mask.bool() & valid[:, None, None]  # [B, N, E]
         obs_own = masked_mse(pred["next_own"], batch.next_own, ally_alive)
         obs_entities = masked_mse(pred["next_entities"], batch.next_entities, visible)
         obs = obs_own + obs_entities
-        state = (masked_mse(pred["next_state_ally"], batch.next_state_ally, ally_alive)
-                 + masked_mse(pred["next_state_enemy"], batch.next_state_enemy, enemy_alive))
+        state = masked_mse(pred["next_state_ally"], batch.next_state_ally, ally_alive) + masked_mse(
+            pred["next_state_enemy"], batch.next_state_enemy, enemy_alive
+        )
         reward = masked_mse(pred["reward"].unsqueeze(-1), batch.reward.unsqueeze(-1), valid)
         w_obs, w_state, w_reward = self.loss_weights
         total = w_obs * obs + w_state * state + w_reward * reward
-        return {"obs_own": obs_own, "obs_entities": obs_entities, "obs": obs, "state": state,
-                "reward": reward, "total": total}
+        return {
+            "obs_own": obs_own,
+            "obs_entities": obs_entities,
+            "obs": obs,
+            "state": state,
+            "reward": reward,
+            "total": total,
+        }

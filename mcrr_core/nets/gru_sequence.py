@@ -18,6 +18,7 @@ factor known once the gates are: d(r pre) = g (1 - z)(1 - n^2) (h W_hn^T + b_hn)
 d(z pre) = g (h - n) z (1 - z), d(n pre) = g (1 - z)(1 - n^2), and the hidden-side n gradient
 is d(n pre) r. So dL/dh = g z + [the hidden-side gate gradients] W_hh is all the loop computes.
 """
+
 from __future__ import annotations
 
 import torch
@@ -27,7 +28,7 @@ from torch import nn
 class _GRUSequence(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, h0, w_ih, w_hh, b_ih, b_hh, gru: nn.GRU):
-        out, h_last = gru(x, h0.unsqueeze(0))                  # [N, T, H], [1, N, H]
+        out, h_last = gru(x, h0.unsqueeze(0))  # [N, T, H], [1, N, H]
         ctx.save_for_backward(x, h0, out, w_ih, w_hh, b_ih, b_hh)
         return out, h_last
 
@@ -36,40 +37,45 @@ class _GRUSequence(torch.autograd.Function):
         x, h0, out, w_ih, w_hh, b_ih, b_hh = ctx.saved_tensors
         n_seq, steps, hidden = out.shape
         # time-major, so that each step is one contiguous slice
-        x_t = x.transpose(0, 1)                                                     # [T, N, I]
-        h_prev = torch.cat([h0.unsqueeze(0), out.transpose(0, 1)[:-1]])             # [T, N, H]
+        x_t = x.transpose(0, 1)  # [T, N, I]
+        h_prev = torch.cat([h0.unsqueeze(0), out.transpose(0, 1)[:-1]])  # [T, N, H]
         gi = torch.addmm(b_ih, x_t.reshape(-1, x.shape[-1]), w_ih.t()).view(steps, n_seq, 3, hidden)
         gh = torch.addmm(b_hh, h_prev.reshape(-1, hidden), w_hh.t()).view(steps, n_seq, 3, hidden)
         r = torch.sigmoid(gi[:, :, 0] + gh[:, :, 0])
         z = torch.sigmoid(gi[:, :, 1] + gh[:, :, 1])
         n = torch.tanh(gi[:, :, 2] + r * gh[:, :, 2])
-        d_n = (1 - z) * (1 - n * n)                              # d(n pre) / g
-        d_r = d_n * gh[:, :, 2] * r * (1 - r)                    # d(r pre) / g
-        d_z = (h_prev - n) * z * (1 - z)                         # d(z pre) / g
+        d_n = (1 - z) * (1 - n * n)  # d(n pre) / g
+        d_r = d_n * gh[:, :, 2] * r * (1 - r)  # d(r pre) / g
+        d_z = (h_prev - n) * z * (1 - z)  # d(z pre) / g
         hidden_factor = torch.stack([d_r, d_z, d_n * r], dim=2)  # [T, N, 3, H]: hidden-side gates / g
         g_steps = g_out.transpose(0, 1) if g_out is not None else out.new_zeros(steps, n_seq, hidden)
-        g = torch.empty(steps, n_seq, hidden, dtype=out.dtype, device=out.device)   # dL/dh' per step
+        g = torch.empty(steps, n_seq, hidden, dtype=out.dtype, device=out.device)  # dL/dh' per step
         carry = g_last.squeeze(0) if g_last is not None else out.new_zeros(n_seq, hidden)
         for t in range(steps - 1, -1, -1):
             g_t = torch.add(g_steps[t], carry, out=g[t])
             d_gates = (g_t.unsqueeze(1) * hidden_factor[t]).view(n_seq, 3 * hidden)
             carry = torch.addcmul(d_gates @ w_hh, g_t, z[t])
-        d_gh = (g.unsqueeze(2) * hidden_factor).view(-1, 3 * hidden)                  # [T*N, 3H]
+        d_gh = (g.unsqueeze(2) * hidden_factor).view(-1, 3 * hidden)  # [T*N, 3H]
         d_gi = (g.unsqueeze(2) * torch.stack([d_r, d_z, d_n], dim=2)).view(-1, 3 * hidden)
         grad_x = (d_gi @ w_ih).view(steps, n_seq, -1).transpose(0, 1)
-        return (grad_x, carry, d_gi.t() @ x_t.reshape(-1, x.shape[-1]), d_gh.t() @ h_prev.reshape(-1, hidden),
-                d_gi.sum(0), d_gh.sum(0), None)
+        return (
+            grad_x,
+            carry,
+            d_gi.t() @ x_t.reshape(-1, x.shape[-1]),
+            d_gh.t() @ h_prev.reshape(-1, hidden),
+            d_gi.sum(0),
+            d_gh.sum(0),
+            None,
+        )
 
 
-def gru_sequence(gru: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+def gru_sequence(gru: nn.GRU, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``gru(x, h0)`` for a one-layer, batch-first, unidirectional GRU with biases: x [N, T, I],
     h0 [N, H] or None -> (outputs [N, T, H], last state [1, N, H]); the same numbers, and under
     autograd the backward pass above."""
     if h0 is None:
         h0 = x.new_zeros(x.shape[0], gru.hidden_size)
     params = (gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
-    if not torch.is_grad_enabled() or not (x.requires_grad or h0.requires_grad
-                                           or any(p.requires_grad for p in params)):
+    if not torch.is_grad_enabled() or not (x.requires_grad or h0.requires_grad or any(p.requires_grad for p in params)):
         return gru(x, h0.unsqueeze(0))
     return _GRUSequence.apply(x, h0, *params, gru)

@@ -131,15 +131,25 @@ class RoleMixer(nn.Module):
             raise ValueError("RoleMixer(use_role=True) needs the role representations")
         lead = q_chosen.shape[:-1]
         n_agents = q_chosen.shape[-1]
-        queries, tokens, key_mask, alive = self._encode(state_env, state_ally, state_enemy, ally_alive,
-                                                        enemy_alive, role)
+        queries, tokens, key_mask, alive = self._encode(
+            state_env, state_ally, state_enemy, ally_alive, enemy_alive, role
+        )
         h, attn = self.attention(queries, tokens, key_mask)  # [L,N,D], [L,N,T]
         q_tot = self._mix(q_chosen.reshape(-1, n_agents), h, alive, h, alive)
         return q_tot.reshape(lead), attn.reshape(*lead, n_agents, attn.shape[-1])
 
-    def imagined(self, q_within: torch.Tensor, q_interact: torch.Tensor, state_env: torch.Tensor,
-                 state_ally: torch.Tensor, state_enemy: torch.Tensor, ally_alive: torch.Tensor,
-                 enemy_alive: torch.Tensor, unit_group: torch.Tensor, role: torch.Tensor | None = None):
+    def imagined(
+        self,
+        q_within: torch.Tensor,
+        q_interact: torch.Tensor,
+        state_env: torch.Tensor,
+        state_ally: torch.Tensor,
+        state_enemy: torch.Tensor,
+        ally_alive: torch.Tensor,
+        enemy_alive: torch.Tensor,
+        unit_group: torch.Tensor,
+        role: torch.Tensor | None = None,
+    ):
         """REFIL's imagined Q_tot (variant refil): the 2N utilities of agents that see only their
         own group (``q_within``) or only the other group (``q_interact``), both [*, N], mixed with
         per-agent weights w1 whose attention reads the same groups of state tokens; b1, w2, b2
@@ -147,17 +157,19 @@ class RoleMixer(nn.Module):
         ally then every enemy. Returns Q_tot [*]; monotone in all 2N utilities."""
         lead = q_within.shape[:-1]
         n_agents = q_within.shape[-1]
-        queries, tokens, key_mask, alive = self._encode(state_env, state_ally, state_enemy, ally_alive,
-                                                        enemy_alive, role)
+        queries, tokens, key_mask, alive = self._encode(
+            state_env, state_ally, state_enemy, ally_alive, enemy_alive, role
+        )
         h, _ = self.attention(queries, tokens, key_mask)  # [L, N, D]: pooled weights from the full state
-        group = unit_group.reshape(-1, unit_group.shape[-1])                        # [L, N+M]
-        same = group[:, :n_agents].unsqueeze(-1) == group.unsqueeze(1)              # [L, N, N+M]
+        group = unit_group.reshape(-1, unit_group.shape[-1])  # [L, N+M]
+        same = group[:, :n_agents].unsqueeze(-1) == group.unsqueeze(1)  # [L, N, N+M]
         env_valid = torch.ones_like(same[..., :1])
-        unit_valid = key_mask[:, 1:].unsqueeze(1)                                   # [L, 1, N+M]
-        within = torch.cat([env_valid, same & unit_valid], dim=-1)                  # [L, N, 1+N+M]
+        unit_valid = key_mask[:, 1:].unsqueeze(1)  # [L, 1, N+M]
+        within = torch.cat([env_valid, same & unit_valid], dim=-1)  # [L, N, 1+N+M]
         interact = torch.cat([env_valid, ~same & unit_valid], dim=-1)
-        h_groups, _ = self.attention(torch.cat([queries, queries], dim=1), tokens,
-                                     torch.cat([within, interact], dim=1))          # [L, 2N, D]
+        h_groups, _ = self.attention(
+            torch.cat([queries, queries], dim=1), tokens, torch.cat([within, interact], dim=1)
+        )  # [L, 2N, D]
         q = torch.cat([q_within.reshape(-1, n_agents), q_interact.reshape(-1, n_agents)], dim=1)
         q_tot = self._mix(q, h_groups, torch.cat([alive, alive], dim=1), h, alive)
         return q_tot.reshape(lead)
@@ -183,8 +195,9 @@ class RoleMixer(nn.Module):
         alive = ally_alive.unsqueeze(-1).to(ally_tok.dtype)  # [L, N, 1]
         return self.query_net(query_in), tokens, key_mask, alive
 
-    def _mix(self, q: torch.Tensor, h_w1: torch.Tensor, alive_w1: torch.Tensor, h: torch.Tensor,
-             alive: torch.Tensor) -> torch.Tensor:
+    def _mix(
+        self, q: torch.Tensor, h_w1: torch.Tensor, alive_w1: torch.Tensor, h: torch.Tensor, alive: torch.Tensor
+    ) -> torch.Tensor:
         """Q_tot [L] of utilities q [L, U] with w1 from h_w1 [L, U, D] (alive_w1 [L, U, 1]) and the
         pooled hypernetworks from h [L, N, D] over the living agents (alive [L, N, 1])."""
         w1 = torch.abs(self.hyper_w1(h_w1)) * alive_w1  # [L, U, D]; dead agents do not mix

@@ -16,6 +16,7 @@ the networks compute on the present slots alone:
 A slot is present when its feature row has a nonzero entry or it is visible (``mask``), so a
 visible entity whose features happen to be all zero still counts as a key.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,11 +28,11 @@ from torch import nn
 
 @dataclass
 class PackedEntities:
-    values: torch.Tensor     # [P, H] embeddings of the present slots, in row-major slot order
-    fill: torch.Tensor       # [H] embedding of an empty slot (all-zero features)
-    index: torch.Tensor      # [P] int64: flat position of each present slot in rows * E
-    row: torch.Tensor        # [P] int64: its row (index // E), the (..., agent) it belongs to
-    slots: tuple[int, ...]   # (..., E): the dense layout without the width
+    values: torch.Tensor  # [P, H] embeddings of the present slots, in row-major slot order
+    fill: torch.Tensor  # [H] embedding of an empty slot (all-zero features)
+    index: torch.Tensor  # [P] int64: flat position of each present slot in rows * E
+    row: torch.Tensor  # [P] int64: its row (index // E), the (..., agent) it belongs to
+    slots: tuple[int, ...]  # (..., E): the dense layout without the width
 
     @property
     def shape(self) -> torch.Size:
@@ -42,7 +43,7 @@ class PackedEntities:
     def n_rows(self) -> int:
         return math.prod(self.slots[:-1])
 
-    def reshaped(self, slots: tuple[int, ...]) -> "PackedEntities":
+    def reshaped(self, slots: tuple[int, ...]) -> PackedEntities:
         """The same slots under another leading shape of as many rows (e.g. a T = 1 dim dropped)."""
         return PackedEntities(self.values, self.fill, self.index, self.row, tuple(slots))
 
@@ -55,7 +56,7 @@ class PackedEntities:
 
 def present_slots(entities: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """entities [..., E, F], mask [..., E] bool -> [P] flat positions of the present slots."""
-    present = (entities.abs().sum(-1) > 0) | mask.bool()     # (a sum: faster than any() on CPU)
+    present = (entities.abs().sum(-1) > 0) | mask.bool()  # (a sum: faster than any() on CPU)
     return present.reshape(-1).nonzero().squeeze(-1)
 
 
@@ -65,7 +66,8 @@ def encode_entities(mlp: nn.Module, entities: torch.Tensor, mask: torch.Tensor) 
     n_slots = entities.shape[-2]
     index = present_slots(entities, mask)
     features = entities.reshape(-1, entities.shape[-1])
-    values = mlp(features.index_select(0, index))                            # [P, H]
-    fill = mlp(features.new_zeros(1, features.shape[-1])).squeeze(0)         # [H]
-    return PackedEntities(values, fill, index, torch.div(index, n_slots, rounding_mode="floor"),
-                          tuple(entities.shape[:-1]))
+    values = mlp(features.index_select(0, index))  # [P, H]
+    fill = mlp(features.new_zeros(1, features.shape[-1])).squeeze(0)  # [H]
+    return PackedEntities(
+        values, fill, index, torch.div(index, n_slots, rounding_mode="floor"), tuple(entities.shape[:-1])
+    )

@@ -10,6 +10,7 @@ The targeted part scores each entity from its own embedding, so the number of ta
 follows the number of entities, and permuting the entity list permutes Q_entity (equivariance);
 ``slot_entity`` then places the entity scores in the env's fixed action layout.
 """
+
 from __future__ import annotations
 
 import math
@@ -36,8 +37,9 @@ class QHead(nn.Module):
         use_task: concatenate the task representation (variants mcrr, no_role, mattar).
     """
 
-    def __init__(self, hidden: int = 64, role_dim: int = 32, task_dim: int = 8,
-                 use_role: bool = True, use_task: bool = True):
+    def __init__(
+        self, hidden: int = 64, role_dim: int = 32, task_dim: int = 8, use_role: bool = True, use_task: bool = True
+    ):
         super().__init__()
         self.hidden, self.role_dim, self.task_dim = hidden, role_dim, task_dim
         self.use_role, self.use_task = use_role, use_task
@@ -47,25 +49,27 @@ class QHead(nn.Module):
         self.target_query = nn.Linear(hidden, hidden)
         self.target_key = nn.Linear(hidden, hidden)
 
-    def _input(self, e: torch.Tensor, z: torch.Tensor | None, z_task: torch.Tensor | None
-               ) -> torch.Tensor:
+    def _input(self, e: torch.Tensor, z: torch.Tensor | None, z_task: torch.Tensor | None) -> torch.Tensor:
         """[e, z, z_task] -> [..., N, in_dim]; z_task may be [task_dim] or any shape
         broadcastable to [..., N, task_dim] (e.g. [B, 1, 1, task_dim] for e [B, T, N, H])."""
         parts = [e]
         if self.use_role != (z is not None):
             raise ValueError(f"use_role={self.use_role} but z is {'missing' if z is None else 'given'}")
         if self.use_task != (z_task is not None):
-            raise ValueError(
-                f"use_task={self.use_task} but z_task is {'missing' if z_task is None else 'given'}")
+            raise ValueError(f"use_task={self.use_task} but z_task is {'missing' if z_task is None else 'given'}")
         if z is not None:
             parts.append(z)
         if z_task is not None:
             parts.append(torch.broadcast_to(z_task, (*e.shape[:-1], self.task_dim)))
         return torch.cat(parts, dim=-1)
 
-    def q_parts(self, e: torch.Tensor, entity_embedding: torch.Tensor,
-                z: torch.Tensor | None = None, z_task: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def q_parts(
+        self,
+        e: torch.Tensor,
+        entity_embedding: torch.Tensor,
+        z: torch.Tensor | None = None,
+        z_task: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Q for basic actions [..., N, 6] and for targeting each entity [..., N, E].
 
         Args:
@@ -73,18 +77,18 @@ class QHead(nn.Module):
                 packed (``PackedEntities``, from AgentNet);
             z: [..., N, role_dim] or None; z_task: see ``_input`` or None.
         """
-        u = self.trunk(self._input(e, z, z_task))                       # [..., N, H]
-        q_basic = self.basic(u)                                         # [..., N, 6]
-        query = self.target_query(u)                                    # [..., N, H]
+        u = self.trunk(self._input(e, z, z_task))  # [..., N, H]
+        q_basic = self.basic(u)  # [..., N, 6]
+        query = self.target_query(u)  # [..., N, H]
         # query . (W_k ent + b_k) = (W_k^T query) . ent + query . b_k: exact, and the keys
         # [..., N, E, H] are never built (that Linear and its backward were a fifth of an update).
         lead, n_ent = entity_embedding.shape[:-2], entity_embedding.shape[-2]
-        query_fold = query @ self.target_key.weight                     # [..., N, H_ent]
-        bias = query @ self.target_key.bias                             # [..., N]
+        query_fold = query @ self.target_key.weight  # [..., N, H_ent]
+        bias = query @ self.target_key.bias  # [..., N]
         if isinstance(entity_embedding, PackedEntities):
             scores = self._packed_scores(query_fold.reshape(-1, query_fold.shape[-1]), entity_embedding)
         else:
-            ent = entity_embedding.reshape(-1, n_ent, entity_embedding.shape[-1])   # [R, E, H_ent]
+            ent = entity_embedding.reshape(-1, n_ent, entity_embedding.shape[-1])  # [R, E, H_ent]
             scores = torch.bmm(ent, query_fold.reshape(-1, query_fold.shape[-1], 1))  # [R, E, 1]
         q_entity = (scores.reshape(*lead, n_ent) + bias.unsqueeze(-1)) / math.sqrt(self.hidden)
         return q_basic, q_entity
@@ -93,14 +97,13 @@ class QHead(nn.Module):
     def _packed_scores(query_fold: torch.Tensor, ent: PackedEntities) -> torch.Tensor:
         """query_fold [R, H_ent] . the entity embeddings of each row's E slots -> [R, E]: the
         present slots from their values, the empty ones from ``fill`` (one number per row)."""
-        present = (ent.values * query_fold.index_select(0, ent.row)).sum(-1)   # [P]
-        empty = query_fold @ ent.fill                                   # [R]
+        present = (ent.values * query_fold.index_select(0, ent.row)).sum(-1)  # [P]
+        empty = query_fold @ ent.fill  # [R]
         n_ent = ent.slots[-1]
         return empty.unsqueeze(-1).expand(-1, n_ent).reshape(-1).index_copy(0, ent.index, present).view(-1, n_ent)
 
     @staticmethod
-    def to_action_layout(q_basic: torch.Tensor, q_entity: torch.Tensor,
-                         slot_entity: torch.Tensor) -> torch.Tensor:
+    def to_action_layout(q_basic: torch.Tensor, q_entity: torch.Tensor, slot_entity: torch.Tensor) -> torch.Tensor:
         """Place entity scores into the env's action layout.
 
         Args:
@@ -110,12 +113,18 @@ class QHead(nn.Module):
             Q [..., N, 6 + S]; slots with slot_entity == -1 hold UNAVAILABLE_Q.
         """
         slots = torch.broadcast_to(slot_entity, (*q_entity.shape[:-1], slot_entity.shape[-1]))
-        q_slots = torch.gather(q_entity, -1, slots.clamp_min(0))        # [..., N, S]
+        q_slots = torch.gather(q_entity, -1, slots.clamp_min(0))  # [..., N, S]
         q_slots = q_slots.masked_fill(slots < 0, UNAVAILABLE_Q)
         return torch.cat([q_basic, q_slots], dim=-1)
 
-    def forward(self, e: torch.Tensor, entity_embedding: torch.Tensor, slot_entity: torch.Tensor,
-                z: torch.Tensor | None = None, z_task: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        e: torch.Tensor,
+        entity_embedding: torch.Tensor,
+        slot_entity: torch.Tensor,
+        z: torch.Tensor | None = None,
+        z_task: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Q-values in the env's action layout: [..., N, 6 + S] (see ``q_parts``)."""
         q_basic, q_entity = self.q_parts(e, entity_embedding, z, z_task)
         return self.to_action_layout(q_basic, q_entity, slot_entity)

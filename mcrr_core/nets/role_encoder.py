@@ -36,6 +36,7 @@ silent:
 * **Encoder shape**: ACORM's role encoder is Linear + sigmoid; the spec asks for an MLP, so we
   use a two-layer MLP followed by ACORM's sigmoid (bounded z keeps the bilinear logits tame).
 """
+
 from __future__ import annotations
 
 import copy
@@ -63,7 +64,7 @@ class RoleEncoder(nn.Module):
         self.role_dim = role_dim
         self.encoder = nn.Sequential(mlp(hidden, hidden, role_dim), nn.Sigmoid())
         self.key_encoder = copy.deepcopy(self.encoder).requires_grad_(False)
-        self.W = nn.Parameter(torch.rand(role_dim, role_dim))   # ACORM's initialisation
+        self.W = nn.Parameter(torch.rand(role_dim, role_dim))  # ACORM's initialisation
 
     def forward(self, e: torch.Tensor) -> torch.Tensor:
         """Online role representation: e [..., H] -> z [..., role_dim]."""
@@ -92,9 +93,9 @@ def _pack_groups(group: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         original order; G = number of distinct ids, P = largest group size.
     """
     _, inverse, counts = torch.unique(group, return_inverse=True, return_counts=True)
-    order = torch.argsort(inverse, stable=True)                  # rows sorted by group
+    order = torch.argsort(inverse, stable=True)  # rows sorted by group
     sorted_gid = inverse[order]
-    starts = torch.cumsum(counts, 0) - counts                    # first sorted slot per group
+    starts = torch.cumsum(counts, 0) - counts  # first sorted slot per group
     position = torch.arange(group.numel(), device=group.device) - starts[sorted_gid]
     n_groups, width = counts.numel(), int(counts.max())
     index = torch.zeros(n_groups, width, dtype=torch.long, device=group.device)
@@ -108,8 +109,9 @@ def _group_or_all(group: torch.Tensor | None, m: int, device: torch.device) -> t
     return torch.zeros(m, dtype=torch.long, device=device) if group is None else group
 
 
-def contrastive_role_loss(query: torch.Tensor, keys: torch.Tensor, labels: torch.Tensor,
-                          W: torch.Tensor, group: torch.Tensor | None = None) -> torch.Tensor:
+def contrastive_role_loss(
+    query: torch.Tensor, keys: torch.Tensor, labels: torch.Tensor, W: torch.Tensor, group: torch.Tensor | None = None
+) -> torch.Tensor:
     """InfoNCE role loss with cluster-label positives (ACORM's convention, see module doc).
 
     Args:
@@ -127,15 +129,15 @@ def contrastive_role_loss(query: torch.Tensor, keys: torch.Tensor, labels: torch
     if query.shape[0] == 0:
         return query.sum() * 0.0
     index, valid = _pack_groups(_group_or_all(group, query.shape[0], query.device))
-    q, k, lab = query[index], keys[index], labels[index]        # [G, P, d], [G, P, d], [G, P]
-    logits = torch.einsum("gpa,ab,gqb->gpq", q, W, k)            # [G, P(query), P(key)]
-    key_valid = valid.unsqueeze(1)                               # [G, 1, P]
+    q, k, lab = query[index], keys[index], labels[index]  # [G, P, d], [G, P, d], [G, P]
+    logits = torch.einsum("gpa,ab,gqb->gpq", q, W, k)  # [G, P(query), P(key)]
+    key_valid = valid.unsqueeze(1)  # [G, 1, P]
     positive = (lab.unsqueeze(2) == lab.unsqueeze(1)) & key_valid
     # Finite fill (not -inf) keeps padded query rows NaN-free in the backward pass; real rows
     # always contain their own key, so exp(fill - logsumexp) is exactly 0 there.
     fill = torch.finfo(logits.dtype).min
-    log_all = torch.logsumexp(logits.masked_fill(~key_valid, fill), dim=-1)     # [G, P]
-    log_pos = torch.logsumexp(logits.masked_fill(~positive, fill), dim=-1)      # [G, P]
+    log_all = torch.logsumexp(logits.masked_fill(~key_valid, fill), dim=-1)  # [G, P]
+    log_pos = torch.logsumexp(logits.masked_fill(~positive, fill), dim=-1)  # [G, P]
     return (log_all - log_pos)[valid].mean()
 
 
@@ -145,15 +147,16 @@ def _sq_dist(x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
     return d2.clamp_min_(0.0)
 
 
-def _kmeanspp_init(x: torch.Tensor, valid: torch.Tensor, counts: torch.Tensor, k: int,
-                   gen: torch.Generator) -> torch.Tensor:
+def _kmeanspp_init(
+    x: torch.Tensor, valid: torch.Tensor, counts: torch.Tensor, k: int, gen: torch.Generator
+) -> torch.Tensor:
     """k-means++ seeding per group: x [G, P, d], valid [G, P] (prefix), counts [G] -> [G, k, d].
     Centres j >= counts[g] (group smaller than k) are placeholders, ignored by the caller."""
     n_groups = x.shape[0]
     rows = torch.arange(n_groups, device=x.device)
-    first = (torch.rand(n_groups, generator=gen) * counts.cpu()).long()   # uniform valid member
-    centres = [x[rows, first.to(x.device)]]                               # [G, d]
-    d2 = _sq_dist(x, centres[0].unsqueeze(1)).squeeze(-1) * valid         # [G, P]
+    first = (torch.rand(n_groups, generator=gen) * counts.cpu()).long()  # uniform valid member
+    centres = [x[rows, first.to(x.device)]]  # [G, d]
+    d2 = _sq_dist(x, centres[0].unsqueeze(1)).squeeze(-1) * valid  # [G, P]
     for _ in range(1, k):
         weight = d2.cpu().double()
         # Groups whose remaining points all coincide with chosen centres: sample uniformly.
@@ -165,28 +168,30 @@ def _kmeanspp_init(x: torch.Tensor, valid: torch.Tensor, counts: torch.Tensor, k
     return torch.stack(centres, dim=1)
 
 
-def _lloyd(x: torch.Tensor, valid: torch.Tensor, centres: torch.Tensor, centre_ok: torch.Tensor,
-           max_iter: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _lloyd(
+    x: torch.Tensor, valid: torch.Tensor, centres: torch.Tensor, centre_ok: torch.Tensor, max_iter: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Lloyd iterations; returns labels [G, P] and inertia [G]. Empty clusters keep their centre."""
     k = centres.shape[1]
     labels = None
     for _ in range(max_iter + 1):
         d2 = _sq_dist(x, centres).masked_fill(~centre_ok.unsqueeze(1), float("inf"))  # [G, P, K]
-        new_labels = d2.argmin(-1)                                                     # [G, P]
+        new_labels = d2.argmin(-1)  # [G, P]
         if labels is not None and torch.equal(new_labels[valid], labels[valid]):
             break
         labels = new_labels
-        onehot = F.one_hot(labels, k).to(x.dtype) * valid.unsqueeze(-1)                # [G, P, K]
-        size = onehot.sum(1)                                                           # [G, K]
-        means = onehot.transpose(1, 2) @ x / size.clamp_min(1.0).unsqueeze(-1)         # [G, K, d]
+        onehot = F.one_hot(labels, k).to(x.dtype) * valid.unsqueeze(-1)  # [G, P, K]
+        size = onehot.sum(1)  # [G, K]
+        means = onehot.transpose(1, 2) @ x / size.clamp_min(1.0).unsqueeze(-1)  # [G, K, d]
         centres = torch.where((size > 0).unsqueeze(-1), means, centres)
-    inertia = (d2.min(-1).values * valid).sum(-1)                                      # [G]
+    inertia = (d2.min(-1).values * valid).sum(-1)  # [G]
     return new_labels, inertia
 
 
 @torch.no_grad()
-def kmeans_labels(points: torch.Tensor, k: int, seed: int = 0, group: torch.Tensor | None = None,
-                  n_init: int = 3, max_iter: int = 50) -> torch.Tensor:
+def kmeans_labels(
+    points: torch.Tensor, k: int, seed: int = 0, group: torch.Tensor | None = None, n_init: int = 3, max_iter: int = 50
+) -> torch.Tensor:
     """k-means cluster labels, computed independently inside each group, deterministic in seed.
 
     Args:
@@ -205,9 +210,9 @@ def kmeans_labels(points: torch.Tensor, k: int, seed: int = 0, group: torch.Tens
     if m == 0:
         return torch.zeros(0, dtype=torch.long, device=points.device)
     index, valid = _pack_groups(_group_or_all(group, m, points.device))
-    x = points.detach().float()[index] * valid.unsqueeze(-1)              # [G, P, d]
-    counts = valid.sum(-1)                                                # [G]
-    centre_ok = torch.arange(k, device=x.device).unsqueeze(0) < counts.unsqueeze(1)   # [G, K]
+    x = points.detach().float()[index] * valid.unsqueeze(-1)  # [G, P, d]
+    counts = valid.sum(-1)  # [G]
+    centre_ok = torch.arange(k, device=x.device).unsqueeze(0) < counts.unsqueeze(1)  # [G, K]
     gen = torch.Generator().manual_seed(seed)
 
     best_labels, best_inertia = None, None
@@ -217,7 +222,7 @@ def kmeans_labels(points: torch.Tensor, k: int, seed: int = 0, group: torch.Tens
         if best_labels is None:
             best_labels, best_inertia = labels, inertia
         else:
-            better = inertia < best_inertia                               # strict: ties keep first
+            better = inertia < best_inertia  # strict: ties keep first
             best_labels = torch.where(better.unsqueeze(1), labels, best_labels)
             best_inertia = torch.minimum(inertia, best_inertia)
 

@@ -21,6 +21,7 @@ actions scored against the entity output tokens), so the variants differ only in
 network. The recurrent state enters the attention, so time is a loop (no batched pass over T
 as in ``AgentNet``): the network is several times slower to train than the GRU one.
 """
+
 from __future__ import annotations
 
 import math
@@ -51,11 +52,11 @@ class TransformerBlock(nn.Module):
     def forward(self, x: torch.Tensor, key_valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         r, s, hid = x.shape
         q, k, v = self.qkv(x).view(r, s, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)  # [R, h, S, dh]
-        logits = q @ k.transpose(-1, -2) / math.sqrt(self.head_dim)                          # [R, h, S, S]
-        valid = key_valid[:, None, None, :]                                                   # [R, 1, 1, S]
+        logits = q @ k.transpose(-1, -2) / math.sqrt(self.head_dim)  # [R, h, S, S]
+        valid = key_valid[:, None, None, :]  # [R, 1, 1, S]
         logits = logits.masked_fill(~valid, torch.finfo(logits.dtype).min)
-        weights = torch.softmax(logits, dim=-1) * valid                                       # 0 on masked keys
-        attended = (weights @ v).transpose(1, 2).reshape(r, s, hid)                           # [R, S, H]
+        weights = torch.softmax(logits, dim=-1) * valid  # 0 on masked keys
+        attended = (weights @ v).transpose(1, 2).reshape(r, s, hid)  # [R, S, H]
         x = self.norm1(x + self.out(attended))
         return self.norm2(x + self.ff(x)), weights
 
@@ -76,13 +77,14 @@ class TransformerAgentNet(SequenceAgentNet):
         self.entity_mlp = mlp(layout.ENTITY_DIM, hidden, hidden, out_activation=True)
         self.blocks = nn.ModuleList(TransformerBlock(hidden, heads) for _ in range(depth))
 
-    def forward_sequence(self, own_in: torch.Tensor, entities: torch.Tensor, mask: torch.Tensor,
-                         h0: torch.Tensor | None = None) -> AgentNetOutput:
+    def forward_sequence(
+        self, own_in: torch.Tensor, entities: torch.Tensor, mask: torch.Tensor, h0: torch.Tensor | None = None
+    ) -> AgentNetOutput:
         """own_in [B, T, N, 18], entities [B, T, N, E, 14], mask [B, T, N, E] bool, h0 [B, N, H]
         or None -> AgentNetOutput with [B, T, N, ...] tensors (see ``AgentNet``)."""
         b, t, n, e = mask.shape
-        own = self.own_mlp(own_in)                                    # [B, T, N, H]
-        ent = self.entity_mlp(entities)                               # [B, T, N, E, H]
+        own = self.own_mlp(own_in)  # [B, T, N, H]
+        ent = self.entity_mlp(entities)  # [B, T, N, E, H]
         always = torch.ones(b, t, n, 1, dtype=torch.bool, device=mask.device)
         key_valid = torch.cat([always, mask.bool(), always], dim=-1)  # [B, T, N, E+2]
         h = own.new_zeros(b * n, self.hidden) if h0 is None else h0.reshape(b * n, self.hidden)
@@ -90,20 +92,26 @@ class TransformerAgentNet(SequenceAgentNet):
         # unbind, not own[:, step]: each indexing's backward would zero-fill the whole sequence
         own_steps, ent_steps = own.unbind(1), ent.unbind(1)
         for step in range(t):
-            x = torch.cat([own_steps[step].reshape(b * n, 1, self.hidden),
-                           ent_steps[step].reshape(b * n, e, self.hidden),
-                           h.unsqueeze(1)], dim=1)                    # [B*N, E+2, H]
+            x = torch.cat(
+                [
+                    own_steps[step].reshape(b * n, 1, self.hidden),
+                    ent_steps[step].reshape(b * n, e, self.hidden),
+                    h.unsqueeze(1),
+                ],
+                dim=1,
+            )  # [B*N, E+2, H]
             valid = key_valid[:, step].reshape(b * n, e + 2)
             for block in self.blocks:
                 x, weights = block(x, valid)
             # one split, not two slices (the same zero-filling in the backward)
             _, ent_t, h_t = torch.split(x, [1, e, 1], dim=1)
-            h = h_t.squeeze(1)                                        # [B*N, H]
+            h = h_t.squeeze(1)  # [B*N, H]
             hidden_out.append(h)
-            entity_out.append(ent_t)                                  # [B*N, E, H]
-            attention.append(weights[:, :, -1, 1:-1].detach())        # [B*N, heads, E] (replays)
+            entity_out.append(ent_t)  # [B*N, E, H]
+            attention.append(weights[:, :, -1, 1:-1].detach())  # [B*N, heads, E] (replays)
         emb = torch.stack(hidden_out, 1).reshape(b, n, t, self.hidden).transpose(1, 2)
         ent_out = torch.stack(entity_out, 1).reshape(b, n, t, e, self.hidden).transpose(1, 2)
         attn = torch.stack(attention, 1).reshape(b, n, t, self.heads, e).transpose(1, 2)
-        return AgentNetOutput(embedding=emb, hidden=h.reshape(b, n, self.hidden),
-                              entity_embedding=ent_out, attention=attn)
+        return AgentNetOutput(
+            embedding=emb, hidden=h.reshape(b, n, self.hidden), entity_embedding=ent_out, attention=attn
+        )

@@ -11,6 +11,7 @@ method on centroid distances; the first step's clusters are numbered by their lo
 index. A relabelled (permuted) k-means output therefore yields the same final labels, and a
 colour names the same role through the episode. Also one clustering over the whole episode.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -41,8 +42,9 @@ def canonical_order(labels: np.ndarray) -> np.ndarray:
     return out
 
 
-def match_to_previous(labels: np.ndarray, points: np.ndarray, prev_centroids: dict[int, np.ndarray],
-                      k: int) -> np.ndarray:
+def match_to_previous(
+    labels: np.ndarray, points: np.ndarray, prev_centroids: dict[int, np.ndarray], k: int
+) -> np.ndarray:
     """Map this step's cluster ids onto the previous step's by minimum total centroid distance.
 
     Clusters with no counterpart take the lowest unused ids. Returns labels in 0..k-1."""
@@ -71,7 +73,7 @@ def raw_step_labels(embedding: np.ndarray, alive: np.ndarray, k: int, seed: int 
         group = torch.from_numpy(np.broadcast_to(np.arange(T)[:, None], (T, N))[mask].copy())
         pts = torch.from_numpy(np.ascontiguousarray(embedding[mask], dtype=np.float32))
         threads = torch.get_num_threads()
-        torch.set_num_threads(1)       # tiny tensors: one thread is 4-8x faster on a busy machine
+        torch.set_num_threads(1)  # tiny tensors: one thread is 4-8x faster on a busy machine
         try:
             out[mask] = kmeans_labels(pts, k, seed=seed, group=group).numpy()
         finally:
@@ -79,8 +81,9 @@ def raw_step_labels(embedding: np.ndarray, alive: np.ndarray, k: int, seed: int 
     return out
 
 
-def step_clusters(embedding: np.ndarray, alive: np.ndarray, k: int, seed: int = 0,
-                  raw: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def step_clusters(
+    embedding: np.ndarray, alive: np.ndarray, k: int, seed: int = 0, raw: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """embedding [T, N, H], alive [T, N] bool -> (labels [T, N] (-1 dead), silhouette [T]).
 
     raw: unmatched k-means labels [T, N] to match (default: computed by raw_step_labels)."""
@@ -110,7 +113,6 @@ def episode_clusters(embedding: np.ndarray, alive: np.ndarray, k: int, seed: int
     if mask.any():
         labels[mask] = canonical_order(kmeans(embedding[mask].astype(np.float64), k, seed))
     return labels
-
 
 
 def cluster_trace(arrays: dict, on: str, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

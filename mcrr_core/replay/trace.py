@@ -32,6 +32,7 @@ table against those sizes and the file size against the table, so a file larger 
 header describes is refused unread. `validate` adds the array values (finite where a view
 draws them, indices in range).
 """
+
 from __future__ import annotations
 
 import json
@@ -51,9 +52,27 @@ TRACE_VERSION = 1
 TRACE_SUFFIX = ".trace.safetensors"
 HEADER_KEY = "mcrr_trace"
 
-REQUIRED_HEADER = ("format", "version", "status", "checkpoint", "variant", "series", "task", "task_kind",
-                   "seed", "episode", "n_agents", "n_enemies", "n_steps", "unit_names", "entity_names",
-                   "mixer_token_names", "n_clusters", "won", "return")
+REQUIRED_HEADER = (
+    "format",
+    "version",
+    "status",
+    "checkpoint",
+    "variant",
+    "series",
+    "task",
+    "task_kind",
+    "seed",
+    "episode",
+    "n_agents",
+    "n_enemies",
+    "n_steps",
+    "unit_names",
+    "entity_names",
+    "mixer_token_names",
+    "n_clusters",
+    "won",
+    "return",
+)
 
 # name -> (dtype, shape spec); spec letters: T steps, T1 = T+1, U units, N agents, A actions,
 # H embedding, R role, h heads, E entities, X mixer tokens (1+N+M), 2 = literal
@@ -85,14 +104,33 @@ ARRAY_SPECS: dict[str, tuple[str, tuple[str, ...]]] = {
 
 # Bounds of what a trace may declare (the largest built-in map has 27 units a side; an
 # episode limit is a few hundred steps). A header beyond them is refused before any array is read.
-LIMITS = {"units_per_side": 256, "steps": 100_000, "embedding": 4096, "heads": 64, "actions": 1024,
-          "text": 256, "table_bytes": 16 * 2**20, "file_bytes": 4 * 2**30}
+LIMITS = {
+    "units_per_side": 256,
+    "steps": 100_000,
+    "embedding": 4096,
+    "heads": 64,
+    "actions": 1024,
+    "text": 256,
+    "table_bytes": 16 * 2**20,
+    "file_bytes": 4 * 2**30,
+}
 STATUSES = ("running", "complete")
 CLUSTER_ON = ("embedding", "role")
 # arrays a view draws: every value finite (q is NaN where an action is unavailable, and
 # cluster_quality where a silhouette is undefined, by design)
-FINITE_ARRAYS = ("unit_pos", "unit_hp", "unit_shield", "unit_hp_max", "unit_shield_max", "embedding", "role",
-                 "entity_attention", "mixer_attention", "reward", "q_tot")
+FINITE_ARRAYS = (
+    "unit_pos",
+    "unit_hp",
+    "unit_shield",
+    "unit_hp_max",
+    "unit_shield_max",
+    "embedding",
+    "role",
+    "entity_attention",
+    "mixer_attention",
+    "reward",
+    "q_tot",
+)
 SAFETENSORS_DTYPES = {"float32": "F32", "uint8": "U8", "int32": "I32"}
 
 
@@ -150,8 +188,20 @@ def _dims(header: dict, shapes: dict[str, tuple]) -> dict[str, int]:
     def last(name, ndim, axis=-1):
         shape = shapes.get(name)
         return int(shape[axis]) if shape is not None and len(shape) == ndim else -1
-    return {"T": T, "T1": T + 1, "U": N + M, "N": N, "E": N - 1 + M, "X": 1 + N + M, "2": 2,
-            "A": last("avail", 3), "H": last("embedding", 3), "R": last("role", 3), "h": last("entity_attention", 4, 2)}
+
+    return {
+        "T": T,
+        "T1": T + 1,
+        "U": N + M,
+        "N": N,
+        "E": N - 1 + M,
+        "X": 1 + N + M,
+        "2": 2,
+        "A": last("avail", 3),
+        "H": last("embedding", 3),
+        "R": last("role", 3),
+        "h": last("entity_attention", 4, 2),
+    }
 
 
 def _fail(where: str, key: str, expected: str, got) -> TraceError:
@@ -184,8 +234,10 @@ def validate_header(header, where: str) -> None:
     if header.get("format") != TRACE_FORMAT:
         raise TraceError(f"{where}: not an mcrr trace (format {header.get('format')!r}, expected {TRACE_FORMAT!r})")
     if header.get("version") != TRACE_VERSION:
-        raise TraceError(f"{where}: trace format version {header.get('version')!r} is not supported "
-                         f"(this mcrr reads version {TRACE_VERSION}); replay the checkpoint again")
+        raise TraceError(
+            f"{where}: trace format version {header.get('version')!r} is not supported "
+            f"(this mcrr reads version {TRACE_VERSION}); replay the checkpoint again"
+        )
     for key in REQUIRED_HEADER:
         if key not in header:
             raise TraceError(f"{where}: header field {key!r} missing")
@@ -195,13 +247,13 @@ def validate_header(header, where: str) -> None:
         v = header[key]
         if not isinstance(v, str) or len(v) > LIMITS["text"]:
             raise _fail(where, key, f"a name of at most {LIMITS['text']} characters", v)
-    _int(header, "seed", -2**63, 2**63 - 1, where)
+    _int(header, "seed", -(2**63), 2**63 - 1, where)
     _int(header, "episode", 0, 10**9, where)
     side = LIMITS["units_per_side"]
     N = _int(header, "n_agents", 1, side, where)
     M = _int(header, "n_enemies", 0, side, where)
     _int(header, "n_steps", 0, LIMITS["steps"], where)
-    _int(header, "n_clusters", 1, N, where)        # k-means over N agents finds at most N roles
+    _int(header, "n_clusters", 1, N, where)  # k-means over N agents finds at most N roles
     if "length" in header:
         _int(header, "length", 0, LIMITS["steps"], where)
     if header["won"] is not None and not isinstance(header["won"], bool):
@@ -218,7 +270,11 @@ def validate_header(header, where: str) -> None:
             raise _fail(where, "map", "an object with a text 'rules'", m)
     if header.get("unit_type_names") is not None:
         v = header["unit_type_names"]
-        if not isinstance(v, list) or len(v) > side or not all(isinstance(x, str) and len(x) <= LIMITS["text"] for x in v):
+        if (
+            not isinstance(v, list)
+            or len(v) > side
+            or not all(isinstance(x, str) and len(x) <= LIMITS["text"] for x in v)
+        ):
             raise _fail(where, "unit_type_names", "a list of unit type names", v)
     _names(header, "unit_names", N + M, where)
     _names(header, "mixer_token_names", 1 + N + M, where)
@@ -226,22 +282,30 @@ def validate_header(header, where: str) -> None:
     if not isinstance(ent, list) or len(ent) != N:
         raise TraceError(f"{where}: header entity_names must list {N - 1 + M} names for each of {N} agents")
     for i in range(N):
-        if not isinstance(ent[i], list) or len(ent[i]) != N - 1 + M or \
-                not all(isinstance(x, str) and len(x) <= LIMITS["text"] for x in ent[i]):
+        if (
+            not isinstance(ent[i], list)
+            or len(ent[i]) != N - 1 + M
+            or not all(isinstance(x, str) and len(x) <= LIMITS["text"] for x in ent[i])
+        ):
             raise TraceError(f"{where}: header entity_names must list {N - 1 + M} names for each of {N} agents")
 
 
 def _check_shapes(header: dict, shapes: dict[str, tuple], dtypes: dict[str, str], where: str) -> None:
     dims = _dims(header, shapes)
-    bounds = {"A": (1, LIMITS["actions"]), "H": (0, LIMITS["embedding"]), "R": (0, LIMITS["embedding"]),
-              "h": (1, LIMITS["heads"])}
+    bounds = {
+        "A": (1, LIMITS["actions"]),
+        "H": (0, LIMITS["embedding"]),
+        "R": (0, LIMITS["embedding"]),
+        "h": (1, LIMITS["heads"]),
+    }
     for name, (dtype, spec) in ARRAY_SPECS.items():
         if name not in shapes:
             raise TraceError(f"{where}: array {name!r} missing")
         expected = tuple(dims[s] for s in spec)
         if dtypes[name] != dtype or tuple(shapes[name]) != expected:
-            raise TraceError(f"{where}: array {name!r} is {dtypes[name]}{list(shapes[name])}, "
-                             f"expected {dtype}{list(expected)}")
+            raise TraceError(
+                f"{where}: array {name!r} is {dtypes[name]}{list(shapes[name])}, expected {dtype}{list(expected)}"
+            )
     for letter, (lo, hi) in bounds.items():
         if not lo <= dims[letter] <= hi:
             raise TraceError(f"{where}: {ARRAY_LETTER_NAMES[letter]} size {dims[letter]} outside {lo}..{hi}")
@@ -286,21 +350,28 @@ def validate_layout(header: dict, table: dict, table_bytes: int, file_size: int,
 def validate(header: dict, arrays: dict[str, np.ndarray], where: str) -> None:
     """A whole trace: header fields, array dtypes and shapes, and the values the views use."""
     validate_header(header, where)
-    _check_shapes(header, {k: v.shape for k, v in arrays.items()},
-                  {k: str(v.dtype) for k, v in arrays.items()}, where)
+    _check_shapes(header, {k: v.shape for k, v in arrays.items()}, {k: str(v.dtype) for k, v in arrays.items()}, where)
     N, M = int(header["n_agents"]), int(header["n_enemies"])
     A = arrays["avail"].shape[-1]
     for name in FINITE_ARRAYS:
         if not np.isfinite(arrays[name]).all():
             raise TraceError(f"{where}: array {name!r} holds NaN or infinite values")
-    ranges = {"unit_alive": (0, 1), "avail": (0, 1), "unit_team": (0, 1), "unit_target": (-1, N + M - 1),
-              "action": (0, A - 1), "cluster_step": (-1, int(header["n_clusters"]) - 1),
-              "cluster_episode": (-1, int(header["n_clusters"]) - 1), "unit_type": (0, 2**31 - 1)}
+    ranges = {
+        "unit_alive": (0, 1),
+        "avail": (0, 1),
+        "unit_team": (0, 1),
+        "unit_target": (-1, N + M - 1),
+        "action": (0, A - 1),
+        "cluster_step": (-1, int(header["n_clusters"]) - 1),
+        "cluster_episode": (-1, int(header["n_clusters"]) - 1),
+        "unit_type": (0, 2**31 - 1),
+    }
     for name, (lo, hi) in ranges.items():
         a = arrays[name]
         if a.size and (int(a.min()) < lo or int(a.max()) > hi):
-            raise TraceError(f"{where}: array {name!r} holds values outside {lo}..{hi} "
-                             f"(from {int(a.min())} to {int(a.max())})")
+            raise TraceError(
+                f"{where}: array {name!r} holds values outside {lo}..{hi} (from {int(a.min())} to {int(a.max())})"
+            )
 
 
 def encode(trace: Trace) -> bytes:
@@ -328,7 +399,7 @@ def _read_header_bytes(data: bytes, where: str, file_size: int) -> dict:
     if n <= 0 or 8 + n > len(data):
         raise TraceError(f"{where}: truncated or not a safetensors file (header of {n} bytes, file {len(data)})")
     try:
-        table = json.loads(data[8:8 + n])
+        table = json.loads(data[8 : 8 + n])
         meta = table.get("__metadata__") or {}
         header = json.loads(meta[HEADER_KEY])
     except (ValueError, KeyError, TypeError, AttributeError):

@@ -1,5 +1,6 @@
 """Curves of the report: learning curves of runs from their metric logs (`mcrr curves`), and
 the fine-tuning section from `mcrr finetune`'s curves.json."""
+
 from __future__ import annotations
 
 import json
@@ -21,15 +22,16 @@ def finetune_markdown(curves_path: str | Path) -> str:
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: not a curves.json written by `mcrr finetune` ({e})") from None
     arms = list(curves)
-    out = [f"### Fine-tuning on {task} (paper Figure 2)\n",
-           f"From `{data.get('checkpoint', '?')}`; curves from `{path}`"
-           + "".join(f", plot `{p}`" for p in (path.with_name("curves.svg"), path.with_name("curves.html"))
-                     if p.exists())
-           + (f"; the initialised arm explored at epsilon {data['init_epsilon']}" if "init_epsilon" in data else "")
-           + ". Each arm is evaluated (greedy) at the first iteration boundary after every interval, "
-           "so its step counts are its own.\n",
-           "| evaluation | " + " | ".join(f"{a}: env steps | {a}: win rate" for a in arms) + " |",
-           "|---|" + "---|---|" * len(arms)]
+    out = [
+        f"### Fine-tuning on {task} (paper Figure 2)\n",
+        f"From `{data.get('checkpoint', '?')}`; curves from `{path}`"
+        + "".join(f", plot `{p}`" for p in (path.with_name("curves.svg"), path.with_name("curves.html")) if p.exists())
+        + (f"; the initialised arm explored at epsilon {data['init_epsilon']}" if "init_epsilon" in data else "")
+        + ". Each arm is evaluated (greedy) at the first iteration boundary after every interval, "
+        "so its step counts are its own.\n",
+        "| evaluation | " + " | ".join(f"{a}: env steps | {a}: win rate" for a in arms) + " |",
+        "|---|" + "---|---|" * len(arms),
+    ]
     for i in range(max(len(v) for v in curves.values())):
         cells = []
         for a in arms:
@@ -86,7 +88,9 @@ def _result_cell(result: dict | None, values: bool = False) -> str:
     """'win rate (mean return)' of one task's evaluation, or with ``values`` 'first-step Q_tot /
     discounted return' (a '!' where the value is above the return bound); '-' for none. A mean
     of several evaluations (mean_result) ends in '[their count]'."""
-    if result is None or (values and "q_tot_start" not in result):   # a record without first-step values cannot be judged
+    if result is None or (
+        values and "q_tot_start" not in result
+    ):  # a record without first-step values cannot be judged
         return "-"
     if values:
         mark = "!" if value_above_bound(result) else ""
@@ -117,8 +121,9 @@ def _curve_title(values: bool, mean: bool = False) -> str:
     return title + (", mean over each interval's evaluations [how many]" if mean else "")
 
 
-def learning_curves_markdown(run_dir: str | Path, every: int = 100_000, values: bool = False,
-                             mean: bool = False) -> str:
+def learning_curves_markdown(
+    run_dir: str | Path, every: int = 100_000, values: bool = False, mean: bool = False
+) -> str:
     """Greedy win rate (and mean return) per source task against env steps, from a run's or a
     checkpoint's metrics.jsonl: the first evaluation at or after each multiple of ``every``,
     and the last one; then the mean Q_tot of the last update (the sign of a diverging value).
@@ -127,15 +132,20 @@ def learning_curves_markdown(run_dir: str | Path, every: int = 100_000, values: 
     (one evaluation of 32 episodes moves by about 1 in return from the next), and the Q_tot of
     its last update."""
     tasks, records = read_curve(run_dir)
-    rows = [(_interval_label(k, every, True) if mean else f"{group[0]['env_steps']:,}", group)
-            for k, group in group_per_interval(records, every).items()]
+    rows = [
+        (_interval_label(k, every, True) if mean else f"{group[0]['env_steps']:,}", group)
+        for k, group in group_per_interval(records, every).items()
+    ]
     if mean or rows[-1][1][0] is not records[-1]:
         rows.append((f"{records[-1]['env_steps']:,}" + (" (last)" if mean else ""), [records[-1]]))
     out = ["| env steps | " + " | ".join(tasks) + " | Q_tot |", "|---|" + "---|" * (len(tasks) + 1)]
     for label, group in rows:
         q_tot = group[-1 if mean else 0].get("losses", {}).get("q_tot")
-        out.append(f"| {label} | " + " | ".join(_interval_cell(group, t, values, mean) for t in tasks)
-                   + f" | {'-' if q_tot is None else f'{q_tot:.1f}'} |")
+        out.append(
+            f"| {label} | "
+            + " | ".join(_interval_cell(group, t, values, mean) for t in tasks)
+            + f" | {'-' if q_tot is None else f'{q_tot:.1f}'} |"
+        )
     return "\n".join(out) + "\n"
 
 
@@ -145,8 +155,10 @@ def parse_same_task(pairs: list[str]) -> dict[str, str]:
     for pair in pairs:
         variant, sep, task = pair.rpartition("=")
         if not sep or not variant or not task:
-            raise ValueError(f"--same-task {pair!r}: expected VARIANT=TASK, e.g. "
-                             "examples/maps/unit_separation.toml:5m_vs_6m_sep=5m_vs_6m")
+            raise ValueError(
+                f"--same-task {pair!r}: expected VARIANT=TASK, e.g. "
+                "examples/maps/unit_separation.toml:5m_vs_6m_sep=5m_vs_6m"
+            )
         same[variant] = task
     return same
 
@@ -156,13 +168,25 @@ def rename_tasks(tasks: list[str], records: list[dict], same: dict[str, str]) ->
     evaluations and its own step counts; the records themselves are left as they were."""
     if not same:
         return tasks, records
-    renamed = [dict(r, eval={same.get(t, t): v for t, v in r["eval"].items()},
-                    task_steps={same.get(t, t): n for t, n in r.get("task_steps", {}).items()}) for r in records]
+    renamed = [
+        dict(
+            r,
+            eval={same.get(t, t): v for t, v in r["eval"].items()},
+            task_steps={same.get(t, t): n for t, n in r.get("task_steps", {}).items()},
+        )
+        for r in records
+    ]
     return list(dict.fromkeys(same.get(t, t) for t in tasks)), renamed
 
 
-def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, own_steps: bool = False,
-                            values: bool = False, mean: bool = False, same_task: dict[str, str] | None = None) -> str:
+def compare_curves_markdown(
+    run_dirs: list[str | Path],
+    every: int = 200_000,
+    own_steps: bool = False,
+    values: bool = False,
+    mean: bool = False,
+    same_task: dict[str, str] | None = None,
+) -> str:
     """Several runs side by side: one table per source task, a row per multiple of ``every``
     (each run's first evaluation in that interval) and a last row with each run's last one.
     own_steps: rows count each task's own env steps, for runs that share their budget
@@ -184,8 +208,11 @@ def compare_curves_markdown(run_dirs: list[str | Path], every: int = 200_000, ow
         out.append(f"| {steps_name if mean else '>= ' + steps_name} | " + " | ".join(curves) + " |")
         out.append("|---|" + "---|" * len(curves))
         for k in marks:
-            out.append(f"| {_interval_label(k, every, mean)} | "
-                       + " | ".join(_interval_cell(groups[n].get(k), task, values, mean) for n in curves) + " |")
+            out.append(
+                f"| {_interval_label(k, every, mean)} | "
+                + " | ".join(_interval_cell(groups[n].get(k), task, values, mean) for n in curves)
+                + " |"
+            )
         last = []
         for _, records in curves.values():
             steps = record_steps(records[-1], counted)

@@ -6,6 +6,7 @@ task refitted by `mcrr transfer` is a new evaluation), the resolved map definiti
 map file may define a map differently), the run's simulator rules ([env]), the episodes and
 seeds, and the code version. The file is JSON: {key: {"win_rate", "win_rate_std", "return"}}.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -16,17 +17,24 @@ from pathlib import Path
 from .. import __version__
 from ..atomic_io import write_json_atomic
 
-KEY_VERSION = 2     # the layout of the key's fields (evaluation_key)
+KEY_VERSION = 2  # the layout of the key's fields (evaluation_key)
 
 
 def evaluation_key(loaded, task: str, episodes: int, seeds) -> str:
     """'<task>:<sha256 of the evaluation's inputs>' (see the module docstring)."""
     weights = loaded.checkpoint.manifest.get("files", {}).get("weights.safetensors", {}).get("sha256", "")
     z = loaded.task_rep(task)
-    inputs = {"key_version": KEY_VERSION, "code_version": __version__, "weights_sha256": weights,
-              "task": task, "z": None if z is None else [float(x) for x in z.tolist()],
-              "map": asdict(loaded.cfg.task_map(task).game()), "env": asdict(loaded.cfg.env),
-              "episodes": episodes, "seeds": [int(s) for s in seeds]}
+    inputs = {
+        "key_version": KEY_VERSION,
+        "code_version": __version__,
+        "weights_sha256": weights,
+        "task": task,
+        "z": None if z is None else [float(x) for x in z.tolist()],
+        "map": asdict(loaded.cfg.task_map(task).game()),
+        "env": asdict(loaded.cfg.env),
+        "episodes": episodes,
+        "seeds": [int(s) for s in seeds],
+    }
     digest = hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()
     return f"{task}:{digest}"
 

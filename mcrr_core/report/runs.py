@@ -1,5 +1,6 @@
 """The runs of a report: which method each checkpoint is (its variant, or a trial of it),
 what its own training evaluations say, and its evaluation on every task of its series."""
+
 from __future__ import annotations
 
 import json
@@ -11,20 +12,33 @@ from ..learn.loading import load_trained
 from ..metrics_log import evaluation_records
 from .evaluation_cache import EvaluationCache, evaluation_key
 
-
 # Config fields in which runs of one method may differ and still count as its seeds; runs of a
 # variant that differ in any other field are a method of their own (a hyperparameter trial).
-NOT_A_SETTING = {"run.name", "run.seed", "run.total_env_steps", "run.threads", "run.variant",
-                 "task_rep.cache_dir", "train.eval_interval_steps", "train.eval_episodes",
-                 "train.save_interval_steps", "train.save_buffers", "train.resume_exact"}
+NOT_A_SETTING = {
+    "run.name",
+    "run.seed",
+    "run.total_env_steps",
+    "run.threads",
+    "run.variant",
+    "task_rep.cache_dir",
+    "train.eval_interval_steps",
+    "train.eval_episodes",
+    "train.save_interval_steps",
+    "train.save_buffers",
+    "train.resume_exact",
+}
 
 
 def run_setting(cfg) -> dict[str, str]:
     """'section.field' -> JSON value of the config fields that define a method (not NOT_A_SETTING;
     for updet not its source task either: UPDeT-b/-m are made of single-source runs)."""
     skip = NOT_A_SETTING | ({"run.source_tasks"} if cfg.run.variant == "updet" else set())
-    return {f"{section}.{name}": json.dumps(value) for section, fields in asdict(cfg).items()
-            for name, value in fields.items() if f"{section}.{name}" not in skip}
+    return {
+        f"{section}.{name}": json.dumps(value)
+        for section, fields in asdict(cfg).items()
+        for name, value in fields.items()
+        if f"{section}.{name}" not in skip
+    }
 
 
 def label_methods(results: list[dict]) -> None:
@@ -62,8 +76,7 @@ def training_eval_summary(metrics: list[dict] | None) -> dict:
     if not records:
         return {}
     tasks = list(records[-1]["eval"])
-    means = [(mean_win_rate({t: r["eval"][t] for t in tasks if t in r["eval"]}), r["env_steps"])
-             for r in records]
+    means = [(mean_win_rate({t: r["eval"][t] for t in tasks if t in r["eval"]}), r["env_steps"]) for r in records]
     best, best_step = max(means, key=lambda m: m[0])
     summary = {"train_eval_best": best, "train_eval_best_step": best_step, "train_eval_last": means[-1][0]}
     diverged = [r["env_steps"] for r in records if values_above_bound(r["eval"])]
@@ -85,11 +98,17 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
     results = []
     for run in run_dirs:
         loaded = load_trained(run)
-        run_fields = {"checkpoint": str(loaded.path), "name": loaded.name, "variant": loaded.cfg.run.variant,
-                      "series": loaded.series, "training_seed": loaded.cfg.run.seed,
-                      "sources": ",".join(loaded.source_tasks), "setting": run_setting(loaded.cfg),
-                      "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps"),
-                      **training_eval_summary(loaded.checkpoint.metrics)}
+        run_fields = {
+            "checkpoint": str(loaded.path),
+            "name": loaded.name,
+            "variant": loaded.cfg.run.variant,
+            "series": loaded.series,
+            "training_seed": loaded.cfg.run.seed,
+            "sources": ",".join(loaded.source_tasks),
+            "setting": run_setting(loaded.cfg),
+            "env_steps": (loaded.checkpoint.provenance or {}).get("steps", {}).get("env_steps"),
+            **training_eval_summary(loaded.checkpoint.metrics),
+        }
         for task in [m.name for m in maps_of_series(loaded.series)]:
             row = dict(run_fields, task=task, kind=loaded.task_kind(task))
             if not loaded.has_task_rep(task):
@@ -103,4 +122,3 @@ def evaluate_runs(run_dirs, episodes=32, seeds=(0, 1, 2), cache_path=None, log=p
             results.append(dict(row, **cache[key]))
     label_methods(results)
     return results
-

@@ -1,12 +1,12 @@
 """Statistics of the report: Welch's t-test between methods over training runs, and whether
 the paper's ordering of the methods on unseen tasks holds."""
+
 from __future__ import annotations
 
 import numpy as np
 from scipy.stats import t as student_t
 
-
-PAPER_ORDERING = ("mcrr", "no_role", "mattar")   # the paper's claim on unseen tasks: >= in this order
+PAPER_ORDERING = ("mcrr", "no_role", "mattar")  # the paper's claim on unseen tasks: >= in this order
 
 
 def welch_test(a: list[float], b: list[float]) -> tuple[float, float, float] | None:
@@ -15,12 +15,12 @@ def welch_test(a: list[float], b: list[float]) -> tuple[float, float, float] | N
     a, b = np.asarray(a, float), np.asarray(b, float)
     if len(a) < 2 or len(b) < 2:
         return None
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)   # squared standard errors
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)  # squared standard errors
     if va + vb == 0:
         return None
     diff = float(a.mean() - b.mean())
     t = diff / np.sqrt(va + vb)
-    dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))   # Welch-Satterthwaite
+    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))  # Welch-Satterthwaite
     return diff, float(t), float(2 * student_t.sf(abs(t), dof))
 
 
@@ -37,17 +37,28 @@ def ordering_verdict(by_method: dict[str, list[float]], budgets: set) -> str | N
         caveats.append(f"only {fewest} training run(s) for some method; the check needs 3 seeds each")
     if len(budgets) > 1 and None not in budgets and max(budgets) > 1.05 * min(budgets):
         caveats.append(f"unequal budgets ({min(budgets):,} to {max(budgets):,} env steps)")
-    chain = f"{present[0]} {means[0]:.3f}" + "".join(   # the relation as measured, link by link
-        f" {'>=' if a >= b else '<'} {m} {b:.3f}" for m, a, b in zip(present[1:], means, means[1:]))
-    tests = []          # is each difference more than seed noise?
+    chain = (
+        f"{present[0]} {means[0]:.3f}"
+        + "".join(  # the relation as measured, link by link
+            f" {'>=' if a >= b else '<'} {m} {b:.3f}" for m, a, b in zip(present[1:], means, means[1:])
+        )
+    )
+    tests = []  # is each difference more than seed noise?
     pairs = list(zip(present, present[1:])) + ([(present[0], present[-1])] if len(present) > 2 else [])
-    for m_a, m_b in pairs:          # each link, and the two ends (mcrr - mattar)
+    for m_a, m_b in pairs:  # each link, and the two ends (mcrr - mattar)
         result = welch_test(by_method[m_a], by_method[m_b])
         if result:
             diff, t, p = result
-            tests.append(f"{m_a} - {m_b} = {diff:+.3f} (Welch t = {t:.2f}, p = {p:.2f}, "
-                         f"{len(by_method[m_a])} vs {len(by_method[m_b])} runs"
-                         + ("; not significant at 0.05" if p >= 0.05 else "") + ")")
-    return (f"Paper's ordering on unseen tasks ({' >= '.join(present)}): **{verdict}** here "
-            f"({chain}" + "".join("; " + c for c in caveats) + ").\n"
-            + (f"Differences over training runs: {'; '.join(tests)}.\n" if tests else ""))
+            tests.append(
+                f"{m_a} - {m_b} = {diff:+.3f} (Welch t = {t:.2f}, p = {p:.2f}, "
+                f"{len(by_method[m_a])} vs {len(by_method[m_b])} runs"
+                + ("; not significant at 0.05" if p >= 0.05 else "")
+                + ")"
+            )
+    return (
+        f"Paper's ordering on unseen tasks ({' >= '.join(present)}): **{verdict}** here "
+        f"({chain}"
+        + "".join("; " + c for c in caveats)
+        + ").\n"
+        + (f"Differences over training runs: {'; '.join(tests)}.\n" if tests else "")
+    )

@@ -1,5 +1,6 @@
 """The report's tables: win rates in the layout of the paper's Tables 1-3 with the paper's
 numbers beside ours, and per series the methods compared over their training runs."""
+
 from __future__ import annotations
 
 import csv
@@ -14,12 +15,17 @@ from ..learn.evaluation import COLLAPSE_FRACTION
 from .runs import collapsed, method_of
 from .statistics import PAPER_ORDERING, ordering_verdict
 
-
 PAPER_TABLES = Path(__file__).resolve().parent.parent / "data" / "paper_tables.csv"
 
 
-PAPER_COLUMN = {"mcrr": "Our", "no_role": "w/o Role", "mattar": "MATTAR", "refil": "REFIL",
-                "updet-b": "UPDeT-b", "updet-m": "UPDeT-m"}
+PAPER_COLUMN = {
+    "mcrr": "Our",
+    "no_role": "w/o Role",
+    "mattar": "MATTAR",
+    "refil": "REFIL",
+    "updet-b": "UPDeT-b",
+    "updet-m": "UPDeT-m",
+}
 
 
 # Table columns. updet checkpoints are single-source runs: their column pair is the best
@@ -63,8 +69,13 @@ def _column_values(rs: list[dict], method: str, task: str) -> list[dict]:
         return []
     per_source = [float(np.mean(v)) for v in by_source.values()]
     spread = float(np.std(per_source)) if method == "updet-m" else 0.0
-    return [{"win_rate": UPDET_REDUCTION[method](per_source), "win_rate_std": spread,
-             "note": f"over {len(per_source)} source task(s)"}]
+    return [
+        {
+            "win_rate": UPDET_REDUCTION[method](per_source),
+            "win_rate_std": spread,
+            "note": f"over {len(per_source)} source task(s)",
+        }
+    ]
 
 
 def _methods_present(rs: list[dict]) -> list[str]:
@@ -109,7 +120,7 @@ def build_tables(results: list[dict]) -> dict[str, list[dict]]:
                     else:
                         means = np.array([v["win_rate"] for v in vals])
                         row[m] = _fmt(means.mean(), means.std()) + f" ({len(vals)} runs)"
-                    if m not in METHOD_ORDER:     # a trial of a variant: the paper has no column for it
+                    if m not in METHOD_ORDER:  # a trial of a variant: the paper has no column for it
                         continue
                     col = PAPER_COLUMN.get(m)
                     ref = paper.get((series, task), {})
@@ -169,12 +180,14 @@ def comparison_markdown(results: list[dict]) -> str:
     for series in sorted({r["series"] for r in results}):
         per_run = run_means([r for r in results if r["series"] == series])
         out.append(f"### {series} series: methods compared\n")
-        out.append("| run | method | training seed | env steps | mean source win rate | mean unseen win rate "
-                   "| training evaluations (mean source): best at env steps, last |")
+        out.append(
+            "| run | method | training seed | env steps | mean source win rate | mean unseen win rate "
+            "| training evaluations (mean source): best at env steps, last |"
+        )
         out.append("|---|---|---|---|---|---|---|")
         by_method, budgets = {}, set()
-        kept = {}            # by_method without the runs that collapsed late in training
-        late = []            # the names of those runs
+        kept = {}  # by_method without the runs that collapsed late in training
+        late = []  # the names of those runs
         for first, means in per_run:
             is_collapsed = collapsed(first)
             if is_collapsed:
@@ -182,15 +195,26 @@ def comparison_markdown(results: list[dict]) -> str:
             cells = []
             for split in ("source", "unseen"):
                 mean, n, total = means[split]
-                cells.append("n/a" if mean is None else f"{mean:.2f}" + ("" if n == total else f" ({n} of {total} tasks)"))
+                cells.append(
+                    "n/a" if mean is None else f"{mean:.2f}" + ("" if n == total else f" ({n} of {total} tasks)")
+                )
             steps = f"{first['env_steps']:,}" if first.get("env_steps") else "?"
-            training = ("-" if first.get("train_eval_best") is None else
-                        f"{first['train_eval_best']:.2f} at {first['train_eval_best_step']:,}, {first['train_eval_last']:.2f}"
-                        + (" (collapsed)" if is_collapsed else "")
-                        + (f" (values above the return bound from {first['train_values_diverged_step']:,})"
-                           if first.get("train_values_diverged_step") is not None else ""))
-            out.append(f"| {first['name']} | {method_of(first)} | {first.get('training_seed', '?')} | {steps} | "
-                       + " | ".join(cells) + f" | {training} |")
+            training = (
+                "-"
+                if first.get("train_eval_best") is None
+                else f"{first['train_eval_best']:.2f} at {first['train_eval_best_step']:,}, {first['train_eval_last']:.2f}"
+                + (" (collapsed)" if is_collapsed else "")
+                + (
+                    f" (values above the return bound from {first['train_values_diverged_step']:,})"
+                    if first.get("train_values_diverged_step") is not None
+                    else ""
+                )
+            )
+            out.append(
+                f"| {first['name']} | {method_of(first)} | {first.get('training_seed', '?')} | {steps} | "
+                + " | ".join(cells)
+                + f" | {training} |"
+            )
             mean, n, total = means["unseen"]
             # only runs with every unseen task evaluated; updet runs count through updet-b/-m
             if mean is not None and n == total and first["variant"] != "updet":
@@ -201,8 +225,10 @@ def comparison_markdown(results: list[dict]) -> str:
                     budgets.add(first.get("env_steps"))
         if late:
             out.append("")
-            out.append(f"Collapsed late in training (last training evaluation below {COLLAPSE_FRACTION:.0%} of "
-                       f"the best; the table evaluates the last weights, as for every run): {', '.join(late)}.")
+            out.append(
+                f"Collapsed late in training (last training evaluation below {COLLAPSE_FRACTION:.0%} of "
+                f"the best; the table evaluates the last weights, as for every run): {', '.join(late)}."
+            )
         runs = {m: len(v) for m, v in by_method.items()}
         by_method.update(_updet_unseen_means(series, [r for r in results if r["series"] == series], runs))
         out.append("")
@@ -213,8 +239,11 @@ def comparison_markdown(results: list[dict]) -> str:
         for m in _in_method_order(by_method):
             v = np.array(by_method[m])
             paper = _paper_mean(series, "unseen", PAPER_COLUMN[m]) if m in PAPER_COLUMN else None
-            out.append(f"| {m} | {runs[m]} | {v.mean():.2f}±{v.std():.2f} | "
-                       + ("-" if paper is None else f"{paper:.2f}") + " |")
+            out.append(
+                f"| {m} | {runs[m]} | {v.mean():.2f}±{v.std():.2f} | "
+                + ("-" if paper is None else f"{paper:.2f}")
+                + " |"
+            )
         out.append("")
         verdict = ordering_verdict(by_method, budgets)
         if verdict:

@@ -21,6 +21,7 @@ map). They are data (NAME_RULES) so the documentation (docs/roles.md) and the co
 (move = the four move directions together; retreat = share of move steps away from the
 nearest enemy; a missing number, e.g. focus_fire without attacks, fails its comparison.)
 """
+
 from __future__ import annotations
 
 import math
@@ -52,9 +53,15 @@ def _holds(value, op: str, threshold: float) -> bool:
 def name_quantities(actions: dict, focus_fire: float, retreat: float, front_share: float) -> dict:
     """The numbers the rules read, from a profile's fields."""
     move = sum(actions.get(k, 0.0) for k in ("move_north", "move_south", "move_east", "move_west"))
-    return {"heal": actions.get("heal", 0.0), "attack": actions.get("attack", 0.0), "move": move,
-            "hold": actions.get("stop", 0.0) + actions.get("no_op", 0.0), "focus_fire": focus_fire,
-            "retreat": retreat, "front_share": front_share}
+    return {
+        "heal": actions.get("heal", 0.0),
+        "attack": actions.get("attack", 0.0),
+        "move": move,
+        "hold": actions.get("stop", 0.0) + actions.get("no_op", 0.0),
+        "focus_fire": focus_fire,
+        "retreat": retreat,
+        "front_share": front_share,
+    }
 
 
 def role_name(share: float, actions: dict, focus_fire: float, retreat: float, front_share: float) -> str:
@@ -64,6 +71,6 @@ def role_name(share: float, actions: dict, focus_fire: float, retreat: float, fr
     position = next((word for key, op, th, word in POSITION_RULES if _holds(q[key], op, th)), POSITION_DEFAULT)
     activity = next((word for word, conds in NAME_RULES if all(_holds(q[k], op, th) for k, op, th in conds)), None)
     if activity is None:
-        top = sorted(MIX_FAMILIES, key=lambda fam: -q[fam])[:2]     # stable: ties keep MIX_FAMILIES order
+        top = sorted(MIX_FAMILIES, key=lambda fam: -q[fam])[:2]  # stable: ties keep MIX_FAMILIES order
         activity = f"{ACTIVITY_DEFAULT} {'/'.join(top)}"
     return f"{position} {activity}"

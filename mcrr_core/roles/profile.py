@@ -32,6 +32,7 @@ such step is zeros); `transition_counts` holds the counts. `centroids` [K, D]: t
 clustered vector (header cluster_on: z or e) per cluster, for matching (NaN for an empty one).
 A mean over no agent-step is NaN (None in JSON).
 """
+
 from __future__ import annotations
 
 import math
@@ -75,13 +76,13 @@ class RoleProfile:
 class RecordingRoles:
     recording: str
     clusters: list
-    transitions: np.ndarray          # [K, K] row shares
-    transition_counts: np.ndarray    # [K, K] counts
-    window: tuple                    # (start, stop) steps, stop exclusive
-    window_name: str                 # "all" | "early" | "middle" | "late" | "steps a-b"
+    transitions: np.ndarray  # [K, K] row shares
+    transition_counts: np.ndarray  # [K, K] counts
+    window: tuple  # (start, stop) steps, stop exclusive
+    window_name: str  # "all" | "early" | "middle" | "late" | "steps a-b"
     k: int
-    cluster_on: str                  # "role" (z) | "embedding" (e) | "labels" (given labels)
-    centroids: np.ndarray            # [K, D] in the clustered space (NaN rows: empty clusters)
+    cluster_on: str  # "role" (z) | "embedding" (e) | "labels" (given labels)
+    centroids: np.ndarray  # [K, D] in the clustered space (NaN rows: empty clusters)
     checkpoint: str = ""
     checkpoint_path: str = ""
     task: str = ""
@@ -94,9 +95,18 @@ class RecordingRoles:
 
     def as_dicts(self) -> list[dict]:
         """One JSON-ready dict per cluster, with the recording and window."""
-        return [dict(recording=self.recording, window=self.window_name, steps=list(self.window),
-                     cluster_on=self.cluster_on, task=self.task, checkpoint=self.checkpoint, **p.as_dict())
-                for p in self.clusters]
+        return [
+            dict(
+                recording=self.recording,
+                window=self.window_name,
+                steps=list(self.window),
+                cluster_on=self.cluster_on,
+                task=self.task,
+                checkpoint=self.checkpoint,
+                **p.as_dict(),
+            )
+            for p in self.clusters
+        ]
 
 
 def _json_value(v):
@@ -193,10 +203,16 @@ def _profile_clusters(f: StepFeatures, labels: np.ndarray, k: int) -> list[RoleP
             focus_fire=float(f.focus[att].mean()) if att.any() else float("nan"),
             targets=_shares(f.enemy_type, f.target[att]),
             heal_targets=_shares(f.enemy_type, f.target[heal]),
-            hp=_mean(f.hp[m]), dist_enemy=_mean(f.dist_enemy[m]), dist_centroid=_mean(f.dist_centroid[m]),
-            front_share=_mean(f.front[m]), retreat=_mean(f.retreat[m]),
-            q_chosen=_mean(f.q_chosen[m]), q_margin=_mean(f.q_margin[m]),
-            dwell_steps=float(np.mean(runs[c])) if runs[c] else float("nan"), n_agent_steps=n)
+            hp=_mean(f.hp[m]),
+            dist_enemy=_mean(f.dist_enemy[m]),
+            dist_centroid=_mean(f.dist_centroid[m]),
+            front_share=_mean(f.front[m]),
+            retreat=_mean(f.retreat[m]),
+            q_chosen=_mean(f.q_chosen[m]),
+            q_margin=_mean(f.q_margin[m]),
+            dwell_steps=float(np.mean(runs[c])) if runs[c] else float("nan"),
+            n_agent_steps=n,
+        )
         name = role_name(profile["share"], actions, profile["focus_fire"], profile["retreat"], profile["front_share"])
         out.append(RoleProfile(cluster=c, name=name, **profile))
     return out
@@ -229,7 +245,7 @@ def _labels_of(trace, labels) -> tuple[np.ndarray, str]:
 
 def _centroids(trace, labels: np.ndarray, on: str, k: int) -> np.ndarray:
     key = on if on in ("role", "embedding") else ("role" if trace.arrays["role"].shape[-1] else "embedding")
-    pts = trace.arrays[key].astype(np.float64)           # [T, N, D]
+    pts = trace.arrays[key].astype(np.float64)  # [T, N, D]
     out = np.full((k, pts.shape[-1]), np.nan)
     for c in range(k):
         m = labels == c
@@ -251,17 +267,32 @@ class _Prepared:
     def window(self, window) -> RecordingRoles:
         (a, b), name = window_bounds(self.T, window)
         f = self.features
-        sl = StepFeatures(**{k: (v[a:b] if isinstance(v, np.ndarray) and v.ndim == 2 and v.shape[0] == self.T else v)
-                             for k, v in f.__dict__.items()})
+        sl = StepFeatures(
+            **{
+                k: (v[a:b] if isinstance(v, np.ndarray) and v.ndim == 2 and v.shape[0] == self.T else v)
+                for k, v in f.__dict__.items()
+            }
+        )
         lab = self.labels[a:b]
         trans, counts = transition_matrix(lab, self.k)
         h = self.trace.header
         return RecordingRoles(
-            recording=recording_id(h), clusters=_profile_clusters(sl, lab, self.k), transitions=trans,
-            transition_counts=counts, window=(a, b), window_name=name, k=self.k, cluster_on=self.on,
+            recording=recording_id(h),
+            clusters=_profile_clusters(sl, lab, self.k),
+            transitions=trans,
+            transition_counts=counts,
+            window=(a, b),
+            window_name=name,
+            k=self.k,
+            cluster_on=self.on,
             centroids=_centroids(_Sliced(self.trace, a, b), lab, self.on, self.k),
-            checkpoint=str(h.get("checkpoint", "")), checkpoint_path=str(h.get("checkpoint_path", "")),
-            task=str(h.get("task", "")), task_kind=str(h.get("task_kind", "")), n_steps=self.T, header=h)
+            checkpoint=str(h.get("checkpoint", "")),
+            checkpoint_path=str(h.get("checkpoint_path", "")),
+            task=str(h.get("task", "")),
+            task_kind=str(h.get("task_kind", "")),
+            n_steps=self.T,
+            header=h,
+        )
 
 
 class _Sliced:
@@ -297,8 +328,9 @@ def sliding_windows(T: int, width: int, stride: int | None = None) -> list[tuple
     return [(s, s + width) for s in starts]
 
 
-def sliding_profiles(trace, width: int, stride: int | None = None, labels=None,
-                     k: int | None = None) -> list[RecordingRoles]:
+def sliding_profiles(
+    trace, width: int, stride: int | None = None, labels=None, k: int | None = None
+) -> list[RecordingRoles]:
     """Profiles over a sliding window of `width` steps (moved by `stride`, default `width`)."""
     prep = _Prepared(trace, labels, k)
     return [prep.window(w) for w in sliding_windows(prep.T, width, stride)]

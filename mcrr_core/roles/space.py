@@ -6,11 +6,12 @@ role encoder's output z = f(e), the vector the dashboard and Rerun project and t
 Figure 3 shows). The header's `cluster_on` says which one `cluster_step` was computed on.
 numpy only.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-CLUSTER_SPACES = ("role", "embedding")     # trace arrays: role = z [T, N, R], embedding = e [T, N, H]
+CLUSTER_SPACES = ("role", "embedding")  # trace arrays: role = z [T, N, R], embedding = e [T, N, H]
 SPACE_SYMBOL = {"role": "z", "embedding": "e"}
 
 
@@ -24,8 +25,9 @@ def check_cluster_on(on: str, role_width: int, where: str = "trace") -> str:
     if on not in CLUSTER_SPACES:
         raise ValueError(f"{where}: cluster_on {on!r} is not one of {', '.join(CLUSTER_SPACES)}")
     if on == "role" and role_width == 0:
-        raise ValueError(f"{where}: cannot cluster on role (z): the checkpoint has no role encoder "
-                         f"(role width 0); use embedding")
+        raise ValueError(
+            f"{where}: cannot cluster on role (z): the checkpoint has no role encoder (role width 0); use embedding"
+        )
     return on
 
 
@@ -42,8 +44,10 @@ def shown_space(arrays: dict) -> str:
 
 def caption(cluster_on: str, k: int, projection: str, shown: str) -> str:
     """'colour: k-means k=3 on z, per step; position: t-SNE of z'."""
-    return (f"colour: k-means k={k} on {SPACE_SYMBOL.get(cluster_on, cluster_on)}, per step; "
-            f"position: {projection} of {SPACE_SYMBOL.get(shown, shown)}")
+    return (
+        f"colour: k-means k={k} on {SPACE_SYMBOL.get(cluster_on, cluster_on)}, per step; "
+        f"position: {projection} of {SPACE_SYMBOL.get(shown, shown)}"
+    )
 
 
 def silhouette(points: np.ndarray, labels: np.ndarray) -> float:
@@ -61,7 +65,6 @@ def silhouette(points: np.ndarray, labels: np.ndarray) -> float:
         b = np.where(~in_c, np.minimum(b, d[:, in_c].mean(1)), b)
     s = np.where(size > 1, (b - a) / np.maximum(np.maximum(a, b), 1e-12), 0.0)
     return float(s.mean())
-
 
 
 def step_silhouettes(points: np.ndarray, labels: np.ndarray) -> np.ndarray:

@@ -1,5 +1,6 @@
 """Role profiles as text: a markdown table per recording (the CLI, Rerun's text document), CSV
 rows, and the matching report."""
+
 from __future__ import annotations
 
 import csv
@@ -10,12 +11,42 @@ import numpy as np
 from .matching import RoleMatch
 from .profile import RecordingRoles, RoleProfile
 
-ACTION_SHORT = {"no_op": "no-op", "stop": "stop", "move_north": "N", "move_south": "S", "move_east": "E",
-                "move_west": "W", "attack": "attack", "heal": "heal"}
+ACTION_SHORT = {
+    "no_op": "no-op",
+    "stop": "stop",
+    "move_north": "N",
+    "move_south": "S",
+    "move_east": "E",
+    "move_west": "W",
+    "attack": "attack",
+    "heal": "heal",
+}
 SPACE_WORD = {"role": "z", "embedding": "e", "labels": "given labels"}
-CSV_FIELDS = ("recording", "window", "steps", "cluster_on", "task", "checkpoint", "cluster", "name", "share",
-              "n_agent_steps", "unit_types", "actions", "focus_fire", "targets", "heal_targets", "hp", "dist_enemy",
-              "dist_centroid", "front_share", "retreat", "q_chosen", "q_margin", "dwell_steps")
+CSV_FIELDS = (
+    "recording",
+    "window",
+    "steps",
+    "cluster_on",
+    "task",
+    "checkpoint",
+    "cluster",
+    "name",
+    "share",
+    "n_agent_steps",
+    "unit_types",
+    "actions",
+    "focus_fire",
+    "targets",
+    "heal_targets",
+    "hp",
+    "dist_enemy",
+    "dist_centroid",
+    "front_share",
+    "retreat",
+    "q_chosen",
+    "q_margin",
+    "dwell_steps",
+)
 
 
 def _f(v, digits: int = 2) -> str:
@@ -48,41 +79,63 @@ def caption(rr: RecordingRoles) -> str:
     a, b = rr.window
     k = rr.k
     space = SPACE_WORD.get(rr.cluster_on, rr.cluster_on)
-    return (f"**{rr.recording}** · {rr.task} ({rr.task_kind}) · window {rr.window_name} "
-            f"(steps {a}–{max(a, b - 1)} of {rr.n_steps}) · k-means k={k} per step on {space}")
+    return (
+        f"**{rr.recording}** · {rr.task} ({rr.task_kind}) · window {rr.window_name} "
+        f"(steps {a}–{max(a, b - 1)} of {rr.n_steps}) · k-means k={k} per step on {space}"
+    )
 
 
 def role_table_markdown(rr: RecordingRoles, transitions: bool = True) -> str:
     """A readable markdown table of one recording's roles (and its transition matrix)."""
-    lines = [caption(rr), "",
-             "| role | name | share | unit types | actions | focus fire | targets | hp | d enemy | d centroid "
-             "| front | retreat | Q | Q margin | dwell |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        caption(rr),
+        "",
+        "| role | name | share | unit types | actions | focus fire | targets | hp | d enemy | d centroid "
+        "| front | retreat | Q | Q margin | dwell |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for p in rr.clusters:
         targets = _mix(p.targets) + (f"; heals {_mix(p.heal_targets)}" if p.heal_targets else "")
-        lines.append(f"| {p.cluster} | {p.name} | {p.share:.2f} | {_mix(p.unit_types)} | {actions_text(p)} "
-                     f"| {_f(p.focus_fire)} | {targets} | {_f(p.hp)} | {_f(p.dist_enemy, 1)} | {_f(p.dist_centroid, 1)} "
-                     f"| {_f(p.front_share)} | {_f(p.retreat)} | {_f(p.q_chosen)} | {_f(p.q_margin)} "
-                     f"| {_f(p.dwell_steps, 1)} |")
+        lines.append(
+            f"| {p.cluster} | {p.name} | {p.share:.2f} | {_mix(p.unit_types)} | {actions_text(p)} "
+            f"| {_f(p.focus_fire)} | {targets} | {_f(p.hp)} | {_f(p.dist_enemy, 1)} | {_f(p.dist_centroid, 1)} "
+            f"| {_f(p.front_share)} | {_f(p.retreat)} | {_f(p.q_chosen)} | {_f(p.q_margin)} "
+            f"| {_f(p.dwell_steps, 1)} |"
+        )
     if transitions and rr.k > 0:
-        lines += ["", "Transitions (row: role at t, column: role at t+1, share of the row's agent-steps):", "",
-                  "| from \\ to | " + " | ".join(str(c) for c in range(rr.k)) + " | steps |",
-                  "|---|" + "---|" * (rr.k + 1)]
+        lines += [
+            "",
+            "Transitions (row: role at t, column: role at t+1, share of the row's agent-steps):",
+            "",
+            "| from \\ to | " + " | ".join(str(c) for c in range(rr.k)) + " | steps |",
+            "|---|" + "---|" * (rr.k + 1),
+        ]
         for c in range(rr.k):
-            lines.append(f"| {c} | " + " | ".join(f"{v:.2f}" for v in rr.transitions[c])
-                         + f" | {int(rr.transition_counts[c].sum())} |")
+            lines.append(
+                f"| {c} | "
+                + " | ".join(f"{v:.2f}" for v in rr.transitions[c])
+                + f" | {int(rr.transition_counts[c].sum())} |"
+            )
     return "\n".join(lines) + "\n"
 
 
 def match_markdown(m: RoleMatch) -> str:
-    lines = ["Matching (Hungarian) to " + m.recordings[0] + ":"] + [f"- {w}" for w in m.why.splitlines()] + [
-        "", "| role | recording A | cluster A | recording B | cluster B | distance | largest profile differences (A vs B) |",
-        "|---|---|---|---|---|---|---|"]
+    lines = (
+        ["Matching (Hungarian) to " + m.recordings[0] + ":"]
+        + [f"- {w}" for w in m.why.splitlines()]
+        + [
+            "",
+            "| role | recording A | cluster A | recording B | cluster B | distance | largest profile differences (A vs B) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+    )
     for p in m.pairs:
         diffs = "; ".join(f"{f.replace('actions.', '')} {_f(a)} vs {_f(b)}" for f, a, b in p.differences)
-        lines.append(f"| {p.role} | {p.recordings[0]} | {p.clusters[0]} {p.names[0]} | {p.recordings[1]} "
-                     f"| {p.clusters[1]} {p.names[1]} | {p.distance:.3f} ({p.method}) | {diffs} |")
-    for j, (rid, mp) in enumerate(zip(m.recordings, m.maps)):
+        lines.append(
+            f"| {p.role} | {p.recordings[0]} | {p.clusters[0]} {p.names[0]} | {p.recordings[1]} "
+            f"| {p.clusters[1]} {p.names[1]} | {p.distance:.3f} ({p.method}) | {diffs} |"
+        )
+    for _j, (rid, mp) in enumerate(zip(m.recordings, m.maps)):
         lines.append(f"\n{rid}: " + ", ".join(f"cluster {c} -> role {g}" for c, g in mp.items()))
     return "\n".join(lines) + "\n"
 

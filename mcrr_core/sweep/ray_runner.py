@@ -8,6 +8,7 @@ is not retried (the same error would come again): its error is in its folder (sw
 and the others go on. Running the same command again continues the sweep: finished trials are
 skipped, paused or killed ones resume.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,20 +42,37 @@ def plan(sweep: Sweep, out: str | Path) -> list[dict]:
             cfg = load_config(sweep.config, overrides)
         except ValueError as e:
             raise ValueError(f"{sweep.path}: trial {trial.name}: {e}") from None
-        rows.append({"trial": trial.name, "overrides": overrides, "dir": sweep.trial_dir(out, trial),
-                     "budget": trial_budget(sweep.until, cfg.run.total_env_steps)})
+        rows.append(
+            {
+                "trial": trial.name,
+                "overrides": overrides,
+                "dir": sweep.trial_dir(out, trial),
+                "budget": trial_budget(sweep.until, cfg.run.total_env_steps),
+            }
+        )
     return rows
 
 
 def write_record(sweep: Sweep, out: Path, rows: list[dict]) -> None:
     (Path(out) / sweep.name).mkdir(parents=True, exist_ok=True)
-    record = {"name": sweep.name, "sweep_file": str(sweep.path), "config": str(sweep.config), "until": sweep.until,
-              "trials": {r["trial"]: {"budget": r["budget"], "overrides": r["overrides"]} for r in rows}}
+    record = {
+        "name": sweep.name,
+        "sweep_file": str(sweep.path),
+        "config": str(sweep.config),
+        "until": sweep.until,
+        "trials": {r["trial"]: {"budget": r["budget"], "overrides": r["overrides"]} for r in rows},
+    }
     write_text_atomic(record_path(out, sweep.name), json.dumps(record, indent=1) + "\n")
 
 
-def run_sweep(sweep: Sweep, out: str | Path, address: str | None = None, max_concurrent: int | None = None,
-              max_retries: int = MAX_RETRIES, log=print) -> list[dict]:
+def run_sweep(
+    sweep: Sweep,
+    out: str | Path,
+    address: str | None = None,
+    max_concurrent: int | None = None,
+    max_retries: int = MAX_RETRIES,
+    log=print,
+) -> list[dict]:
     """Run every trial short of its budget to it; one result per trial ({"trial", "env_steps",
     "budget", "action"} or {"trial", "error"}). Uses the running Ray when this process has
     one, else joins `address`, else starts a local Ray with max_concurrent (default: this
@@ -70,8 +88,10 @@ def run_sweep(sweep: Sweep, out: str | Path, address: str | None = None, max_con
             results.append({"trial": r["trial"], "env_steps": steps, "budget": r["budget"], "action": "skipped"})
         else:
             todo.append(r)
-    log(f"sweep {sweep.name}: {len(rows)} trials, {len(rows) - len(todo)} at their budget of "
-        f"{sweep.until:,} env steps, {len(todo)} to run -> {out / sweep.name}")
+    log(
+        f"sweep {sweep.name}: {len(rows)} trials, {len(rows) - len(todo)} at their budget of "
+        f"{sweep.until:,} env steps, {len(todo)} to run -> {out / sweep.name}"
+    )
     if not todo:
         return results
     ray = import_ray()
@@ -80,11 +100,14 @@ def run_sweep(sweep: Sweep, out: str | Path, address: str | None = None, max_con
         if address:
             ray.init(address=address, runtime_env={"env_vars": {"PYTHONPATH": os.environ.get("PYTHONPATH", "")}})
         else:
-            ray.init(num_cpus=max_concurrent or os.cpu_count(), include_dashboard=False,
-                     runtime_env={"env_vars": {"PYTHONPATH": _pythonpath()}})
+            ray.init(
+                num_cpus=max_concurrent or os.cpu_count(),
+                include_dashboard=False,
+                runtime_env={"env_vars": {"PYTHONPATH": _pythonpath()}},
+            )
     try:
         task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(_ray_trial)
-        waiting = list(todo)            # at most max_concurrent in flight (on a cluster too)
+        waiting = list(todo)  # at most max_concurrent in flight (on a cluster too)
         refs, pending = {}, []
 
         def submit():
@@ -101,7 +124,7 @@ def run_sweep(sweep: Sweep, out: str | Path, address: str | None = None, max_con
             try:
                 result = ray.get(ready[0])
                 log(f"{r['trial']}: {result['action']}, {result['env_steps']:,} / {r['budget']:,} env steps")
-            except Exception as e:      # the trial raised, or its worker died more than max_retries times
+            except Exception as e:  # the trial raised, or its worker died more than max_retries times
                 result = {"trial": r["trial"], "error": _one_line(e)}
                 log(f"{r['trial']}: failed: {result['error']}")
             results.append(result)
@@ -115,8 +138,15 @@ def run_sweep(sweep: Sweep, out: str | Path, address: str | None = None, max_con
 
 def _ray_trial(config_path: str, overrides: list[str], run_dir: str, until: int) -> dict:
     from .trial import run_trial
-    return run_trial(config_path, overrides, run_dir, until, threads=1,
-                     log=lambda line: print(f"[{Path(run_dir).name}] {line}", flush=True))
+
+    return run_trial(
+        config_path,
+        overrides,
+        run_dir,
+        until,
+        threads=1,
+        log=lambda line: print(f"[{Path(run_dir).name}] {line}", flush=True),
+    )
 
 
 def _pythonpath() -> str:
@@ -127,7 +157,6 @@ def _pythonpath() -> str:
 
 
 def _one_line(e: BaseException) -> str:
-    cause = getattr(e, "cause", None)       # ray.exceptions.RayTaskError wraps the trial's exception
+    cause = getattr(e, "cause", None)  # ray.exceptions.RayTaskError wraps the trial's exception
     text = str(cause if cause is not None else e).strip().splitlines()
     return text[-1] if text else type(e).__name__
-

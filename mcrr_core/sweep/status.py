@@ -10,6 +10,7 @@ its last greedy evaluation (mean source win rate, from metrics.jsonl) and its st
 The budget of each trial is in DIR/<sweep>.sweep.json, written when the sweep starts (beside the
 trial folders, not among them: `mcrr report DIR/<sweep>/*` reads trial folders only). No Ray.
 """
+
 from __future__ import annotations
 
 import errno
@@ -22,8 +23,8 @@ from ..learn.run_folder import LOCK
 from ..metrics_log import evaluation_records, read_metrics
 from .trial import FAILED, resume_env_steps
 
-SWEEP_RECORD = ".sweep.json"    # DIR/<sweep>.sweep.json: {"name", "sweep_file", "config", "until",
-                                #                          "trials": {name: {"budget", "overrides"}}}
+SWEEP_RECORD = ".sweep.json"  # DIR/<sweep>.sweep.json: {"name", "sweep_file", "config", "until",
+#                          "trials": {name: {"budget", "overrides"}}}
 
 
 def record_path(out: str | Path, sweep_name: str) -> Path:
@@ -48,7 +49,7 @@ def lock_held(run_dir: Path) -> bool:
             return True
         raise
     finally:
-        os.close(fd)        # closing releases a lock taken here
+        os.close(fd)  # closing releases a lock taken here
     return False
 
 
@@ -66,9 +67,14 @@ def trial_status(run_dir: Path, budget: int) -> dict:
         state = "paused"
     else:
         state = "not started"
-    return {"trial": run_dir.name, "env_steps": steps or 0, "budget": budget, "state": state,
-            "eval_env_steps": last["env_steps"] if last else None,
-            "mean_win_rate": mean_win_rate(last["eval"]) if last else None}
+    return {
+        "trial": run_dir.name,
+        "env_steps": steps or 0,
+        "budget": budget,
+        "state": state,
+        "eval_env_steps": last["env_steps"] if last else None,
+        "mean_win_rate": mean_win_rate(last["eval"]) if last else None,
+    }
 
 
 def sweep_status(out: str | Path) -> list[dict]:
@@ -94,7 +100,6 @@ def status_table(rows: list[dict]) -> str:
     lines = [f"{'sweep':<16} {'trial':<24} {'env steps / budget':>24}  {'last eval':>20}  state"]
     for r in rows:
         steps = f"{r['env_steps']:,} / {r['budget']:,}"
-        last = ("-" if r["mean_win_rate"] is None
-                else f"{r['mean_win_rate']:.3f} @ {r['eval_env_steps']:,}")
+        last = "-" if r["mean_win_rate"] is None else f"{r['mean_win_rate']:.3f} @ {r['eval_env_steps']:,}"
         lines.append(f"{r['sweep']:<16} {r['trial']:<24} {steps:>24}  {last:>20}  {r['state']}")
     return "\n".join(lines) + "\n"

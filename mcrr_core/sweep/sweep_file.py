@@ -14,6 +14,7 @@ Trials are the cartesian product variant x seed x each set field (in the file's 
 config is the base config with `--set` overrides (the sweep's fixed `set` fields, then
 run.variant, run.seed, run.name and the trial's grid fields), so `mcrr train --config CONFIG --set ...` reproduces it by hand.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -35,26 +36,31 @@ _GRID_KEYS = {"variant", "seed", "set"}
 
 @dataclass(frozen=True)
 class Trial:
-    name: str                        # e.g. "mcrr-s0" (a folder name)
+    name: str  # e.g. "mcrr-s0" (a folder name)
     variant: str
     seed: int
-    fields: tuple[tuple[str, object], ...] = ()     # (("train.lr", 0.001), ...)
-    fixed: tuple[tuple[str, object], ...] = ()      # the sweep's `set` fields, the same in every trial
+    fields: tuple[tuple[str, object], ...] = ()  # (("train.lr", 0.001), ...)
+    fixed: tuple[tuple[str, object], ...] = ()  # the sweep's `set` fields, the same in every trial
 
     def overrides(self, sweep_name: str) -> list[str]:
         """The `--set` texts that make this trial's config from the base config."""
-        return ([f"{key}={toml_value(value)}" for key, value in self.fixed]
-                + [f"run.variant={toml_value(self.variant)}", f"run.seed={self.seed}",
-                 f"run.name={toml_value(f'{sweep_name}-{self.name}')}"]
-                + [f"{key}={toml_value(value)}" for key, value in self.fields])
+        return (
+            [f"{key}={toml_value(value)}" for key, value in self.fixed]
+            + [
+                f"run.variant={toml_value(self.variant)}",
+                f"run.seed={self.seed}",
+                f"run.name={toml_value(f'{sweep_name}-{self.name}')}",
+            ]
+            + [f"{key}={toml_value(value)}" for key, value in self.fields]
+        )
 
 
 @dataclass(frozen=True)
 class Sweep:
     path: Path
     name: str
-    config: Path                     # the base config file
-    until: int                       # env-step budget of every trial
+    config: Path  # the base config file
+    until: int  # env-step budget of every trial
     trials: list[Trial] = field(default_factory=list)
 
     def trial_dir(self, out: str | Path, trial: Trial) -> Path:
@@ -98,7 +104,7 @@ def trial_name(variant: str, seed: int, fields=()) -> str:
 def resolve_config(sweep_path: Path, config: str) -> Path:
     """`config` relative to the sweep file's folder, else to the repository root."""
     for base in (sweep_path.parent, REPO):
-        candidate = (base / config)
+        candidate = base / config
         if candidate.exists():
             return candidate.resolve()
     raise ValueError(f"{sweep_path}: config: {config!r} not found beside the sweep file or in {REPO}")
@@ -145,8 +151,10 @@ def parse_sweep(raw: dict, path: str | Path = "<sweep>") -> Sweep:
         raise ValueError(f"{path}: grid: expected a table")
     unknown = set(grid) - _GRID_KEYS
     if unknown:
-        raise ValueError(f"{path}: grid.{sorted(unknown)[0]}: unknown; expected variant, seed, set "
-                         f"(other fields go in grid.set, e.g. set = {{\"train.lr\" = [1e-3]}})")
+        raise ValueError(
+            f"{path}: grid.{sorted(unknown)[0]}: unknown; expected variant, seed, set "
+            f'(other fields go in grid.set, e.g. set = {{"train.lr" = [1e-3]}})'
+        )
     variants = _list_of(path, "grid.variant", grid.get("variant", ["mcrr"]), str)
     for v in variants:
         if v not in VARIANTS:
@@ -154,20 +162,20 @@ def parse_sweep(raw: dict, path: str | Path = "<sweep>") -> Sweep:
     seeds = _list_of(path, "grid.seed", grid.get("seed", [0]), int)
     sets = grid.get("set", {})
     if not isinstance(sets, dict):
-        raise ValueError(f"{path}: grid.set: expected a table of \"SECTION.FIELD\" = [values]")
+        raise ValueError(f'{path}: grid.set: expected a table of "SECTION.FIELD" = [values]')
     set_axes = []
     for key, values in sets.items():
-        values = _list_of(path, f"grid.set.\"{key}\"", values, None)
+        values = _list_of(path, f'grid.set."{key}"', values, None)
         for v in values:
-            _check_field(path, f"grid.set.\"{key}\"", key, v)
+            _check_field(path, f'grid.set."{key}"', key, v)
         set_axes.append([(key, v) for v in values])
     fixed = raw.get("set", {})
     if not isinstance(fixed, dict):
-        raise ValueError(f"{path}: set: expected a table of \"SECTION.FIELD\" = value")
+        raise ValueError(f'{path}: set: expected a table of "SECTION.FIELD" = value')
     for key, v in fixed.items():
-        _check_field(path, f"set.\"{key}\"", key, v)
+        _check_field(path, f'set."{key}"', key, v)
         if key in sets:
-            raise ValueError(f"{path}: set.\"{key}\": also in grid.set; give it in one of them")
+            raise ValueError(f'{path}: set."{key}": also in grid.set; give it in one of them')
     trials = []
     for variant, seed, *fields in itertools.product(variants, seeds, *set_axes):
         trials.append(Trial(trial_name(variant, seed, fields), variant, seed, tuple(fields), tuple(fixed.items())))

@@ -6,13 +6,14 @@ A trial killed part-way (its worker's process dies) is run again by the same cal
 from its last resume state; the run folder drops the metric records written after that state
 (RunFolder.trim_metrics), so no env step is logged twice.
 """
+
 from __future__ import annotations
 
 import json
 import os
 from pathlib import Path
 
-FAILED = "sweep-failed.txt"      # the one-line error of a trial that raised; removed when it runs again
+FAILED = "sweep-failed.txt"  # the one-line error of a trial that raised; removed when it runs again
 
 
 def trial_budget(until: int, total_env_steps: int) -> int:
@@ -23,7 +24,7 @@ def trial_budget(until: int, total_env_steps: int) -> int:
 def resume_env_steps(run_dir: str | Path) -> int | None:
     """Env steps of a run folder's resume state (None when it has none)."""
     resume = Path(run_dir) / "resume"
-    if not (resume / "manifest.json").exists():      # written last: the state is complete
+    if not (resume / "manifest.json").exists():  # written last: the state is complete
         return None
     try:
         value = json.loads((resume / "train_state.json").read_text()).get("env_steps")
@@ -53,17 +54,19 @@ def check_same_config(run_dir: Path, saved: dict, wanted: dict) -> None:
     config (the sweep file changed since) would compare runs that differ in more than the grid."""
     found = config_difference(saved, wanted)
     if found:
-        raise ValueError(f"{run_dir}: its resume state is of another config ({found}); "
-                         f"give the sweep another name or --out, or remove the folder")
+        raise ValueError(
+            f"{run_dir}: its resume state is of another config ({found}); "
+            f"give the sweep another name or --out, or remove the folder"
+        )
 
 
-def run_trial(config_path: str, overrides: list[str], run_dir: str, until: int, threads: int = 1,
-              log=print) -> dict:
+def run_trial(config_path: str, overrides: list[str], run_dir: str, until: int, threads: int = 1, log=print) -> dict:
     """Train one trial to its budget; {"trial", "env_steps", "budget", "action"}, where action
     is "skipped" (already at its budget), "started" or "resumed"."""
     from ..learn.config import load_config
     from ..learn.run_folder import RunFolder
     from ..learn.trainer import Trainer
+
     run_dir = Path(run_dir)
     cfg = load_config(config_path, overrides)
     budget = trial_budget(until, cfg.run.total_env_steps)

@@ -5,6 +5,7 @@ default). Modules: data (safe paths, cached per-recording arrays), projections (
 UMAP, background fits, cache files next to the traces), figures (Plotly figures as dicts),
 theme (colours), app (layout and callbacks). See docs/dashboard.md.
 """
+
 from .app import create_app, run_dashboard
 
 __all__ = ["create_app", "run_dashboard"]

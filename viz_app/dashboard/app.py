@@ -19,6 +19,7 @@ Clicks on an agent in the map, the role plot, the timeline or the attention heat
 everywhere; box / lasso in the role plot or the cross-task plot selects agent-steps, which the
 timeline outlines, the page lists and "export CSV" writes (selection.py).
 """
+
 from __future__ import annotations
 
 import os
@@ -33,60 +34,111 @@ from mcrr_core.replay.trace import TraceError
 
 from . import figures as fg
 from . import roles_tab
+from . import server_guard as guard
 from . import theme as th
 from .data import RecordingRow, UnsafePath, file_stamp, load_view, resolve_id, scan_recordings
 from .projections import METHODS, ProjectionService
-from . import server_guard as guard
 from .selection import describe_selection, parse_selected_points, selection_csv
 from .url_state import parse_query
 
 ASSETS = Path(__file__).parent / "assets"
 POLL_MS = 2000
-PLAY_MS = 120          # Play asks for a step this often (8 a second; assets/page.js)
+PLAY_MS = 120  # Play asks for a step this often (8 a second; assets/page.js)
 PROGRESS_MS = 300
 TAB_VALUES = ("episode", "fig3", "compare")
 # downloads of each figure (assets/page.js, Plotly.downloadImage): (width, height) of the layout in
 # px, and the PNG's scale. Figure 3 is laid out at publication size: 700 x 260 px drawn at scale 3 is
 # 2100 x 780 px, 7 x 2.6 inches at 300 dpi (a two-column figure), on a white background.
-EXPORT_SIZE = {"role-graph": (900, 700, 2), "map-graph": (900, 700, 2), "timeline-graph": (1400, 500, 2),
-               "attn-heat": (1200, 600, 2), "attn-bars": (700, 600, 2), "mixer-heat": (1200, 600, 2),
-               "mixer-bars": (700, 600, 2), "fig3-graph": (700, 260, 3), "compare-graph": (1200, 800, 2)}
-PUBLICATION = ("fig3-graph",)   # exported on a light background
+EXPORT_SIZE = {
+    "role-graph": (900, 700, 2),
+    "map-graph": (900, 700, 2),
+    "timeline-graph": (1400, 500, 2),
+    "attn-heat": (1200, 600, 2),
+    "attn-bars": (700, 600, 2),
+    "mixer-heat": (1200, 600, 2),
+    "mixer-bars": (700, 600, 2),
+    "fig3-graph": (700, 260, 3),
+    "compare-graph": (1200, 800, 2),
+}
+PUBLICATION = ("fig3-graph",)  # exported on a light background
 NO_STEPS = "no steps recorded yet: the replay has just started (this view follows it)"
 
 
 # ================================================================== layout
 def _controls(q: dict) -> html.Div:
-    return html.Div(className="controls card", children=[
-        html.Div("Projection", className="control-label"),
-        dcc.RadioItems(id="method", value=q["projection"], inline=True, className="pills",
-                       options=[{"label": v, "value": k} for k, v in METHODS.items()]),
-        html.Div(id="progress", className="progress"),
-        html.Div("Colour by", className="control-label"),
-        dcc.RadioItems(id="colour", value=q["colour"], inline=True, className="pills",
-                       options=[{"label": v, "value": k} for k, v in fg.COLOUR_MODES.items()]),
-        html.Div("Trail (last k steps)", className="control-label"),
-        dcc.Slider(id="trail", min=0, max=30, step=1, value=q["window"], marks={0: "0", 10: "10", 20: "20", 30: "30"},
-                   className="trail-slider"),
-        html.Div("Focus recording", className="control-label"),
-        dcc.Dropdown(id="focus", options=[], value=q["focus"], clearable=False, className="dropdown",
-                     placeholder="select a recording"),
-        html.Div("keys: ← → step · space play · [ ] previous / next recording", className="muted keys-hint"),
-    ])
+    return html.Div(
+        className="controls card",
+        children=[
+            html.Div("Projection", className="control-label"),
+            dcc.RadioItems(
+                id="method",
+                value=q["projection"],
+                inline=True,
+                className="pills",
+                options=[{"label": v, "value": k} for k, v in METHODS.items()],
+            ),
+            html.Div(id="progress", className="progress"),
+            html.Div("Colour by", className="control-label"),
+            dcc.RadioItems(
+                id="colour",
+                value=q["colour"],
+                inline=True,
+                className="pills",
+                options=[{"label": v, "value": k} for k, v in fg.COLOUR_MODES.items()],
+            ),
+            html.Div("Trail (last k steps)", className="control-label"),
+            dcc.Slider(
+                id="trail",
+                min=0,
+                max=30,
+                step=1,
+                value=q["window"],
+                marks={0: "0", 10: "10", 20: "20", 30: "30"},
+                className="trail-slider",
+            ),
+            html.Div("Focus recording", className="control-label"),
+            dcc.Dropdown(
+                id="focus",
+                options=[],
+                value=q["focus"],
+                clearable=False,
+                className="dropdown",
+                placeholder="select a recording",
+            ),
+            html.Div("keys: ← → step · space play · [ ] previous / next recording", className="muted keys-hint"),
+        ],
+    )
 
 
 def _browser() -> html.Div:
-    head = html.Div(className="rec-row rec-head", children=[
-        html.Span("checkpoint"), html.Span("task"), html.Span("series"), html.Span("seed"),
-        html.Span("ep"), html.Span("won"), html.Span("len"), html.Span("return"), html.Span("status")])
-    return html.Div(className="browser card", children=[
-        html.Div(className="card-title", children=[html.Span("Recordings"), html.Span(id="rec-summary", className="muted")]),
-        head,
-        html.Div(id="rec-list", className="rec-list"),
-    ])
+    head = html.Div(
+        className="rec-row rec-head",
+        children=[
+            html.Span("checkpoint"),
+            html.Span("task"),
+            html.Span("series"),
+            html.Span("seed"),
+            html.Span("ep"),
+            html.Span("won"),
+            html.Span("len"),
+            html.Span("return"),
+            html.Span("status"),
+        ],
+    )
+    return html.Div(
+        className="browser card",
+        children=[
+            html.Div(
+                className="card-title",
+                children=[html.Span("Recordings"), html.Span(id="rec-summary", className="muted")],
+            ),
+            head,
+            html.Div(id="rec-list", className="rec-list"),
+        ],
+    )
 
 
-SELECTABLE = ("role-graph", "compare-graph")   # box / lasso select agent-steps in these
+SELECTABLE = ("role-graph", "compare-graph")  # box / lasso select agent-steps in these
 # step-dependent figures below the fold: drawn only while on screen (half the browser's work per step)
 DEFERRED = ("attn-bars", "mixer-bars")
 
@@ -95,20 +147,42 @@ def _graph(gid: str, height: int, cls: str = "") -> html.Div:
     """A graph with its SVG / PNG download buttons (fixed size, EXPORT_SIZE)."""
     config = dict(th.GRAPH_CONFIG)
     if gid in SELECTABLE:
-        config["modeBarButtonsToRemove"] = [b for b in config["modeBarButtonsToRemove"] if b not in ("lasso2d", "select2d")]
+        config["modeBarButtonsToRemove"] = [
+            b for b in config["modeBarButtonsToRemove"] if b not in ("lasso2d", "select2d")
+        ]
     w, h, scale = EXPORT_SIZE.get(gid, (1200, 700, 2))
     config["toImageButtonOptions"] = {"format": "png", "width": w, "height": h, "scale": scale, "filename": gid}
     theme = "light" if gid in PUBLICATION else "dark"
-    buttons = [html.Button(fmt.upper(), className="dl-btn",
-                           title=f"download as {fmt.upper()}, " + (f"{w} x {h} px" if fmt == "svg" else
-                                                                   f"{w * scale} x {h * scale} px"),
-                           **{"data-graph": gid, "data-format": fmt, "data-width": str(w), "data-height": str(h),
-                              "data-scale": str(scale), "data-theme": theme})
-               for fmt in ("svg", "png")]
-    return html.Div(className="graph-wrap", children=[
-        html.Div(className="dl", children=buttons),
-        dcc.Graph(id=gid, config=config, className=f"graph {cls}".strip(), style={"height": f"{height}px"},
-                  figure=th.message_figure("select a recording", height=height))])
+    buttons = [
+        html.Button(
+            fmt.upper(),
+            className="dl-btn",
+            title=f"download as {fmt.upper()}, "
+            + (f"{w} x {h} px" if fmt == "svg" else f"{w * scale} x {h * scale} px"),
+            **{
+                "data-graph": gid,
+                "data-format": fmt,
+                "data-width": str(w),
+                "data-height": str(h),
+                "data-scale": str(scale),
+                "data-theme": theme,
+            },
+        )
+        for fmt in ("svg", "png")
+    ]
+    return html.Div(
+        className="graph-wrap",
+        children=[
+            html.Div(className="dl", children=buttons),
+            dcc.Graph(
+                id=gid,
+                config=config,
+                className=f"graph {cls}".strip(),
+                style={"height": f"{height}px"},
+                figure=th.message_figure("select a recording", height=height),
+            ),
+        ],
+    )
 
 
 def _page_query() -> str | None:
@@ -136,7 +210,7 @@ def _apply_props(component, props: dict) -> None:
         for k, v in props[cid].items():
             setattr(component, k, v)
     kids = getattr(component, "children", None)
-    for k in (kids if isinstance(kids, (list, tuple)) else [kids]):
+    for k in kids if isinstance(kids, (list, tuple)) else [kids]:
         if hasattr(k, "to_plotly_json"):
             _apply_props(k, props)
 
@@ -147,23 +221,44 @@ def initial_props(root, service: ProjectionService, q: dict) -> dict:
     selected = q["rec"] if selected is no_update else selected
     version = selection_version(root, selected, sig, None)
     opts, focus = focus_options(root, version, q["focus"])
-    out = {"rec-list": {"children": rows}, "listing-sig": {"data": sig}, "alerts": {"children": errors},
-           "rec-summary": {"children": summary}, "live-badge": {"children": badge}, "selected": {"data": selected},
-           "version": {"data": version}, "focus": {"options": opts, "value": focus}}
+    out = {
+        "rec-list": {"children": rows},
+        "listing-sig": {"data": sig},
+        "alerts": {"children": errors},
+        "rec-summary": {"children": summary},
+        "live-badge": {"children": badge},
+        "selected": {"data": selected},
+        "version": {"data": version},
+        "focus": {"options": opts, "value": focus},
+    }
     if not focus:
         return out
     last, marks, step, agents, agent, heads, head, alerts = focus_meta(
-        root, focus, version, q["step"], ["follow"], q["agent"], q["heads"])
-    out.update({"step": {"max": last, "marks": marks, "value": step}, "agent": {"options": agents, "value": agent},
-                "head": {"options": heads, "value": head}, "focus-alerts": {"children": alerts}})
+        root, focus, version, q["step"], ["follow"], q["agent"], q["heads"]
+    )
+    out.update(
+        {
+            "step": {"max": last, "marks": marks, "value": step},
+            "agent": {"options": agents, "value": agent},
+            "head": {"options": heads, "value": head},
+            "focus-alerts": {"children": alerts},
+        }
+    )
     proj, progress, tick_off = projection_status(service, root, version, q["projection"], 0, None)
-    out.update({"proj": {"data": proj}, "progress": {"children": progress},
-                "progress-tick": {"disabled": tick_off}})
-    role, map_fig, bars, mbars, label, info = step_views(service, root, step, proj, focus, q["colour"], q["window"],
-                                                         agent, head, ["attention"])
+    out.update({"proj": {"data": proj}, "progress": {"children": progress}, "progress-tick": {"disabled": tick_off}})
+    role, map_fig, bars, mbars, label, info = step_views(
+        service, root, step, proj, focus, q["colour"], q["window"], agent, head, ["attention"]
+    )
     timeline, heat, mixer = episode_views(root, focus, agent, head, version)
-    for gid, fig in (("role-graph", role), ("map-graph", map_fig), ("attn-bars", bars), ("mixer-bars", mbars),
-                     ("timeline-graph", timeline), ("attn-heat", heat), ("mixer-heat", mixer)):
+    for gid, fig in (
+        ("role-graph", role),
+        ("map-graph", map_fig),
+        ("attn-bars", bars),
+        ("mixer-bars", mbars),
+        ("timeline-graph", timeline),
+        ("attn-heat", heat),
+        ("mixer-heat", mixer),
+    ):
         out[gid] = {"figure": fig}
     out["map-legend"] = {"children": map_legend(root, focus)}
     out["step-label"] = {"children": label}
@@ -172,104 +267,273 @@ def initial_props(root, service: ProjectionService, q: dict) -> dict:
 
 
 def _page(root: Path, q: dict) -> html.Div:
-    transport = html.Div(className="transport card", children=[
-        html.Button("▶ Play", id="play", n_clicks=0, className="play-btn"),
-        html.Div(className="step-slider", children=[
-            dcc.Slider(id="step", min=0, max=max(1, q["step"] or 0), step=1, value=q["step"] or 0, marks=None,
-                       updatemode="drag", tooltip={"placement": "top", "always_visible": False})]),
-        html.Div(className="step-readout", children=[
-            html.Div(id="step-label", className="step-label", children="step 0 / 0"),
-            html.Div(id="step-info", className="step-info muted")]),
-        dcc.Checklist(id="follow", options=[{"label": " follow live", "value": "follow"}], value=["follow"],
-                      className="follow", inputClassName="rec-input"),
-    ])
-    episode = html.Div(className="tab-body", children=[
-        html.Div(className="grid-2", children=[
-            html.Div(className="card", children=[
-                _graph("role-graph", 470),
-                html.Div(className="selection-bar", children=[
-                    html.Div(id="selection-list", className="selection-list muted",
-                             children="box or lasso points (toolbar) to select agent-steps"),
-                    html.Button("export CSV", id="export-csv", n_clicks=0, className="small-btn",
-                                title="the selected agent-steps (or, with none selected, every step of the focus "
-                                      "recording): 2-D coordinates, cluster, role name and profile fields"),
-                    dcc.Download(id="download-csv")])]),
-            html.Div(className="card", children=[
-                _graph("map-graph", 470),
-                html.Div(id="map-legend", className="map-legend"),
-                dcc.Checklist(id="map-opts", value=["attention"], inline=True, className="map-opts",
-                              inputClassName="rec-input",
-                              options=[{"label": " attention of the inspected agent", "value": "attention"},
-                                       {"label": " show dead units (faded)", "value": "dead"}])]),
-        ]),
-        html.Div(className="card", children=[_graph("timeline-graph", 330)]),
-        html.Div(className="card inspector", children=[
-            html.Div(className="card-title", children=[
-                html.Span("Attention inspector"),
-                html.Div(className="inspector-controls", children=[
-                    html.Span("agent", className="muted"),
-                    dcc.Dropdown(id="agent", value=q["agent"], clearable=False, className="dropdown small",
-                                 options=[] if q["agent"] is None else [{"label": f"agent {q['agent']}",
-                                                                          "value": q["agent"]}]),
-                    html.Span("heads", className="muted"),
-                    dcc.Dropdown(id="head", options=[{"label": "mean", "value": "mean"}] + (
-                        [{"label": q["heads"], "value": q["heads"]}] if q["heads"] != "mean" else []), value=q["heads"],
-                                 clearable=False, className="dropdown small")])]),
-            html.Div(className="grid-attn", children=[
-                _graph("attn-heat", 380), _graph("attn-bars", 380),
-                _graph("mixer-heat", 380), _graph("mixer-bars", 380)]),
-        ]),
-    ])
-    fig3 = html.Div(className="tab-body", children=[
-        html.Div(className="card", children=[
-            html.P(className="muted note", children=(
-                "The paper's Figure 3: the focus recording's role embeddings at the start, the middle and the end "
-                "of the episode, in the same projection (pick t-SNE to match the paper). Dashed circles surround "
-                "each role cluster; numbers are agents.")),
-            _graph("fig3-graph", 430)])])
-    compare = html.Div(className="tab-body", children=[
-        html.Div(className="card", children=[
-            html.Div(className="card-title", children=[
-                html.Span("One projection over every selected recording"),
-                html.Div(className="inspector-controls", children=[
-                    dcc.RadioItems(id="compare-colour", value=q["compare"], inline=True, className="pills",
-                                   options=[{"label": "task", "value": "task"},
+    transport = html.Div(
+        className="transport card",
+        children=[
+            html.Button("▶ Play", id="play", n_clicks=0, className="play-btn"),
+            html.Div(
+                className="step-slider",
+                children=[
+                    dcc.Slider(
+                        id="step",
+                        min=0,
+                        max=max(1, q["step"] or 0),
+                        step=1,
+                        value=q["step"] or 0,
+                        marks=None,
+                        updatemode="drag",
+                        tooltip={"placement": "top", "always_visible": False},
+                    )
+                ],
+            ),
+            html.Div(
+                className="step-readout",
+                children=[
+                    html.Div(id="step-label", className="step-label", children="step 0 / 0"),
+                    html.Div(id="step-info", className="step-info muted"),
+                ],
+            ),
+            dcc.Checklist(
+                id="follow",
+                options=[{"label": " follow live", "value": "follow"}],
+                value=["follow"],
+                className="follow",
+                inputClassName="rec-input",
+            ),
+        ],
+    )
+    episode = html.Div(
+        className="tab-body",
+        children=[
+            html.Div(
+                className="grid-2",
+                children=[
+                    html.Div(
+                        className="card",
+                        children=[
+                            _graph("role-graph", 470),
+                            html.Div(
+                                className="selection-bar",
+                                children=[
+                                    html.Div(
+                                        id="selection-list",
+                                        className="selection-list muted",
+                                        children="box or lasso points (toolbar) to select agent-steps",
+                                    ),
+                                    html.Button(
+                                        "export CSV",
+                                        id="export-csv",
+                                        n_clicks=0,
+                                        className="small-btn",
+                                        title="the selected agent-steps (or, with none selected, every step of the focus "
+                                        "recording): 2-D coordinates, cluster, role name and profile fields",
+                                    ),
+                                    dcc.Download(id="download-csv"),
+                                ],
+                            ),
+                        ],
+                    ),
+                    html.Div(
+                        className="card",
+                        children=[
+                            _graph("map-graph", 470),
+                            html.Div(id="map-legend", className="map-legend"),
+                            dcc.Checklist(
+                                id="map-opts",
+                                value=["attention"],
+                                inline=True,
+                                className="map-opts",
+                                inputClassName="rec-input",
+                                options=[
+                                    {"label": " attention of the inspected agent", "value": "attention"},
+                                    {"label": " show dead units (faded)", "value": "dead"},
+                                ],
+                            ),
+                        ],
+                    ),
+                ],
+            ),
+            html.Div(className="card", children=[_graph("timeline-graph", 330)]),
+            html.Div(
+                className="card inspector",
+                children=[
+                    html.Div(
+                        className="card-title",
+                        children=[
+                            html.Span("Attention inspector"),
+                            html.Div(
+                                className="inspector-controls",
+                                children=[
+                                    html.Span("agent", className="muted"),
+                                    dcc.Dropdown(
+                                        id="agent",
+                                        value=q["agent"],
+                                        clearable=False,
+                                        className="dropdown small",
+                                        options=[]
+                                        if q["agent"] is None
+                                        else [{"label": f"agent {q['agent']}", "value": q["agent"]}],
+                                    ),
+                                    html.Span("heads", className="muted"),
+                                    dcc.Dropdown(
+                                        id="head",
+                                        options=[{"label": "mean", "value": "mean"}]
+                                        + (
+                                            [{"label": q["heads"], "value": q["heads"]}] if q["heads"] != "mean" else []
+                                        ),
+                                        value=q["heads"],
+                                        clearable=False,
+                                        className="dropdown small",
+                                    ),
+                                ],
+                            ),
+                        ],
+                    ),
+                    html.Div(
+                        className="grid-attn",
+                        children=[
+                            _graph("attn-heat", 380),
+                            _graph("attn-bars", 380),
+                            _graph("mixer-heat", 380),
+                            _graph("mixer-bars", 380),
+                        ],
+                    ),
+                ],
+            ),
+        ],
+    )
+    fig3 = html.Div(
+        className="tab-body",
+        children=[
+            html.Div(
+                className="card",
+                children=[
+                    html.P(
+                        className="muted note",
+                        children=(
+                            "The paper's Figure 3: the focus recording's role embeddings at the start, the middle and the end "
+                            "of the episode, in the same projection (pick t-SNE to match the paper). Dashed circles surround "
+                            "each role cluster; numbers are agents."
+                        ),
+                    ),
+                    _graph("fig3-graph", 430),
+                ],
+            )
+        ],
+    )
+    compare = html.Div(
+        className="tab-body",
+        children=[
+            html.Div(
+                className="card",
+                children=[
+                    html.Div(
+                        className="card-title",
+                        children=[
+                            html.Span("One projection over every selected recording"),
+                            html.Div(
+                                className="inspector-controls",
+                                children=[
+                                    dcc.RadioItems(
+                                        id="compare-colour",
+                                        value=q["compare"],
+                                        inline=True,
+                                        className="pills",
+                                        options=[
+                                            {"label": "task", "value": "task"},
                                             {"label": "checkpoint", "value": "checkpoint"},
                                             {"label": "recording", "value": "recording"},
                                             {"label": "cluster", "value": "cluster"},
-                                            {"label": "matched role", "value": "matched"}]),
-                    dcc.Checklist(id="compare-alive", value=[], className="follow", inputClassName="rec-input",
-                                  options=[{"label": " alive agents only", "value": "alive"}])])]),
-            _graph("compare-graph", 560)])])
-    return html.Div(className="app", children=[
-        html.Header(className="topbar", children=[
-            html.Div(className="brand", children=[html.Span("mcrr", className="brand-mark"),
-                                                  html.Span("role studio", className="brand-sub")]),
-            html.Div(className="root muted", children=[html.Span("recordings: "), html.Code(str(root))]),
-            html.Div(id="live-badge", className="live-badge"),
-        ]),
-        html.Div(id="alerts", className="alerts"),         # files the listing cannot read
-        html.Div(id="focus-alerts", className="alerts"),   # the selection / focus recording
-        html.Div(className="top-grid", children=[_browser(), _controls(q)]),
-        transport,
-        dcc.Tabs(id="tabs", value=q["tab"], className="tabs", parent_className="tabs-parent", children=[
-            dcc.Tab(label="Episode", value="episode", className="tab", selected_className="tab--selected",
-                    children=episode),
-            dcc.Tab(label="Figure 3 · early / middle / late", value="fig3", className="tab",
-                    selected_className="tab--selected", children=fig3),
-            dcc.Tab(label="Cross-task comparison", value="compare", className="tab",
-                    selected_className="tab--selected", children=compare),
-            dcc.Tab(label="Roles", value="roles", className="tab", selected_className="tab--selected",
-                    children=roles_tab.roles_layout()),
-        ]),
-        dcc.Interval(id="poll", interval=POLL_MS, n_intervals=0),
-        dcc.Interval(id="progress-tick", interval=PROGRESS_MS, disabled=True),
-        dcc.Store(id="listing-sig"), dcc.Store(id="selected", data=q["rec"]), dcc.Store(id="version"),
-        dcc.Store(id="proj"), dcc.Store(id="marker-sink"), dcc.Store(id="url-sink"),
-        dcc.Store(id="paused", data=True), dcc.Store(id="selection", data={"points": []}),
-        *[dcc.Store(id=f"{gid}-data") for gid in DEFERRED],
-        html.Div(id="play-config", style={"display": "none"}, **{"data-play-ms": str(PLAY_MS)}),
-    ])
+                                            {"label": "matched role", "value": "matched"},
+                                        ],
+                                    ),
+                                    dcc.Checklist(
+                                        id="compare-alive",
+                                        value=[],
+                                        className="follow",
+                                        inputClassName="rec-input",
+                                        options=[{"label": " alive agents only", "value": "alive"}],
+                                    ),
+                                ],
+                            ),
+                        ],
+                    ),
+                    _graph("compare-graph", 560),
+                ],
+            )
+        ],
+    )
+    return html.Div(
+        className="app",
+        children=[
+            html.Header(
+                className="topbar",
+                children=[
+                    html.Div(
+                        className="brand",
+                        children=[
+                            html.Span("mcrr", className="brand-mark"),
+                            html.Span("role studio", className="brand-sub"),
+                        ],
+                    ),
+                    html.Div(className="root muted", children=[html.Span("recordings: "), html.Code(str(root))]),
+                    html.Div(id="live-badge", className="live-badge"),
+                ],
+            ),
+            html.Div(id="alerts", className="alerts"),  # files the listing cannot read
+            html.Div(id="focus-alerts", className="alerts"),  # the selection / focus recording
+            html.Div(className="top-grid", children=[_browser(), _controls(q)]),
+            transport,
+            dcc.Tabs(
+                id="tabs",
+                value=q["tab"],
+                className="tabs",
+                parent_className="tabs-parent",
+                children=[
+                    dcc.Tab(
+                        label="Episode",
+                        value="episode",
+                        className="tab",
+                        selected_className="tab--selected",
+                        children=episode,
+                    ),
+                    dcc.Tab(
+                        label="Figure 3 · early / middle / late",
+                        value="fig3",
+                        className="tab",
+                        selected_className="tab--selected",
+                        children=fig3,
+                    ),
+                    dcc.Tab(
+                        label="Cross-task comparison",
+                        value="compare",
+                        className="tab",
+                        selected_className="tab--selected",
+                        children=compare,
+                    ),
+                    dcc.Tab(
+                        label="Roles",
+                        value="roles",
+                        className="tab",
+                        selected_className="tab--selected",
+                        children=roles_tab.roles_layout(),
+                    ),
+                ],
+            ),
+            dcc.Interval(id="poll", interval=POLL_MS, n_intervals=0),
+            dcc.Interval(id="progress-tick", interval=PROGRESS_MS, disabled=True),
+            dcc.Store(id="listing-sig"),
+            dcc.Store(id="selected", data=q["rec"]),
+            dcc.Store(id="version"),
+            dcc.Store(id="proj"),
+            dcc.Store(id="marker-sink"),
+            dcc.Store(id="url-sink"),
+            dcc.Store(id="paused", data=True),
+            dcc.Store(id="selection", data={"points": []}),
+            *[dcc.Store(id=f"{gid}-data") for gid in DEFERRED],
+            html.Div(id="play-config", style={"display": "none"}, **{"data-play-ms": str(PLAY_MS)}),
+        ],
+    )
 
 
 def _short(root, err) -> str:
@@ -283,32 +547,72 @@ def _fmt_won(won):
     return "—" if won is None else ("✓" if won else "✗")
 
 
-ROW = "rec-row"   # pattern-matching id type of a recording's row: {"type": ROW, "rid": <id>}
+ROW = "rec-row"  # pattern-matching id type of a recording's row: {"type": ROW, "rid": <id>}
 
 
 def _row(r: RecordingRow, selected: bool) -> html.Button:
     """One row of the browser: a toggle button (click to select / deselect)."""
     cls = "rec-btn" + (" selected" if selected else "")
     if r.error:
-        return html.Button(id={"type": ROW, "rid": r.id}, className=cls, disabled=True, title=r.error, children=[
-            html.Span(className="check"),
-            html.Div(className="rec-row rec-row-error", children=[
-                html.Span(r.id, className="rec-id"), html.Span("damaged or foreign file", className="badge badge-error")])])
+        return html.Button(
+            id={"type": ROW, "rid": r.id},
+            className=cls,
+            disabled=True,
+            title=r.error,
+            children=[
+                html.Span(className="check"),
+                html.Div(
+                    className="rec-row rec-row-error",
+                    children=[
+                        html.Span(r.id, className="rec-id"),
+                        html.Span("damaged or foreign file", className="badge badge-error"),
+                    ],
+                ),
+            ],
+        )
     kind = r.task_kind or "?"
-    status = html.Span(className="status", children=html.Span([html.Span(className="pulse"), "running"],
-                                                               className="badge badge-live")
-                       if r.status == "running" else html.Span(r.status, className="badge badge-done"))
-    return html.Button(id={"type": ROW, "rid": r.id}, className=cls, title=r.id, n_clicks=0, children=[
-        html.Span(className="check"),
-        html.Div(className="rec-row", children=[
-            html.Span(r.checkpoint, className="rec-ckpt"),
-            html.Span([html.Span(r.task, className="rec-task"), html.Span(kind, className=f"badge badge-{kind}")]
-                      + ([html.Span("rules", className="badge badge-rules", title=f"simulator rules: {r.rules}")]
-                         if r.rules != "-" else []), className="rec-task-cell"),
-            html.Span(r.series), html.Span(str(r.seed)), html.Span(str(r.episode)),
-            html.Span(_fmt_won(None if r.status == "running" else r.won),
-                      className="" if r.status == "running" else ("won-yes" if r.won else ("won-no" if r.won is False else ""))),
-            html.Span(str(r.length)), html.Span("—" if r.ret is None else f"{r.ret:.2f}"), status])])
+    status = html.Span(
+        className="status",
+        children=html.Span([html.Span(className="pulse"), "running"], className="badge badge-live")
+        if r.status == "running"
+        else html.Span(r.status, className="badge badge-done"),
+    )
+    return html.Button(
+        id={"type": ROW, "rid": r.id},
+        className=cls,
+        title=r.id,
+        n_clicks=0,
+        children=[
+            html.Span(className="check"),
+            html.Div(
+                className="rec-row",
+                children=[
+                    html.Span(r.checkpoint, className="rec-ckpt"),
+                    html.Span(
+                        [html.Span(r.task, className="rec-task"), html.Span(kind, className=f"badge badge-{kind}")]
+                        + (
+                            [html.Span("rules", className="badge badge-rules", title=f"simulator rules: {r.rules}")]
+                            if r.rules != "-"
+                            else []
+                        ),
+                        className="rec-task-cell",
+                    ),
+                    html.Span(r.series),
+                    html.Span(str(r.seed)),
+                    html.Span(str(r.episode)),
+                    html.Span(
+                        _fmt_won(None if r.status == "running" else r.won),
+                        className=""
+                        if r.status == "running"
+                        else ("won-yes" if r.won else ("won-no" if r.won is False else "")),
+                    ),
+                    html.Span(str(r.length)),
+                    html.Span("—" if r.ret is None else f"{r.ret:.2f}"),
+                    status,
+                ],
+            ),
+        ],
+    )
 
 
 def refresh_recordings(root, n_intervals, selected, prev_sig):
@@ -327,12 +631,23 @@ def refresh_recordings(root, n_intervals, selected, prev_sig):
     children = [_row(r, r.id in sel) for r in rows]
     errors = [html.Div(className="alert", children=[html.B("Cannot read "), r.error]) for r in rows if r.error]
     n_run = sum(1 for r in rows if r.status == "running" and not r.error)
-    summary = f"{len(good)} recording{'s' if len(good) != 1 else ''}" + (f" · {len(rows) - len(good)} unreadable" if len(rows) > len(good) else "")
+    summary = f"{len(good)} recording{'s' if len(good) != 1 else ''}" + (
+        f" · {len(rows) - len(good)} unreadable" if len(rows) > len(good) else ""
+    )
     if not rows:
-        summary = (f"no traces yet — run `mcrr replay CKPT --task T --out {Path(root) / 'NAME'}` "
-                   "(this list refreshes by itself)")
+        summary = (
+            f"no traces yet — run `mcrr replay CKPT --task T --out {Path(root) / 'NAME'}` "
+            "(this list refreshes by itself)"
+        )
     badge = [html.Span(className="pulse"), f"{n_run} live"] if n_run else []
-    return children, sig, errors, summary, badge, (no_update if sel == (selected or []) and prev_sig is not None else sel)
+    return (
+        children,
+        sig,
+        errors,
+        summary,
+        badge,
+        (no_update if sel == (selected or []) and prev_sig is not None else sel),
+    )
 
 
 def toggle_recording(root, clicked, selected):
@@ -345,7 +660,7 @@ def toggle_recording(root, clicked, selected):
         return no_update
     sel = list(selected or [])
     if clicked not in sel and len(sel) >= guard.LIMITS.ids_per_request:
-        return no_update   # at most LIMITS.ids_per_request at once (selection_version says so)
+        return no_update  # at most LIMITS.ids_per_request at once (selection_version says so)
     return [s for s in sel if s != clicked] if clicked in sel else sel + [clicked]
 
 
@@ -365,7 +680,8 @@ def selection_version(root, selected, sig, prev):
         selected = selected[:cap]
     for rid in selected:
         try:
-            stamps.append("%d:%d" % file_stamp(resolve_id(root, rid)))   # a string survives JSON exactly
+            mtime_ns, size = file_stamp(resolve_id(root, rid))
+            stamps.append(f"{mtime_ns:d}:{size:d}")  # a string survives JSON exactly
             ids.append(rid)
         except (UnsafePath, OSError) as e:
             errors.append(_short(root, e))
@@ -402,11 +718,19 @@ def focus_meta(root, focus, version, step, follow, agent_prev, head_prev):
     if view.running and follow and "follow" in follow:
         step = last
     step = min(max(step, 0), last)
-    agents = [{"label": view.agent_label(i) + ("" if view.death_step(i) is None else f" · † step {view.death_step(i)}"),
-               "value": i} for i in range(view.N)]
+    agents = [
+        {
+            "label": view.agent_label(i) + ("" if view.death_step(i) is None else f" · † step {view.death_step(i)}"),
+            "value": i,
+        }
+        for i in range(view.N)
+    ]
     agent = agent_prev if isinstance(agent_prev, int) and 0 <= agent_prev < view.N else view.first_alive_agent(step)
-    heads = [{"label": "mean", "value": "mean"}] + [{"label": f"head {h}", "value": str(h)} for h in range(view.n_heads)] \
+    heads = (
+        [{"label": "mean", "value": "mean"}]
+        + [{"label": f"head {h}", "value": str(h)} for h in range(view.n_heads)]
         + [{"label": "all heads", "value": "all"}]
+    )
     head = head_prev if head_prev in [h["value"] for h in heads] else "mean"
     return last, marks, step, agents, agent, heads, head, alerts
 
@@ -431,18 +755,25 @@ def _progress_children(st) -> list:
     if st.state == "ready":
         p = st.projection
         how = "loaded from the cache file" if p.source == "disk cache" else f"fitted in {p.seconds:.2f} s"
-        sub = (f" · fitted on {p.fitted_points:,}, the rest placed by transform"
-               if 0 < p.fitted_points < p.n_points else "")
-        return [html.Div(className="bar done", children=html.Div(className="fill", style={"width": "100%"})),
-                html.Span(f"{name} ready · {p.n_points:,} points · {how}{sub}", className="muted")]
+        sub = (
+            f" · fitted on {p.fitted_points:,}, the rest placed by transform"
+            if 0 < p.fitted_points < p.n_points
+            else ""
+        )
+        return [
+            html.Div(className="bar done", children=html.Div(className="fill", style={"width": "100%"})),
+            html.Span(f"{name} ready · {p.n_points:,} points · {how}{sub}", className="muted"),
+        ]
     width = f"{100 * st.fraction:.0f}%" if st.fraction is not None else None
     fill = html.Div(className="fill", style={"width": width}) if width else html.Div(className="fill indeterminate")
     extra = ""
     if st.state == "stale" and st.projection is not None:
         extra = f" · showing the {METHODS.get(st.projection.method, st.projection.method)} fit meanwhile"
     left = f" · about {st.eta:.0f} s left" if st.eta is not None else ""
-    return [html.Div(className="bar", children=fill),
-            html.Span(f"{name}: {st.phase} · {st.elapsed:.1f} s{left}{extra}", className="progress-text")]
+    return [
+        html.Div(className="bar", children=fill),
+        html.Span(f"{name}: {st.phase} · {st.elapsed:.1f} s{left}{extra}", className="progress-text"),
+    ]
 
 
 def projection_status(service: ProjectionService, root, version, method, tick, prev):
@@ -507,22 +838,34 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
     else:
         _, coords, p, note = got
         plane_q = roles_tab.step_plane_silhouette(coords, view.cluster, s)
-        role = fg.role_figure(view, coords, s, colour or "cluster", int(trail or 0), extent=p.extent,
-                              highlight=agent, method=METHODS.get(p.method, p.method), note=note,
-                              explained=p.explained)
+        role = fg.role_figure(
+            view,
+            coords,
+            s,
+            colour or "cluster",
+            int(trail or 0),
+            extent=p.extent,
+            highlight=agent,
+            method=METHODS.get(p.method, p.method),
+            note=note,
+            explained=p.explained,
+        )
     opts = map_opts or []
     att = fg.head_weights(view.ent_att[s, agent], view.ent_att_mean[s, agent], head if head != "all" else "mean")
-    map_fig = fg.map_figure(view, s, attention=att if "attention" in opts else None, agent=agent,
-                            show_dead="dead" in opts)
+    map_fig = fg.map_figure(
+        view, s, attention=att if "attention" in opts else None, agent=agent, show_dead="dead" in opts
+    )
     bars = fg.attention_bars(view, agent, head or "mean", s)
     mbars = fg.mixer_bars(view, agent, s)
     label = f"step {s} / {view.T - 1}"
-    n_alive = int(view.alive[s, :view.N].sum()), int(view.alive[s, view.N:].sum())
+    n_alive = int(view.alive[s, : view.N].sum()), int(view.alive[s, view.N :].sum())
     q = view.quality[s]
     to_go = "" if view.return_to_go is None else f" (discounted return to go {view.return_to_go[s]:.2f})"
-    info = [f"{n_alive[0]} vs {n_alive[1]} alive · reward {view.reward[s]:.3f} · Q_tot {view.q_tot[s]:.2f}{to_go} · "
-            f"silhouette {'—' if not np.isfinite(q) else f'{q:.2f}'} in {view.cluster_symbol}"
-            + ("" if plane_q is None else f", {'—' if not np.isfinite(plane_q) else f'{plane_q:.2f}'} in the plane")]
+    info = [
+        f"{n_alive[0]} vs {n_alive[1]} alive · reward {view.reward[s]:.3f} · Q_tot {view.q_tot[s]:.2f}{to_go} · "
+        f"silhouette {'—' if not np.isfinite(q) else f'{q:.2f}'} in {view.cluster_symbol}"
+        + ("" if plane_q is None else f", {'—' if not np.isfinite(plane_q) else f'{plane_q:.2f}'} in the plane")
+    ]
     if view.running:
         info.append(html.Span(" · live", className="live-inline"))
     return role, map_fig, bars, mbars, label, info
@@ -545,8 +888,11 @@ def episode_views(root, focus, agent, head, version, selection=None):
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else view.first_alive_agent(0)
     head = guard.head_choice(head, view.n_heads)
     picked = [(t, i) for rid, t, i in parse_selected_points(selection) if rid == focus]
-    return (fg.timeline_figure(view, selected=picked, agent=agent), fg.attention_heatmap(view, agent, head or "mean"),
-            fg.mixer_heatmap(view, agent))
+    return (
+        fg.timeline_figure(view, selected=picked, agent=agent),
+        fg.attention_heatmap(view, agent, head or "mean"),
+        fg.mixer_heatmap(view, agent),
+    )
 
 
 def map_legend(root, focus):
@@ -557,8 +903,10 @@ def map_legend(root, focus):
         return []
     if view is None:
         return []
-    return [html.Span(className="legend-item", children=[html.Span(g, style={"color": c}, className="legend-glyph"),
-                                                          label]) for g, c, label in fg.map_legend_items(view)]
+    return [
+        html.Span(className="legend-item", children=[html.Span(g, style={"color": c}, className="legend-glyph"), label])
+        for g, c, label in fg.map_legend_items(view)
+    ]
 
 
 def figure3_view(service, root, proj, focus, colour):
@@ -566,22 +914,31 @@ def figure3_view(service, root, proj, focus, colour):
     if isinstance(got, str):
         return th.message_figure(got, title="Figure 3", height=430)
     view, coords, p, _ = got
-    return fg.figure3(view, coords, colour or "cluster", extent=p.extent, method=METHODS.get(p.method, p.method),
-                      explained=p.explained)
+    return fg.figure3(
+        view,
+        coords,
+        colour or "cluster",
+        extent=p.extent,
+        method=METHODS.get(p.method, p.method),
+        explained=p.explained,
+    )
 
 
 def compare_view(service, root, proj, mode, alive_only):
     p = service.get((proj or {}).get("shown"))
     if p is None:
-        return th.message_figure("select two or more recordings (a source and an unseen task, or two checkpoints)",
-                                 title="Cross-task comparison", height=560)
+        return th.message_figure(
+            "select two or more recordings (a source and an unseen task, or two checkpoints)",
+            title="Cross-task comparison",
+            height=560,
+        )
     views, coords, index = [], [], []
     for r, (rid, c) in enumerate(zip(p.ids, p.coords)):
         try:
             v = load_view(resolve_id(root, rid))
         except (TraceError, UnsafePath):
             continue
-        T = min(v.T, c.shape[0])   # a live recording may have grown past a stale projection
+        T = min(v.T, c.shape[0])  # a live recording may have grown past a stale projection
         if T > 0:
             views.append(v)
             coords.append(c[:T])
@@ -589,12 +946,20 @@ def compare_view(service, root, proj, mode, alive_only):
     if not views:
         return th.message_figure("no readable recording selected", height=560, error=True)
     caption = None
-    if mode == "matched":          # clusters renumbered to roles matched across the recordings
+    if mode == "matched":  # clusters renumbered to roles matched across the recordings
         views, caption = roles_tab.with_matched_roles(views, METHODS.get(p.method, p.method))
         mode = "cluster"
-    return fg.compare_figure(views, coords, mode or "task", METHODS.get(p.method, p.method), extent=p.extent,
-                             alive_only="alive" in (alive_only or []), caption=caption, explained=p.explained,
-                             rec_index=index)
+    return fg.compare_figure(
+        views,
+        coords,
+        mode or "task",
+        METHODS.get(p.method, p.method),
+        extent=p.extent,
+        alive_only="alive" in (alive_only or []),
+        caption=caption,
+        explained=p.explained,
+        rec_index=index,
+    )
 
 
 # ================================================================== play
@@ -623,7 +988,7 @@ def _click_agent(click, n_agents: int, kind: str):
         if isinstance(cd, (int, float)):
             return int(cd), (int(pt["x"]) if isinstance(pt.get("x"), (int, float)) else None)
         return None, None
-    if isinstance(cd, (int, float)) and 0 <= int(cd) < n_agents:   # map: allies are units 0..N-1
+    if isinstance(cd, (int, float)) and 0 <= int(cd) < n_agents:  # map: allies are units 0..N-1
         return int(cd), None
     return None, None
 
@@ -644,7 +1009,7 @@ def select_agent(root, focus, role_click, map_click, timeline_click, attn_click,
         agent, _ = _click_agent(map_click, view.N, "map")
     elif trigger == "timeline-graph":
         agent, step = _click_agent(timeline_click, view.N, "timeline")
-    elif trigger == "attn-heat":   # an entity row of the inspected agent: select that unit if it is an agent
+    elif trigger == "attn-heat":  # an entity row of the inspected agent: select that unit if it is an agent
         pts = (attn_click or {}).get("points") or []
         name = pts[0].get("y") if pts else None
         a = agent_prev if isinstance(agent_prev, int) and 0 <= agent_prev < view.N else 0
@@ -695,84 +1060,185 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
     def cb(*deps, **kw):
         return app.callback(*deps, **kw)
 
-    cb(Output("rec-list", "children"), Output("listing-sig", "data"), Output("alerts", "children"),
-       Output("rec-summary", "children"), Output("live-badge", "children"), Output("selected", "data"),
-       Input("poll", "n_intervals"), State("selected", "data"), State("listing-sig", "data"))(
-        lambda n, sel, sig: refresh_recordings(root, n, sel, sig))
+    cb(
+        Output("rec-list", "children"),
+        Output("listing-sig", "data"),
+        Output("alerts", "children"),
+        Output("rec-summary", "children"),
+        Output("live-badge", "children"),
+        Output("selected", "data"),
+        Input("poll", "n_intervals"),
+        State("selected", "data"),
+        State("listing-sig", "data"),
+    )(lambda n, sel, sig: refresh_recordings(root, n, sel, sig))
 
     def on_row_click(n_clicks, selected):
         trig = dash.ctx.triggered_id
         if not isinstance(trig, dict) or not any(n_clicks or []):
-            return no_update   # rows (re)drawn, not clicked
+            return no_update  # rows (re)drawn, not clicked
         hit = [n for i, n in zip(dash.ctx.inputs_list[0], n_clicks) if i["id"] == trig]
         if not hit or not hit[0]:
             return no_update
         return toggle_recording(root, trig.get("rid"), selected)
 
-    cb(Output("selected", "data", allow_duplicate=True), Input({"type": ROW, "rid": ALL}, "n_clicks"),
-       State("selected", "data"), prevent_initial_call=True)(on_row_click)
-    cb(Output({"type": ROW, "rid": ALL}, "className"), Input("selected", "data"),
-       State({"type": ROW, "rid": ALL}, "id"))(mark_rows)
-    cb(Output("version", "data"), Input("selected", "data"), Input("listing-sig", "data"), State("version", "data"),
-       prevent_initial_call=True)(
-        lambda sel, sig, prev: selection_version(root, sel, sig, prev))
-    cb(Output("focus", "options"), Output("focus", "value"), Input("version", "data"), State("focus", "value"),
-       prevent_initial_call=True)(
-        lambda v, f: focus_options(root, v, f))
-    cb(Output("step", "max"), Output("step", "marks"), Output("step", "value", allow_duplicate=True),
-       Output("agent", "options"),
-       Output("agent", "value"), Output("head", "options"), Output("head", "value"),
-       Output("focus-alerts", "children"),
-       Input("focus", "value"), Input("version", "data"), State("step", "value"), State("follow", "value"),
-       State("agent", "value"), State("head", "value"), prevent_initial_call=True)(
-        lambda f, v, s, fo, a, h: focus_meta(root, f, v, s, fo, a, h))
+    cb(
+        Output("selected", "data", allow_duplicate=True),
+        Input({"type": ROW, "rid": ALL}, "n_clicks"),
+        State("selected", "data"),
+        prevent_initial_call=True,
+    )(on_row_click)
+    cb(
+        Output({"type": ROW, "rid": ALL}, "className"),
+        Input("selected", "data"),
+        State({"type": ROW, "rid": ALL}, "id"),
+    )(mark_rows)
+    cb(
+        Output("version", "data"),
+        Input("selected", "data"),
+        Input("listing-sig", "data"),
+        State("version", "data"),
+        prevent_initial_call=True,
+    )(lambda sel, sig, prev: selection_version(root, sel, sig, prev))
+    cb(
+        Output("focus", "options"),
+        Output("focus", "value"),
+        Input("version", "data"),
+        State("focus", "value"),
+        prevent_initial_call=True,
+    )(lambda v, f: focus_options(root, v, f))
+    cb(
+        Output("step", "max"),
+        Output("step", "marks"),
+        Output("step", "value", allow_duplicate=True),
+        Output("agent", "options"),
+        Output("agent", "value"),
+        Output("head", "options"),
+        Output("head", "value"),
+        Output("focus-alerts", "children"),
+        Input("focus", "value"),
+        Input("version", "data"),
+        State("step", "value"),
+        State("follow", "value"),
+        State("agent", "value"),
+        State("head", "value"),
+        prevent_initial_call=True,
+    )(lambda f, v, s, fo, a, h: focus_meta(root, f, v, s, fo, a, h))
     # linked views: a click on an agent anywhere selects it; box / lasso selects agent-steps
-    cb(Output("agent", "value", allow_duplicate=True), Output("step", "value", allow_duplicate=True),
-       Input("role-graph", "clickData"), Input("map-graph", "clickData"), Input("timeline-graph", "clickData"),
-       Input("attn-heat", "clickData"), State("focus", "value"), State("agent", "value"), prevent_initial_call=True)(
-        lambda rc, mc, tc, ac, f, a: select_agent(root, f, rc, mc, tc, ac, a, dash.ctx.triggered_id))
-    cb(Output("selection", "data"), Input("role-graph", "selectedData"), Input("compare-graph", "selectedData"),
-       State("proj", "data"), State("focus", "value"), prevent_initial_call=True)(
-        lambda rs, cs, p, f: update_selection(service, root, p, f, rs, cs, dash.ctx.triggered_id))
+    cb(
+        Output("agent", "value", allow_duplicate=True),
+        Output("step", "value", allow_duplicate=True),
+        Input("role-graph", "clickData"),
+        Input("map-graph", "clickData"),
+        Input("timeline-graph", "clickData"),
+        Input("attn-heat", "clickData"),
+        State("focus", "value"),
+        State("agent", "value"),
+        prevent_initial_call=True,
+    )(lambda rc, mc, tc, ac, f, a: select_agent(root, f, rc, mc, tc, ac, a, dash.ctx.triggered_id))
+    cb(
+        Output("selection", "data"),
+        Input("role-graph", "selectedData"),
+        Input("compare-graph", "selectedData"),
+        State("proj", "data"),
+        State("focus", "value"),
+        prevent_initial_call=True,
+    )(lambda rs, cs, p, f: update_selection(service, root, p, f, rs, cs, dash.ctx.triggered_id))
     cb(Output("selection-list", "children"), Input("selection", "data"), prevent_initial_call=True)(
-        lambda sel: selection_summary(root, sel))
-    cb(Output("download-csv", "data"), Input("export-csv", "n_clicks"), State("selection", "data"),
-       State("proj", "data"), State("focus", "value"), prevent_initial_call=True)(
-        lambda n, sel, p, f: export_csv(service, root, n, sel, p, f))
-    app.clientside_callback(ClientsideFunction(namespace="mcrr", function_name="syncUrl"), Output("url-sink", "data"),
-                            Input("selected", "data"), Input("focus", "value"), Input("step", "value"),
-                            Input("method", "value"), Input("colour", "value"), Input("agent", "value"),
-                            Input("head", "value"), Input("tabs", "value"), Input("trail", "value"),
-                            Input("compare-colour", "value"))
-    cb(Output("proj", "data"), Output("progress", "children"), Output("progress-tick", "disabled"),
-       Input("version", "data"), Input("method", "value"), Input("progress-tick", "n_intervals"),
-       State("proj", "data"), prevent_initial_call=True)(
-        lambda v, m, t, prev: projection_status(service, root, v, m, t, prev))
+        lambda sel: selection_summary(root, sel)
+    )
+    cb(
+        Output("download-csv", "data"),
+        Input("export-csv", "n_clicks"),
+        State("selection", "data"),
+        State("proj", "data"),
+        State("focus", "value"),
+        prevent_initial_call=True,
+    )(lambda n, sel, p, f: export_csv(service, root, n, sel, p, f))
+    app.clientside_callback(
+        ClientsideFunction(namespace="mcrr", function_name="syncUrl"),
+        Output("url-sink", "data"),
+        Input("selected", "data"),
+        Input("focus", "value"),
+        Input("step", "value"),
+        Input("method", "value"),
+        Input("colour", "value"),
+        Input("agent", "value"),
+        Input("head", "value"),
+        Input("tabs", "value"),
+        Input("trail", "value"),
+        Input("compare-colour", "value"),
+    )
+    cb(
+        Output("proj", "data"),
+        Output("progress", "children"),
+        Output("progress-tick", "disabled"),
+        Input("version", "data"),
+        Input("method", "value"),
+        Input("progress-tick", "n_intervals"),
+        State("proj", "data"),
+        prevent_initial_call=True,
+    )(lambda v, m, t, prev: projection_status(service, root, v, m, t, prev))
     # the bars go through a store: page.js draws them only while they are on screen (DEFERRED)
-    cb(Output("role-graph", "figure"), Output("map-graph", "figure"), Output("attn-bars-data", "data"),
-       Output("mixer-bars-data", "data"), Output("step-label", "children"), Output("step-info", "children"),
-       Input("step", "value"), Input("proj", "data"), Input("focus", "value"), Input("colour", "value"),
-       Input("trail", "value"), Input("agent", "value"), Input("head", "value"), Input("map-opts", "value"),
-       prevent_initial_call=True)(
-        lambda *a: step_views(service, root, *a))
+    cb(
+        Output("role-graph", "figure"),
+        Output("map-graph", "figure"),
+        Output("attn-bars-data", "data"),
+        Output("mixer-bars-data", "data"),
+        Output("step-label", "children"),
+        Output("step-info", "children"),
+        Input("step", "value"),
+        Input("proj", "data"),
+        Input("focus", "value"),
+        Input("colour", "value"),
+        Input("trail", "value"),
+        Input("agent", "value"),
+        Input("head", "value"),
+        Input("map-opts", "value"),
+        prevent_initial_call=True,
+    )(lambda *a: step_views(service, root, *a))
     for gid in DEFERRED:
-        app.clientside_callback(ClientsideFunction(namespace="mcrr", function_name="deferFigure"),
-                                Output(gid, "figure"), Input(f"{gid}-data", "data"), State(gid, "id"))
-    app.clientside_callback(ClientsideFunction(namespace="mcrr", function_name="markStep"),
-                            Output("marker-sink", "data"), Input("step", "value"))
-    cb(Output("timeline-graph", "figure"), Output("attn-heat", "figure"), Output("mixer-heat", "figure"),
-       Input("focus", "value"), Input("agent", "value"), Input("head", "value"), Input("version", "data"),
-       Input("selection", "data"), prevent_initial_call=True)(
-        lambda *a: episode_views(root, *a))
+        app.clientside_callback(
+            ClientsideFunction(namespace="mcrr", function_name="deferFigure"),
+            Output(gid, "figure"),
+            Input(f"{gid}-data", "data"),
+            State(gid, "id"),
+        )
+    app.clientside_callback(
+        ClientsideFunction(namespace="mcrr", function_name="markStep"),
+        Output("marker-sink", "data"),
+        Input("step", "value"),
+    )
+    cb(
+        Output("timeline-graph", "figure"),
+        Output("attn-heat", "figure"),
+        Output("mixer-heat", "figure"),
+        Input("focus", "value"),
+        Input("agent", "value"),
+        Input("head", "value"),
+        Input("version", "data"),
+        Input("selection", "data"),
+        prevent_initial_call=True,
+    )(lambda *a: episode_views(root, *a))
     cb(Output("map-legend", "children"), Input("focus", "value"), prevent_initial_call=True)(
-        lambda f: map_legend(root, f))
+        lambda f: map_legend(root, f)
+    )
     cb(Output("fig3-graph", "figure"), Input("proj", "data"), Input("focus", "value"), Input("colour", "value"))(
-        lambda *a: figure3_view(service, root, *a))
-    cb(Output("compare-graph", "figure"), Input("proj", "data"), Input("compare-colour", "value"),
-       Input("compare-alive", "value"))(
-        lambda *a: compare_view(service, root, *a))
-    cb(Output("paused", "data"), Output("play", "children"), Output("play", "className"),
-       Input("play", "n_clicks"), State("paused", "data"), prevent_initial_call=True)(toggle_play)
+        lambda *a: figure3_view(service, root, *a)
+    )
+    cb(
+        Output("compare-graph", "figure"),
+        Input("proj", "data"),
+        Input("compare-colour", "value"),
+        Input("compare-alive", "value"),
+    )(lambda *a: compare_view(service, root, *a))
+    cb(
+        Output("paused", "data"),
+        Output("play", "children"),
+        Output("play", "className"),
+        Input("play", "n_clicks"),
+        State("paused", "data"),
+        prevent_initial_call=True,
+    )(toggle_play)
 
 
 PLOTLY_ROUTE = "/_mcrr/plotly.js"
@@ -784,10 +1250,16 @@ def _use_plotly_bundle(app: dash.Dash, path: Path) -> None:
     the browser parses a third of the script before the first plot. dcc.Graph uses
     `window.Plotly` when a script has defined it, so Dash's own bundle is dropped from the page."""
     from dash import dcc as _dcc
+
     _dcc._js_dist[:] = [d for d in _dcc._js_dist if d.get("namespace") != "plotly"]
     data = path.read_bytes()
-    app.server.add_url_rule(PLOTLY_ROUTE, "mcrr_plotly_js", lambda: flask.Response(
-        data, mimetype="application/javascript", headers={"Cache-Control": "public, max-age=86400"}))
+    app.server.add_url_rule(
+        PLOTLY_ROUTE,
+        "mcrr_plotly_js",
+        lambda: flask.Response(
+            data, mimetype="application/javascript", headers={"Cache-Control": "public, max-age=86400"}
+        ),
+    )
 
 
 def plotly_bundle_path(plotly_js=None) -> Path | None:
@@ -797,20 +1269,29 @@ def plotly_bundle_path(plotly_js=None) -> Path | None:
         return None
     path = Path(value).expanduser()
     if not path.is_file():
-        raise SystemExit(f"mcrr dashboard: plotly.js bundle {path} not found (MCRR_PLOTLY_JS / --plotly-js "
-                         "expected a .js file, e.g. plotly-cartesian.min.js from `npm pack plotly.js-cartesian-dist-min`)")
+        raise SystemExit(
+            f"mcrr dashboard: plotly.js bundle {path} not found (MCRR_PLOTLY_JS / --plotly-js "
+            "expected a .js file, e.g. plotly-cartesian.min.js from `npm pack plotly.js-cartesian-dist-min`)"
+        )
     return path
 
 
-def create_app(recordings_root, service: ProjectionService | None = None, host: str = "127.0.0.1",
-               allow_hosts=(), plotly_js=None) -> dash.Dash:
+def create_app(
+    recordings_root, service: ProjectionService | None = None, host: str = "127.0.0.1", allow_hosts=(), plotly_js=None
+) -> dash.Dash:
     """The Dash app serving the traces under `recordings_root` (and nothing else), answering
     requests whose Host names `host` (the address it is bound to) or one of allow_hosts;
     requests pass server_guard's checks."""
     root = Path(recordings_root).expanduser().resolve()
     bundle = plotly_bundle_path(plotly_js)
-    app = dash.Dash(__name__, assets_folder=str(ASSETS), title="mcrr · role studio", update_title=None,
-                    suppress_callback_exceptions=False, external_scripts=[PLOTLY_ROUTE] if bundle else [])
+    app = dash.Dash(
+        __name__,
+        assets_folder=str(ASSETS),
+        title="mcrr · role studio",
+        update_title=None,
+        suppress_callback_exceptions=False,
+        external_scripts=[PLOTLY_ROUTE] if bundle else [],
+    )
     if bundle:
         _use_plotly_bundle(app, bundle)
     service = service or ProjectionService()
@@ -823,13 +1304,16 @@ def create_app(recordings_root, service: ProjectionService | None = None, host: 
     return app
 
 
-def run_dashboard(recordings: str, host: str = "127.0.0.1", port: int = 8050, debug: bool = False,
-                  allow_hosts=(), plotly_js=None) -> None:
+def run_dashboard(
+    recordings: str, host: str = "127.0.0.1", port: int = 8050, debug: bool = False, allow_hosts=(), plotly_js=None
+) -> None:
     """Serve the dashboard (127.0.0.1 unless a host is given) until interrupted or sent SIGTERM."""
     root = Path(recordings).expanduser()
     if not root.is_dir():
-        raise SystemExit(f"mcrr dashboard: recordings folder {root} does not exist "
-                         f"(make one with `mcrr replay CKPT --task T --out {root}`)")
+        raise SystemExit(
+            f"mcrr dashboard: recordings folder {root} does not exist "
+            f"(make one with `mcrr replay CKPT --task T --out {root}`)"
+        )
     if not isinstance(port, int) or not 1 <= port <= 65535:
         raise SystemExit(f"mcrr dashboard: port {port!r} is not a TCP port (1-65535)")
     guard.warn_if_exposed(host, root.resolve())
@@ -841,4 +1325,5 @@ def run_dashboard(recordings: str, host: str = "127.0.0.1", port: int = 8050, de
 
 if __name__ == "__main__":  # python -m viz_app.dashboard.app RECORDINGS
     import sys
+
     run_dashboard(sys.argv[1] if len(sys.argv) > 1 else "recordings")

@@ -11,6 +11,7 @@ need (points to project, mean-over-heads attention, hover texts), computed once 
 small LRU keyed by (path, mtime, size), so a re-written (live) trace is re-read automatically
 and a step change only indexes arrays.
 """
+
 from __future__ import annotations
 
 import os
@@ -29,8 +30,16 @@ from mcrr_core.roles.space import caption as space_caption
 
 from .server_guard import UnsafePath, check_id, short
 
-__all__ = ["UnsafePath", "resolve_id", "file_stamp", "RecordingRow", "scan_recordings",
-           "RecordingView", "load_view", "clear_cache"]
+__all__ = [
+    "UnsafePath",
+    "resolve_id",
+    "file_stamp",
+    "RecordingRow",
+    "scan_recordings",
+    "RecordingView",
+    "load_view",
+    "clear_cache",
+]
 
 
 def resolve_id(root: str | Path, rid) -> Path:
@@ -66,7 +75,7 @@ class RecordingRow:
     length: int | None = None
     ret: float | None = None
     status: str = "error"
-    rules: str = "-"                     # simulator rules the episode was played under ("-": the defaults)
+    rules: str = "-"  # simulator rules the episode was played under ("-": the defaults)
     mtime_ns: int = 0
     error: str | None = None
 
@@ -102,13 +111,23 @@ def scan_recordings(root: str | Path) -> list[RecordingRow]:
             continue
         h = info.header
         try:
-            rows.append(RecordingRow(
-                id=rid, checkpoint=str(h.get("checkpoint", "")), task=str(h.get("task", "")),
-                task_kind=str(h.get("task_kind", "")), series=str(h.get("series", "")),
-                seed=h.get("seed"), episode=h.get("episode"), won=h.get("won"),
-                length=int(h.get("n_steps", 0)), ret=_float_or_none(h.get("return")),
-                status=str(h.get("status", "?")), rules=str((h.get("map") or {}).get("rules", "-")),
-                mtime_ns=mtime_ns))
+            rows.append(
+                RecordingRow(
+                    id=rid,
+                    checkpoint=str(h.get("checkpoint", "")),
+                    task=str(h.get("task", "")),
+                    task_kind=str(h.get("task_kind", "")),
+                    series=str(h.get("series", "")),
+                    seed=h.get("seed"),
+                    episode=h.get("episode"),
+                    won=h.get("won"),
+                    length=int(h.get("n_steps", 0)),
+                    ret=_float_or_none(h.get("return")),
+                    status=str(h.get("status", "?")),
+                    rules=str((h.get("map") or {}).get("rules", "-")),
+                    mtime_ns=mtime_ns,
+                )
+            )
         except (TypeError, ValueError) as e:
             rows.append(RecordingRow(id=rid, error=f"{rid}: bad header ({e})", mtime_ns=mtime_ns))
     return rows
@@ -125,39 +144,40 @@ def _float_or_none(x):
 @dataclass
 class RecordingView:
     """A trace with the arrays the figures index per step (shapes in brackets)."""
+
     path: Path
     stamp: tuple[int, int]
     header: dict
     T: int
     N: int
     M: int
-    points: np.ndarray         # [T, N, D] what is projected: role z, or embedding e when R = 0
-    points_kind: str           # "role" or "embedding"
-    cluster: np.ndarray        # [T, N] cluster_step (-1 dead)
-    agent_alive: np.ndarray    # [T, N] bool
-    unit_type: np.ndarray      # [U] index into UNIT_TYPES
-    unit_team: np.ndarray      # [U]
-    unit_labels: list          # [U] "ally3 marine"
-    type_names: list           # [U] "marine"
-    pos: np.ndarray            # [T+1, U, 2]
-    hp_frac: np.ndarray        # [T+1, U] (health + shield) / max
-    hp: np.ndarray             # [T+1, U]
-    hp_max: np.ndarray         # [U]
-    alive: np.ndarray          # [T+1, U] bool
-    target: np.ndarray         # [T+1, U]
-    ent_att_mean: np.ndarray   # [T, N, E] entity attention, mean over heads
-    ent_att: np.ndarray        # [T, N, heads, E]
-    ent_unit: np.ndarray       # [N, E] unit index of each entity
-    mixer_att: np.ndarray      # [T, N, X]
-    entity_names: list         # [N][E]
-    mixer_names: list          # [X]
-    quality: np.ndarray        # [T]
-    reward: np.ndarray         # [T]
-    q_tot: np.ndarray          # [T]
-    return_to_go: np.ndarray | None   # [T] discounted return from each step (None: trace without gamma)
-    hover: np.ndarray          # [T, N] str: agent, unit type, step, cluster, action, target, Q
-    action_text: np.ndarray    # [T, N] str: "attack → enemy 2 (marine) · Q 1.23"
-    map_extent: tuple          # (x0, x1, y0, y1) over the whole episode, padded
+    points: np.ndarray  # [T, N, D] what is projected: role z, or embedding e when R = 0
+    points_kind: str  # "role" or "embedding"
+    cluster: np.ndarray  # [T, N] cluster_step (-1 dead)
+    agent_alive: np.ndarray  # [T, N] bool
+    unit_type: np.ndarray  # [U] index into UNIT_TYPES
+    unit_team: np.ndarray  # [U]
+    unit_labels: list  # [U] "ally3 marine"
+    type_names: list  # [U] "marine"
+    pos: np.ndarray  # [T+1, U, 2]
+    hp_frac: np.ndarray  # [T+1, U] (health + shield) / max
+    hp: np.ndarray  # [T+1, U]
+    hp_max: np.ndarray  # [U]
+    alive: np.ndarray  # [T+1, U] bool
+    target: np.ndarray  # [T+1, U]
+    ent_att_mean: np.ndarray  # [T, N, E] entity attention, mean over heads
+    ent_att: np.ndarray  # [T, N, heads, E]
+    ent_unit: np.ndarray  # [N, E] unit index of each entity
+    mixer_att: np.ndarray  # [T, N, X]
+    entity_names: list  # [N][E]
+    mixer_names: list  # [X]
+    quality: np.ndarray  # [T]
+    reward: np.ndarray  # [T]
+    q_tot: np.ndarray  # [T]
+    return_to_go: np.ndarray | None  # [T] discounted return from each step (None: trace without gamma)
+    hover: np.ndarray  # [T, N] str: agent, unit type, step, cluster, action, target, Q
+    action_text: np.ndarray  # [T, N] str: "attack → enemy 2 (marine) · Q 1.23"
+    map_extent: tuple  # (x0, x1, y0, y1) over the whole episode, padded
     n_clusters: int
 
     @property
@@ -221,7 +241,7 @@ def _build_view(path: Path, stamp) -> RecordingView:
     team = a["unit_team"]
     names = h.get("unit_names")
     if isinstance(names, list) and len(names) == U and len(set(map(str, names))) == U:
-        labels = [str(n) for n in names]           # the runner's "ally 3 (marine)"
+        labels = [str(n) for n in names]  # the runner's "ally 3 (marine)"
     else:
         labels, counts = [], [0, 0]
         for u in range(U):
@@ -240,13 +260,14 @@ def _build_view(path: Path, stamp) -> RecordingView:
     for i in range(N):
         for t in range(T):
             c = int(cluster[t, i])
-            hover[t, i] = (f"<b>{labels[i]}</b><br>step {t}<br>"
-                           f"role cluster {c if c >= 0 else '—'}<br>"
-                           + (acts[t, i] if agent_alive[t, i] else "dead"))
-    ent_unit = np.array([[k for k in range(N) if k != i] + list(range(N, U)) for i in range(N)],
-                        dtype=np.int64).reshape(N, N - 1 + M)
+            hover[t, i] = f"<b>{labels[i]}</b><br>step {t}<br>role cluster {c if c >= 0 else '—'}<br>" + (
+                acts[t, i] if agent_alive[t, i] else "dead"
+            )
+    ent_unit = np.array(
+        [[k for k in range(N) if k != i] + list(range(N, U)) for i in range(N)], dtype=np.int64
+    ).reshape(N, N - 1 + M)
     del steps
-    xy = a["unit_pos"][alive]            # where living units were over the episode: the map's zoom
+    xy = a["unit_pos"][alive]  # where living units were over the episode: the map's zoom
     if len(xy) == 0:
         xy = a["unit_pos"].reshape(-1, 2)
     lo, hi = np.nanmin(xy, axis=0), np.nanmax(xy, axis=0)
@@ -254,25 +275,59 @@ def _build_view(path: Path, stamp) -> RecordingView:
     map_extent = (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
     n_clusters = max(int(h.get("n_clusters") or 0), int(cluster.max(initial=-1)) + 1, 1)
     return RecordingView(
-        path=path, stamp=stamp, header=h, T=T, N=N, M=M,
-        points=np.ascontiguousarray(points, dtype=np.float32), points_kind=kind,
-        cluster=cluster, agent_alive=agent_alive, unit_type=utype, unit_team=team,
-        unit_labels=labels, type_names=type_names, pos=a["unit_pos"], hp_frac=hp_frac.astype(np.float32),
-        hp=a["unit_hp"], hp_max=hp_max, alive=alive, target=a["unit_target"],
-        ent_att_mean=a["entity_attention"].mean(axis=2), ent_att=a["entity_attention"], ent_unit=ent_unit,
-        mixer_att=a["mixer_attention"], entity_names=[list(map(str, n)) for n in h["entity_names"]],
-        mixer_names=_mixer_names(h, 1 + N + M, labels), quality=a["cluster_quality"],
-        reward=a["reward"], q_tot=a["q_tot"], return_to_go=tr.return_to_go(), hover=hover, action_text=acts,
-        map_extent=map_extent, n_clusters=n_clusters)
+        path=path,
+        stamp=stamp,
+        header=h,
+        T=T,
+        N=N,
+        M=M,
+        points=np.ascontiguousarray(points, dtype=np.float32),
+        points_kind=kind,
+        cluster=cluster,
+        agent_alive=agent_alive,
+        unit_type=utype,
+        unit_team=team,
+        unit_labels=labels,
+        type_names=type_names,
+        pos=a["unit_pos"],
+        hp_frac=hp_frac.astype(np.float32),
+        hp=a["unit_hp"],
+        hp_max=hp_max,
+        alive=alive,
+        target=a["unit_target"],
+        ent_att_mean=a["entity_attention"].mean(axis=2),
+        ent_att=a["entity_attention"],
+        ent_unit=ent_unit,
+        mixer_att=a["mixer_attention"],
+        entity_names=[list(map(str, n)) for n in h["entity_names"]],
+        mixer_names=_mixer_names(h, 1 + N + M, labels),
+        quality=a["cluster_quality"],
+        reward=a["reward"],
+        q_tot=a["q_tot"],
+        return_to_go=tr.return_to_go(),
+        hover=hover,
+        action_text=acts,
+        map_extent=map_extent,
+        n_clusters=n_clusters,
+    )
 
 
-ACTION_WORDS = {"no_op": "no-op", "stop": "stop", "move_north": "move north", "move_south": "move south",
-                "move_east": "move east", "move_west": "move west", "attack": "attack", "heal": "heal"}
+ACTION_WORDS = {
+    "no_op": "no-op",
+    "stop": "stop",
+    "move_north": "move north",
+    "move_south": "move south",
+    "move_east": "move east",
+    "move_west": "move west",
+    "attack": "attack",
+    "heal": "heal",
+}
 
 
 def action_texts(header: dict, arrays: dict, unit_labels: list) -> np.ndarray:
     """[T, N] "action → target · Q q_chosen" for each agent-step (mcrr_core.roles' action kinds)."""
     from mcrr_core.roles.features import ACTION_KINDS
+
     f = step_features(header, arrays)
     T, N = f.kind.shape
     out = np.empty((T, N), dtype=object)
@@ -292,7 +347,7 @@ def _mixer_names(header: dict, X: int, labels: list) -> list:
     return ["state"] + labels[: X - 1]
 
 
-_CACHE: "OrderedDict[tuple, RecordingView]" = OrderedDict()
+_CACHE: OrderedDict[tuple, RecordingView] = OrderedDict()
 _CACHE_LOCK = threading.Lock()
 _CACHE_SIZE = 16
 

@@ -5,6 +5,7 @@ sliced from what `data.load_view` precomputed. The figures with a time axis (tim
 attention heatmaps) do not depend on the step at all: the current-step line over them is an
 HTML element placed by assets/step_marker.js, so a step change never redraws a heatmap.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -46,8 +47,19 @@ def add_caption(lay: dict, text: str) -> dict:
     """A small line under the title saying what colours and what positions the points."""
     if text:
         lay.setdefault("annotations", []).append(
-            {"text": text, "showarrow": False, "xref": "paper", "yref": "paper", "x": 0, "y": 1.0,
-             "xanchor": "left", "yanchor": "bottom", "font": {"color": th.MUTED, "size": 11}, "name": "caption"})
+            {
+                "text": text,
+                "showarrow": False,
+                "xref": "paper",
+                "yref": "paper",
+                "x": 0,
+                "y": 1.0,
+                "xanchor": "left",
+                "yanchor": "bottom",
+                "font": {"color": th.MUTED, "size": 11},
+                "name": "caption",
+            }
+        )
         lay["margin"] = dict(lay.get("margin") or {}, t=max(58, (lay.get("margin") or {}).get("t", 40)))
     return lay
 
@@ -68,9 +80,19 @@ def axis_titles(method: str, explained=()) -> tuple[str, str]:
 
 
 # ------------------------------------------------------------------ role evolution
-def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = "cluster", trail: int = 0,
-                extent=None, highlight: int | None = None, method: str = "PCA", note: str = "",
-                height: int = 470, explained=()) -> dict:
+def role_figure(
+    view: RecordingView,
+    coords: np.ndarray,
+    step: int,
+    mode: str = "cluster",
+    trail: int = 0,
+    extent=None,
+    highlight: int | None = None,
+    method: str = "PCA",
+    note: str = "",
+    height: int = 470,
+    explained=(),
+) -> dict:
     """Agents' role embeddings at `step` in the fitted 2-D space, with trails of the last k steps.
     Every point carries customdata [step, agent] (clicks select the agent, box / lasso select
     agent-steps)."""
@@ -81,22 +103,41 @@ def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = 
     data = []
     if trail > 0 and s > 0:
         t0 = max(0, s - int(trail))
-        seg = coords[t0:s + 1]                                   # [k+1, N, 2]
+        seg = coords[t0 : s + 1]  # [k+1, N, 2]
         k1 = seg.shape[0]
         xs = np.full((N, k1 + 1), np.nan)
         ys = np.full((N, k1 + 1), np.nan)
         xs[:, :k1], ys[:, :k1] = seg[:, :, 0].T, seg[:, :, 1].T
-        data.append({"type": "scatter", "mode": "lines", "x": xs.ravel(), "y": ys.ravel(),
-                     "line": {"color": "rgba(230,237,243,0.18)", "width": 1.2}, "hoverinfo": "skip",
-                     "showlegend": False, "name": "trail"})
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "lines",
+                "x": xs.ravel(),
+                "y": ys.ravel(),
+                "line": {"color": "rgba(230,237,243,0.18)", "width": 1.2},
+                "hoverinfo": "skip",
+                "showlegend": False,
+                "name": "trail",
+            }
+        )
         tt = np.repeat(np.arange(t0, s), N)
         ii = np.tile(agents, s - t0)
         names, colours, _ = categories(view, tt, ii, mode)
         age = (s - tt) / max(1, s - t0)
-        data.append({"type": "scatter", "mode": "markers", "x": coords[tt, ii, 0], "y": coords[tt, ii, 1],
-                     "marker": {"size": 5, "color": [colours[n] for n in names], "opacity": (0.75 - 0.6 * age)},
-                     "customdata": np.stack([tt, ii], axis=1),
-                     "hovertext": view.hover[tt, ii], "hoverinfo": "text", "showlegend": False, "name": "trail"})
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "markers",
+                "x": coords[tt, ii, 0],
+                "y": coords[tt, ii, 1],
+                "marker": {"size": 5, "color": [colours[n] for n in names], "opacity": (0.75 - 0.6 * age)},
+                "customdata": np.stack([tt, ii], axis=1),
+                "hovertext": view.hover[tt, ii],
+                "hoverinfo": "text",
+                "showlegend": False,
+                "name": "trail",
+            }
+        )
     tt = np.full(N, s)
     names, colours, order = categories(view, tt, agents, mode)
     sizes = np.array([th.UNIT_TYPE_SIZE.get(view.type_names[i], 12) for i in range(N)]) + 5
@@ -106,33 +147,84 @@ def role_figure(view: RecordingView, coords: np.ndarray, step: int, mode: str = 
             continue
         idx = agents[m]
         dead = ~view.agent_alive[s, idx]
-        data.append({"type": "scatter", "mode": "markers+text", "name": cat,
-                     "x": coords[s, idx, 0], "y": coords[s, idx, 1], "text": [str(k) for k in idx],
-                     "customdata": np.stack([np.full(len(idx), s), idx], axis=1),
-                     "textposition": "middle center", "textfont": {"size": 11, "color": "#0d1117"},
-                     "marker": {"size": sizes[idx], "color": colours[cat], "opacity": np.where(dead, 0.45, 1.0),
-                                "line": {"width": 1, "color": "#0d1117"}},
-                     "hovertext": view.hover[s, idx], "hoverinfo": "text"})
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "markers+text",
+                "name": cat,
+                "x": coords[s, idx, 0],
+                "y": coords[s, idx, 1],
+                "text": [str(k) for k in idx],
+                "customdata": np.stack([np.full(len(idx), s), idx], axis=1),
+                "textposition": "middle center",
+                "textfont": {"size": 11, "color": "#0d1117"},
+                "marker": {
+                    "size": sizes[idx],
+                    "color": colours[cat],
+                    "opacity": np.where(dead, 0.45, 1.0),
+                    "line": {"width": 1, "color": "#0d1117"},
+                },
+                "hovertext": view.hover[s, idx],
+                "hoverinfo": "text",
+            }
+        )
     if highlight is not None and 0 <= highlight < N:
-        data.append({"type": "scatter", "mode": "markers", "x": [coords[s, highlight, 0]],
-                     "y": [coords[s, highlight, 1]], "hoverinfo": "skip", "showlegend": False, "name": "selected",
-                     "marker": {"size": sizes[highlight] + 10, "color": "rgba(0,0,0,0)",
-                                "line": {"width": 2, "color": th.ACCENT}}})
-    extent = extent or (float(coords[..., 0].min()), float(coords[..., 0].max()),
-                        float(coords[..., 1].min()), float(coords[..., 1].max()))
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "markers",
+                "x": [coords[s, highlight, 0]],
+                "y": [coords[s, highlight, 1]],
+                "hoverinfo": "skip",
+                "showlegend": False,
+                "name": "selected",
+                "marker": {
+                    "size": sizes[highlight] + 10,
+                    "color": "rgba(0,0,0,0)",
+                    "line": {"width": 2, "color": th.ACCENT},
+                },
+            }
+        )
+    extent = extent or (
+        float(coords[..., 0].min()),
+        float(coords[..., 0].max()),
+        float(coords[..., 1].min()),
+        float(coords[..., 1].max()),
+    )
     title = f"Role evolution · {method} of {view.points_kind} · step {s}"
     xt, yt = axis_titles(method, explained)
-    lay = th.layout(title, height=height, uirevision=f"role-{view.path}-{method}", dragmode="select",
-                    xaxis=th.axis(range=_axis_range(extent, "x"), showticklabels=False, title={"text": xt}),
-                    yaxis=th.axis(range=_axis_range(extent, "y"), showticklabels=False, title={"text": yt}),
-                    legend={"orientation": "h", "y": -0.09, "x": 0, "yanchor": "top",
-                            "font": {"color": th.MUTED, "size": 11}, "bgcolor": "rgba(0,0,0,0)"},
-                    margin={"l": 30, "r": 16, "t": 40, "b": 70})
+    lay = th.layout(
+        title,
+        height=height,
+        uirevision=f"role-{view.path}-{method}",
+        dragmode="select",
+        xaxis=th.axis(range=_axis_range(extent, "x"), showticklabels=False, title={"text": xt}),
+        yaxis=th.axis(range=_axis_range(extent, "y"), showticklabels=False, title={"text": yt}),
+        legend={
+            "orientation": "h",
+            "y": -0.09,
+            "x": 0,
+            "yanchor": "top",
+            "font": {"color": th.MUTED, "size": 11},
+            "bgcolor": "rgba(0,0,0,0)",
+        },
+        margin={"l": 30, "r": 16, "t": 40, "b": 70},
+    )
     add_caption(lay, _caption(view, method, mode))
     if note:
-        lay.setdefault("annotations", []).append({"text": note, "showarrow": False, "xref": "paper", "yref": "paper",
-                                                  "x": 1, "y": 1.0, "xanchor": "right", "yanchor": "bottom",
-                                                  "font": {"color": th.ACCENT, "size": 11}})
+        lay.setdefault("annotations", []).append(
+            {
+                "text": note,
+                "showarrow": False,
+                "xref": "paper",
+                "yref": "paper",
+                "x": 1,
+                "y": 1.0,
+                "xanchor": "right",
+                "yanchor": "bottom",
+                "font": {"color": th.ACCENT, "size": 11},
+            }
+        )
     return {"data": data, "layout": lay}
 
 
@@ -149,7 +241,7 @@ def stage_steps(T: int, n_alive=None) -> list[tuple[str, int, int, int]]:
         lo, hi = b[k], max(b[k], b[k + 1] - 1)
         shown = {0: lo + (hi - lo) // 5, 1: (lo + hi) // 2, 2: hi}[k]
         if k == 2 and n_alive is not None:
-            seg = np.asarray(n_alive)[lo:hi + 1]
+            seg = np.asarray(n_alive)[lo : hi + 1]
             if len(seg):
                 shown = lo + int(np.nonzero(seg == seg.max())[0][-1])
         out.append((name, lo, hi, min(shown, T - 1)))
@@ -166,8 +258,15 @@ def _label_positions(pts: np.ndarray, min_gap: float) -> list[str]:
     return out
 
 
-def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", extent=None, method: str = "t-SNE",
-            height: int = 430, explained=()) -> dict:
+def figure3(
+    view: RecordingView,
+    coords: np.ndarray,
+    mode: str = "cluster",
+    extent=None,
+    method: str = "t-SNE",
+    height: int = 430,
+    explained=(),
+) -> dict:
     """The paper's Figure 3: role embeddings at the start, middle and end of the episode.
 
     Each panel shows the stage's points faintly and the agents' numbers at one step of it,
@@ -175,49 +274,86 @@ def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", exte
     """
     T = coords.shape[0]
     data, shapes, annotations = [], [], []
-    extent = extent or (float(coords[..., 0].min()), float(coords[..., 0].max()),
-                        float(coords[..., 1].min()), float(coords[..., 1].max()))
+    extent = extent or (
+        float(coords[..., 0].min()),
+        float(coords[..., 0].max()),
+        float(coords[..., 1].min()),
+        float(coords[..., 1].max()),
+    )
     gap = 0.03
     w = (1 - 2 * gap) / 3
-    lay = th.layout(f"Role evolution in three stages · {method} · {view.label}", height=height,
-                    margin={"l": 30, "r": 16, "t": 64, "b": 64},
-                    legend={"orientation": "h", "y": -0.1, "x": 0, "yanchor": "top",
-                            "font": {"color": th.MUTED, "size": 11}})
+    lay = th.layout(
+        f"Role evolution in three stages · {method} · {view.label}",
+        height=height,
+        margin={"l": 30, "r": 16, "t": 64, "b": 64},
+        legend={"orientation": "h", "y": -0.1, "x": 0, "yanchor": "top", "font": {"color": th.MUTED, "size": 11}},
+    )
     seen = set()
     agents = np.arange(view.N)
     span = min(extent[1] - extent[0], extent[3] - extent[2])
     xt, yt = axis_titles(method, explained)
     for k, (name, lo, hi, shown) in enumerate(stage_steps(T, view.agent_alive[:T].sum(axis=1))):
         ax = "" if k == 0 else str(k + 1)
-        lay[f"xaxis{ax}"] = th.axis(domain=[k * (w + gap), k * (w + gap) + w], range=_axis_range(extent, "x"),
-                                    showticklabels=False, anchor=f"y{ax}", title={"text": xt})
-        lay[f"yaxis{ax}"] = th.axis(range=_axis_range(extent, "y"), showticklabels=False, anchor=f"x{ax}",
-                                    title={"text": yt if k == 0 else ""})
+        lay[f"xaxis{ax}"] = th.axis(
+            domain=[k * (w + gap), k * (w + gap) + w],
+            range=_axis_range(extent, "x"),
+            showticklabels=False,
+            anchor=f"y{ax}",
+            title={"text": xt},
+        )
+        lay[f"yaxis{ax}"] = th.axis(
+            range=_axis_range(extent, "y"), showticklabels=False, anchor=f"x{ax}", title={"text": yt if k == 0 else ""}
+        )
         tt = np.repeat(np.arange(lo, hi + 1), view.N)
         ii = np.tile(agents, hi - lo + 1)
         names, colours, order = categories(view, tt, ii, mode)
         for cat in order:
             m = names == cat
             if m.any():
-                data.append({"type": "scatter", "mode": "markers", "xaxis": f"x{ax}", "yaxis": f"y{ax}",
-                             "x": coords[tt[m], ii[m], 0], "y": coords[tt[m], ii[m], 1], "name": cat,
-                             "legendgroup": cat, "showlegend": False, "hovertext": view.hover[tt[m], ii[m]],
-                             "hoverinfo": "text", "marker": {"size": 4, "color": colours[cat], "opacity": 0.22}})
+                data.append(
+                    {
+                        "type": "scatter",
+                        "mode": "markers",
+                        "xaxis": f"x{ax}",
+                        "yaxis": f"y{ax}",
+                        "x": coords[tt[m], ii[m], 0],
+                        "y": coords[tt[m], ii[m], 1],
+                        "name": cat,
+                        "legendgroup": cat,
+                        "showlegend": False,
+                        "hovertext": view.hover[tt[m], ii[m]],
+                        "hoverinfo": "text",
+                        "marker": {"size": 4, "color": colours[cat], "opacity": 0.22},
+                    }
+                )
         sn, _, _ = categories(view, np.full(view.N, shown), agents, mode)
         living = view.agent_alive[shown]
         positions = dict(zip(agents[living], _label_positions(coords[shown, living], 0.06 * span)))
         for cat in order:
-            m = (sn == cat) & living                  # dead agents keep only their faint points
+            m = (sn == cat) & living  # dead agents keep only their faint points
             if not m.any():
                 continue
             idx = agents[m]
-            data.append({"type": "scatter", "mode": "markers+text", "xaxis": f"x{ax}", "yaxis": f"y{ax}",
-                         "x": coords[shown, idx, 0], "y": coords[shown, idx, 1], "name": cat, "legendgroup": cat,
-                         "showlegend": cat not in seen, "text": [str(i) for i in idx],
-                         "customdata": np.stack([np.full(len(idx), shown), idx], axis=1),
-                         "textposition": [positions[i] for i in idx], "textfont": {"size": 12, "color": colours[cat]},
-                         "hovertext": view.hover[shown, idx], "hoverinfo": "text",
-                         "marker": {"size": 9, "color": colours[cat], "line": {"width": 1, "color": "#0d1117"}}})
+            data.append(
+                {
+                    "type": "scatter",
+                    "mode": "markers+text",
+                    "xaxis": f"x{ax}",
+                    "yaxis": f"y{ax}",
+                    "x": coords[shown, idx, 0],
+                    "y": coords[shown, idx, 1],
+                    "name": cat,
+                    "legendgroup": cat,
+                    "showlegend": cat not in seen,
+                    "text": [str(i) for i in idx],
+                    "customdata": np.stack([np.full(len(idx), shown), idx], axis=1),
+                    "textposition": [positions[i] for i in idx],
+                    "textfont": {"size": 12, "color": colours[cat]},
+                    "hovertext": view.hover[shown, idx],
+                    "hoverinfo": "text",
+                    "marker": {"size": 9, "color": colours[cat], "line": {"width": 1, "color": "#0d1117"}},
+                }
+            )
             seen.add(cat)
         for c in range(view.n_clusters):  # dashed circles around the role clusters at the shown step
             m = view.cluster[shown] == c
@@ -226,27 +362,64 @@ def figure3(view: RecordingView, coords: np.ndarray, mode: str = "cluster", exte
             pts = coords[shown, m]
             ctr = pts.mean(axis=0)
             r = float(np.linalg.norm(pts - ctr, axis=1).max()) * 1.15 + 0.02 * span
-            if r > 0.3 * span:   # a spread-out cluster: a circle would cover the panel and say nothing
+            if r > 0.3 * span:  # a spread-out cluster: a circle would cover the panel and say nothing
                 continue
-            shapes.append({"type": "circle", "xref": f"x{ax}", "yref": f"y{ax}", "x0": ctr[0] - r, "x1": ctr[0] + r,
-                           "y0": ctr[1] - r, "y1": ctr[1] + r, "layer": "below",
-                           "line": {"dash": "dash", "width": 1.2, "color": th.CLUSTER[c % len(th.CLUSTER)]}})
-        annotations.append({"text": f"({'abc'[k]}) {name} · steps {lo}–{hi} · numbers at step {shown}",
-                            "showarrow": False, "xref": "paper", "yref": "paper",
-                            "x": k * (w + gap), "y": 1.01, "xanchor": "left", "yanchor": "bottom",
-                            "font": {"size": 12, "color": th.MUTED}})
+            shapes.append(
+                {
+                    "type": "circle",
+                    "xref": f"x{ax}",
+                    "yref": f"y{ax}",
+                    "x0": ctr[0] - r,
+                    "x1": ctr[0] + r,
+                    "y0": ctr[1] - r,
+                    "y1": ctr[1] + r,
+                    "layer": "below",
+                    "line": {"dash": "dash", "width": 1.2, "color": th.CLUSTER[c % len(th.CLUSTER)]},
+                }
+            )
+        annotations.append(
+            {
+                "text": f"({'abc'[k]}) {name} · steps {lo}–{hi} · numbers at step {shown}",
+                "showarrow": False,
+                "xref": "paper",
+                "yref": "paper",
+                "x": k * (w + gap),
+                "y": 1.01,
+                "xanchor": "left",
+                "yanchor": "bottom",
+                "font": {"size": 12, "color": th.MUTED},
+            }
+        )
     lay["shapes"] = shapes
     lay["annotations"] = annotations
-    if mode == "cluster":   # above the panels' own titles
-        lay["annotations"].append({"text": view.cluster_caption(method), "showarrow": False, "xref": "paper",
-                                   "yref": "paper", "x": 0, "y": 1.09, "xanchor": "left", "yanchor": "bottom",
-                                   "font": {"color": th.MUTED, "size": 11}, "name": "caption"})
+    if mode == "cluster":  # above the panels' own titles
+        lay["annotations"].append(
+            {
+                "text": view.cluster_caption(method),
+                "showarrow": False,
+                "xref": "paper",
+                "yref": "paper",
+                "x": 0,
+                "y": 1.09,
+                "xanchor": "left",
+                "yanchor": "bottom",
+                "font": {"color": th.MUTED, "size": 11},
+                "name": "caption",
+            }
+        )
     return {"data": data, "layout": lay}
 
 
 # ------------------------------------------------------------------ map
-def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = None, agent: int | None = None,
-               show_dead: bool = False, height: int = 470, top_k: int = 8) -> dict:
+def map_figure(
+    view: RecordingView,
+    step: int,
+    attention: np.ndarray | None = None,
+    agent: int | None = None,
+    show_dead: bool = False,
+    height: int = 470,
+    top_k: int = 8,
+) -> dict:
     """Units at `step` (the state before the step's actions): role colours, type sizes, hp bars,
     attack/heal lines from unit_target, and optionally `agent`'s attention drawn as lines."""
     t = int(min(max(step, 0), view.pos.shape[0] - 1))
@@ -265,13 +438,24 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
         xs, ys = segs[kind]
         xs += [pos[u, 0], pos[v, 0], None]
         ys += [pos[u, 1], pos[v, 1], None]
-    for kind, colour, dash_ in (("ally", "rgba(76,201,240,0.45)", "solid"), ("enemy", "rgba(255,107,107,0.45)", "solid"),
-                                ("heal", "rgba(63,185,80,0.7)", "dot")):
+    for kind, colour, dash_ in (
+        ("ally", "rgba(76,201,240,0.45)", "solid"),
+        ("enemy", "rgba(255,107,107,0.45)", "solid"),
+        ("heal", "rgba(63,185,80,0.7)", "dot"),
+    ):
         xs, ys = segs[kind]
         if xs:
-            data.append({"type": "scatter", "mode": "lines", "x": xs, "y": ys, "hoverinfo": "skip",
-                         "name": {"ally": "ally attacks", "enemy": "enemy attacks", "heal": "heals"}[kind],
-                         "line": {"color": colour, "width": 1.3, "dash": dash_}})
+            data.append(
+                {
+                    "type": "scatter",
+                    "mode": "lines",
+                    "x": xs,
+                    "y": ys,
+                    "hoverinfo": "skip",
+                    "name": {"ally": "ally attacks", "enemy": "enemy attacks", "heal": "heals"}[kind],
+                    "line": {"color": colour, "width": 1.3, "dash": dash_},
+                }
+            )
     # the selected agent's attention, one line per strongly attended entity
     if attention is not None and agent is not None and 0 <= agent < N and alive[agent]:
         w = np.asarray(attention, dtype=float)
@@ -279,16 +463,34 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
         mx, my, mt = [], [], []
         for e in order:
             v = int(view.ent_unit[agent, e])
-            data.append({"type": "scatter", "mode": "lines", "x": [pos[agent, 0], pos[v, 0]],
-                         "y": [pos[agent, 1], pos[v, 1]], "hoverinfo": "skip", "showlegend": False,
-                         "name": "attention", "line": {"color": "rgba(240,180,41,0.75)", "width": 1 + 14 * float(w[e])}})
+            data.append(
+                {
+                    "type": "scatter",
+                    "mode": "lines",
+                    "x": [pos[agent, 0], pos[v, 0]],
+                    "y": [pos[agent, 1], pos[v, 1]],
+                    "hoverinfo": "skip",
+                    "showlegend": False,
+                    "name": "attention",
+                    "line": {"color": "rgba(240,180,41,0.75)", "width": 1 + 14 * float(w[e])},
+                }
+            )
             mx.append((pos[agent, 0] + pos[v, 0]) / 2)
             my.append((pos[agent, 1] + pos[v, 1]) / 2)
             mt.append(f"{view.agent_label(agent)} → {view.entity_names[agent][e]}<br>attention {w[e]:.3f}")
         if mx:
-            data.append({"type": "scatter", "mode": "markers", "x": mx, "y": my, "hovertext": mt, "hoverinfo": "text",
-                         "name": f"attention of {view.agent_label(agent)}",
-                         "marker": {"size": 6, "color": th.ACCENT, "symbol": "circle"}})
+            data.append(
+                {
+                    "type": "scatter",
+                    "mode": "markers",
+                    "x": mx,
+                    "y": my,
+                    "hovertext": mt,
+                    "hoverinfo": "text",
+                    "name": f"attention of {view.agent_label(agent)}",
+                    "marker": {"size": 6, "color": th.ACCENT, "symbol": "circle"},
+                }
+            )
     # health bars
     idx = np.nonzero(show)[0]
     bx, by, fx, fy = [], [], [], []
@@ -301,50 +503,109 @@ def map_figure(view: RecordingView, step: int, attention: np.ndarray | None = No
         fx += [x - 0.5, x - 0.5 + float(view.hp_frac[t, u]), None]
         fy += [y, y, None]
     if bx:
-        data.append({"type": "scatter", "mode": "lines", "x": bx, "y": by, "hoverinfo": "skip", "showlegend": False,
-                     "name": "hp", "line": {"color": th.HP_BG, "width": 3}})
-        data.append({"type": "scatter", "mode": "lines", "x": fx, "y": fy, "hoverinfo": "skip", "showlegend": False,
-                     "name": "hp", "line": {"color": th.HP_OK, "width": 3}})
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "lines",
+                "x": bx,
+                "y": by,
+                "hoverinfo": "skip",
+                "showlegend": False,
+                "name": "hp",
+                "line": {"color": th.HP_BG, "width": 3},
+            }
+        )
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "lines",
+                "x": fx,
+                "y": fy,
+                "hoverinfo": "skip",
+                "showlegend": False,
+                "name": "hp",
+                "line": {"color": th.HP_OK, "width": 3},
+            }
+        )
+
     # units
     def hover(u):
         tgt_u = int(tgt[u])
         line = f"<br>→ {view.unit_labels[tgt_u]}" if alive[u] and 0 <= tgt_u < U else ""
         c = f"<br>role cluster {int(view.cluster[tc, u])}" if u < N and view.cluster[tc, u] >= 0 else ""
-        if u < N and alive[u] and t < view.T:      # an agent's action this step, its target and its Q
+        if u < N and alive[u] and t < view.T:  # an agent's action this step, its target and its Q
             line = f"<br>{view.action_text[t, u]}"
         state = f"hp {view.hp[t, u]:.0f}/{view.hp_max[u]:.0f}" if alive[u] else "dead"
         return f"<b>{view.unit_labels[u]}</b><br>{state}{c}{line}"
 
     ally = idx[idx < N]
     if len(ally):
-        colours = [th.CLUSTER[int(view.cluster[tc, u]) % len(th.CLUSTER)] if alive[u] and view.cluster[tc, u] >= 0
-                   else th.DEAD for u in ally]
-        data.append({"type": "scatter", "mode": "markers+text", "name": "agents", "x": pos[ally, 0], "y": pos[ally, 1],
-                     "text": [str(u) for u in ally], "textfont": {"size": 11, "color": "#0d1117"},
-                     "textposition": "middle center", "customdata": ally, "showlegend": False,
-                     "hovertext": [hover(u) for u in ally], "hoverinfo": "text",
-                     "marker": {"size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in ally],
-                                "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in ally],
-                                "color": colours, "opacity": [1.0 if alive[u] else 0.35 for u in ally],
-                                "line": {"width": [2.5 if u == agent else 1 for u in ally],
-                                         "color": [th.ACCENT if u == agent else "#0d1117" for u in ally]}}})
+        colours = [
+            th.CLUSTER[int(view.cluster[tc, u]) % len(th.CLUSTER)] if alive[u] and view.cluster[tc, u] >= 0 else th.DEAD
+            for u in ally
+        ]
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "markers+text",
+                "name": "agents",
+                "x": pos[ally, 0],
+                "y": pos[ally, 1],
+                "text": [str(u) for u in ally],
+                "textfont": {"size": 11, "color": "#0d1117"},
+                "textposition": "middle center",
+                "customdata": ally,
+                "showlegend": False,
+                "hovertext": [hover(u) for u in ally],
+                "hoverinfo": "text",
+                "marker": {
+                    "size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in ally],
+                    "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in ally],
+                    "color": colours,
+                    "opacity": [1.0 if alive[u] else 0.35 for u in ally],
+                    "line": {
+                        "width": [2.5 if u == agent else 1 for u in ally],
+                        "color": [th.ACCENT if u == agent else "#0d1117" for u in ally],
+                    },
+                },
+            }
+        )
     enemy = idx[idx >= N]
     if len(enemy):
-        data.append({"type": "scatter", "mode": "markers", "name": "enemies", "x": pos[enemy, 0], "y": pos[enemy, 1],
-                     "hovertext": [hover(u) for u in enemy], "hoverinfo": "text", "showlegend": False,
-                     "customdata": enemy,
-                     "marker": {"size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in enemy],
-                                "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in enemy],
-                                "color": th.ENEMY, "opacity": [0.9 if alive[u] else 0.3 for u in enemy],
-                                "line": {"width": 1.5, "color": th.ENEMY_EDGE}}})
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "markers",
+                "name": "enemies",
+                "x": pos[enemy, 0],
+                "y": pos[enemy, 1],
+                "hovertext": [hover(u) for u in enemy],
+                "hoverinfo": "text",
+                "showlegend": False,
+                "customdata": enemy,
+                "marker": {
+                    "size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in enemy],
+                    "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in enemy],
+                    "color": th.ENEMY,
+                    "opacity": [0.9 if alive[u] else 0.3 for u in enemy],
+                    "line": {"width": 1.5, "color": th.ENEMY_EDGE},
+                },
+            }
+        )
     ex = view.map_extent
     n_alive = int(alive[:N].sum()), int(alive[N:].sum())
-    lay = th.layout(f"Map · step {t} · {n_alive[0]} vs {n_alive[1]} alive", height=height,
-                    uirevision=f"map-{view.path}",
-                    xaxis=th.axis(range=[ex[0], ex[1]], showticklabels=False, showgrid=False, zeroline=False),
-                    yaxis=th.axis(range=[ex[2], ex[3]], showticklabels=False, showgrid=False, zeroline=False,
-                                  scaleanchor="x", scaleratio=1),
-                    showlegend=False, margin={"l": 16, "r": 16, "t": 40, "b": 16}, plot_bgcolor="#10151c")
+    lay = th.layout(
+        f"Map · step {t} · {n_alive[0]} vs {n_alive[1]} alive",
+        height=height,
+        uirevision=f"map-{view.path}",
+        xaxis=th.axis(range=[ex[0], ex[1]], showticklabels=False, showgrid=False, zeroline=False),
+        yaxis=th.axis(
+            range=[ex[2], ex[3]], showticklabels=False, showgrid=False, zeroline=False, scaleanchor="x", scaleratio=1
+        ),
+        showlegend=False,
+        margin={"l": 16, "r": 16, "t": 40, "b": 16},
+        plot_bgcolor="#10151c",
+    )
     return {"data": data, "layout": lay}
 
 
@@ -354,12 +615,19 @@ SHAPE_GLYPH = {"circle": "●", "square": "■", "diamond": "◆", "hexagon": "�
 def map_legend_items(view: RecordingView) -> list[tuple[str, str, str]]:
     """The map's legend as (glyph, colour, label): unit shapes, enemies, role colours, lines. The page
     draws it as HTML under the map: a Plotly legend is redrawn with every step."""
-    out = [(SHAPE_GLYPH.get(th.UNIT_TYPE_SYMBOL[n], "●"), th.MUTED, n)
-           for n in th.UNIT_TYPE_SYMBOL if n in set(view.type_names)]
+    out = [
+        (SHAPE_GLYPH.get(th.UNIT_TYPE_SYMBOL[n], "●"), th.MUTED, n)
+        for n in th.UNIT_TYPE_SYMBOL
+        if n in set(view.type_names)
+    ]
     out.append(("●", th.ENEMY_EDGE, "enemy (grey, red edge)"))
     out += [("●", th.CLUSTER[k % len(th.CLUSTER)], f"role {k}") for k in range(view.n_clusters)]
-    out += [("—", "#4cc9f0", "ally attacks"), ("—", th.ENEMY_EDGE, "enemy attacks"), ("┄", th.HEAL, "heals"),
-            ("—", th.ACCENT, "attention of the inspected agent")]
+    out += [
+        ("—", "#4cc9f0", "ally attacks"),
+        ("—", th.ENEMY_EDGE, "enemy attacks"),
+        ("┄", th.HEAL, "heals"),
+        ("—", th.ACCENT, "attention of the inspected agent"),
+    ]
     return out
 
 
@@ -370,49 +638,122 @@ def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: 
     `selected`: (step, agent) pairs picked by box / lasso in a projection, outlined; `agent`:
     the inspected agent, whose row label is marked. Cells carry customdata = agent index."""
     K = view.n_clusters
-    z = view.cluster.T + 1.5                            # [N, T]; band 0 = dead, band k+1 = role k
+    z = view.cluster.T + 1.5  # [N, T]; band 0 = dead, band k+1 = role k
     n = K + 1
     scale = []
     for v in range(n):
         colour = th.DEAD if v == 0 else th.CLUSTER[(v - 1) % len(th.CLUSTER)]
         scale += [[v / n, colour], [(v + 1) / n, colour]]
     labels = [("▶ " if i == agent else "") + view.agent_label(i) for i in range(view.N)]
-    hover = np.array([[f"{labels[i]}<br>step {t}<br>" + (f"role cluster {int(view.cluster[t, i])}<br>"
-                                                          f"{view.action_text[t, i]}"
-                                                          if view.cluster[t, i] >= 0 else "dead")
-                       for t in range(view.T)] for i in range(view.N)], dtype=object)
+    hover = np.array(
+        [
+            [
+                f"{labels[i]}<br>step {t}<br>"
+                + (
+                    f"role cluster {int(view.cluster[t, i])}<br>{view.action_text[t, i]}"
+                    if view.cluster[t, i] >= 0
+                    else "dead"
+                )
+                for t in range(view.T)
+            ]
+            for i in range(view.N)
+        ],
+        dtype=object,
+    )
     finite = np.isfinite(view.quality)
     q = np.where(finite, view.quality, None)
     qlo = float(min(0.0, np.nanmin(view.quality))) if finite.any() else 0.0
     data = [
-        {"type": "heatmap", "z": z, "x": np.arange(view.T), "y": labels, "colorscale": scale, "zmin": 0,
-         "zmax": n, "hovertext": hover, "hoverinfo": "text", "xgap": 0, "ygap": 1, "name": "clusters",
-         "customdata": np.repeat(np.arange(view.N)[:, None], view.T, axis=1),
-         "colorbar": {"tickvals": [v + 0.5 for v in range(n)], "ticktext": ["dead"] + [f"role {k}" for k in range(K)],
-                      "len": 0.72, "y": 1, "yanchor": "top", "thickness": 12, "outlinewidth": 0,
-                      "tickfont": {"color": th.MUTED, "size": 11}}},
-        {"type": "scatter", "mode": "lines", "x": np.arange(view.T), "y": q, "yaxis": "y2", "name": "silhouette",
-         "line": {"color": th.ACCENT, "width": 1.6}, "connectgaps": False,
-         "hovertemplate": "step %{x}<br>silhouette %{y:.3f}<extra></extra>"},
+        {
+            "type": "heatmap",
+            "z": z,
+            "x": np.arange(view.T),
+            "y": labels,
+            "colorscale": scale,
+            "zmin": 0,
+            "zmax": n,
+            "hovertext": hover,
+            "hoverinfo": "text",
+            "xgap": 0,
+            "ygap": 1,
+            "name": "clusters",
+            "customdata": np.repeat(np.arange(view.N)[:, None], view.T, axis=1),
+            "colorbar": {
+                "tickvals": [v + 0.5 for v in range(n)],
+                "ticktext": ["dead"] + [f"role {k}" for k in range(K)],
+                "len": 0.72,
+                "y": 1,
+                "yanchor": "top",
+                "thickness": 12,
+                "outlinewidth": 0,
+                "tickfont": {"color": th.MUTED, "size": 11},
+            },
+        },
+        {
+            "type": "scatter",
+            "mode": "lines",
+            "x": np.arange(view.T),
+            "y": q,
+            "yaxis": "y2",
+            "name": "silhouette",
+            "line": {"color": th.ACCENT, "width": 1.6},
+            "connectgaps": False,
+            "hovertemplate": "step %{x}<br>silhouette %{y:.3f}<extra></extra>",
+        },
     ]
     sel = [(int(t), int(i)) for t, i in selected if 0 <= int(t) < view.T and 0 <= int(i) < view.N]
     if sel:
-        data.append({"type": "scatter", "mode": "markers", "x": [t for t, _ in sel], "y": [labels[i] for _, i in sel],
-                     "name": "selected", "hoverinfo": "skip",
-                     "marker": {"symbol": "square-open", "size": 7, "color": "#ffffff", "line": {"width": 1.5}}})
-    lay = th.layout("Cluster timeline · role cluster of each agent per step"
-                    + (f" · {len(sel)} selected agent-steps outlined" if sel else ""), height=height,
-                    margin={"l": 120, "r": 16, "t": 40, "b": 36}, showlegend=False,
-                    xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False, anchor="y2"),
-                    yaxis=th.axis(domain=[0.34, 1.0], autorange="reversed", showgrid=False,
-                                  tickfont={"size": 10, "color": th.MUTED}),
-                    yaxis2=th.axis(domain=[0.0, 0.26], anchor="x", nticks=3, title={"text": ""}, range=[qlo, 1.0]),
-                    annotations=[{"text": "silhouette", "xref": "paper", "yref": "paper", "x": 0, "y": 0.27,
-                                  "xanchor": "right", "yanchor": "bottom", "showarrow": False,
-                                  "font": {"size": 11, "color": th.ACCENT}}] + ([] if finite.any() else [
-                                 {"text": "silhouette undefined at every step (too few alive agents per cluster)",
-                                  "xref": "paper", "yref": "paper", "x": 0.5, "y": 0.12, "showarrow": False,
-                                  "font": {"size": 11, "color": th.MUTED}}]))
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "markers",
+                "x": [t for t, _ in sel],
+                "y": [labels[i] for _, i in sel],
+                "name": "selected",
+                "hoverinfo": "skip",
+                "marker": {"symbol": "square-open", "size": 7, "color": "#ffffff", "line": {"width": 1.5}},
+            }
+        )
+    lay = th.layout(
+        "Cluster timeline · role cluster of each agent per step"
+        + (f" · {len(sel)} selected agent-steps outlined" if sel else ""),
+        height=height,
+        margin={"l": 120, "r": 16, "t": 40, "b": 36},
+        showlegend=False,
+        xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False, anchor="y2"),
+        yaxis=th.axis(
+            domain=[0.34, 1.0], autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}
+        ),
+        yaxis2=th.axis(domain=[0.0, 0.26], anchor="x", nticks=3, title={"text": ""}, range=[qlo, 1.0]),
+        annotations=[
+            {
+                "text": "silhouette",
+                "xref": "paper",
+                "yref": "paper",
+                "x": 0,
+                "y": 0.27,
+                "xanchor": "right",
+                "yanchor": "bottom",
+                "showarrow": False,
+                "font": {"size": 11, "color": th.ACCENT},
+            }
+        ]
+        + (
+            []
+            if finite.any()
+            else [
+                {
+                    "text": "silhouette undefined at every step (too few alive agents per cluster)",
+                    "xref": "paper",
+                    "yref": "paper",
+                    "x": 0.5,
+                    "y": 0.12,
+                    "showarrow": False,
+                    "font": {"size": 11, "color": th.MUTED},
+                }
+            ]
+        ),
+    )
     add_caption(lay, f"{view.cluster_caption()} · silhouette in {view.cluster_symbol}")
     return {"data": data, "layout": lay}
 
@@ -438,8 +779,18 @@ def attention_heatmap(view: RecordingView, agent: int, head="mean", height: int 
         H = view.n_heads
         fig = None
         for h in range(H):
-            part = _time_heatmap(view, view.ent_att[:, agent, h], view.entity_names[agent], f"head {h}", f"head {h}",
-                                 "", height, axis_index=h, n_panels=H, death=view.death_step(agent))
+            part = _time_heatmap(
+                view,
+                view.ent_att[:, agent, h],
+                view.entity_names[agent],
+                f"head {h}",
+                f"head {h}",
+                "",
+                height,
+                axis_index=h,
+                n_panels=H,
+                death=view.death_step(agent),
+            )
             if fig is None:
                 fig = part
             else:
@@ -449,50 +800,130 @@ def attention_heatmap(view: RecordingView, agent: int, head="mean", height: int 
                 fig["layout"].update({k: v for k, v in part["layout"].items() if k.startswith(("xaxis", "yaxis"))})
         fig["layout"]["title"]["text"] = f"Entity attention · {view.agent_label(agent)} · each of {H} heads"
         return fig
-    w = head_weights(view.ent_att[:, agent], view.ent_att_mean[:, agent], head)   # [T, E]
-    return _time_heatmap(view, w, view.entity_names[agent], "attention", "attention",
-                         f"Entity attention · {view.agent_label(agent)} · {_head_label(view, head)}", height,
-                         death=view.death_step(agent))
+    w = head_weights(view.ent_att[:, agent], view.ent_att_mean[:, agent], head)  # [T, E]
+    return _time_heatmap(
+        view,
+        w,
+        view.entity_names[agent],
+        "attention",
+        "attention",
+        f"Entity attention · {view.agent_label(agent)} · {_head_label(view, head)}",
+        height,
+        death=view.death_step(agent),
+    )
 
 
 def mixer_heatmap(view: RecordingView, agent: int, height: int = 380) -> dict:
-    w = view.mixer_att[:, agent]                                                # [T, X]
-    return _time_heatmap(view, w, view.mixer_names, "mixer", "mixer attention",
-                         f"Mixer attention · query {view.agent_label(agent)} over state tokens", height,
-                         death=view.death_step(agent))
+    w = view.mixer_att[:, agent]  # [T, X]
+    return _time_heatmap(
+        view,
+        w,
+        view.mixer_names,
+        "mixer",
+        "mixer attention",
+        f"Mixer attention · query {view.agent_label(agent)} over state tokens",
+        height,
+        death=view.death_step(agent),
+    )
 
 
-def _time_heatmap(view: RecordingView, w: np.ndarray, names: list[str], name: str, value_label: str,
-                  title: str, height: int, axis_index: int = 0, n_panels: int = 1, death: int | None = None) -> dict:
+def _time_heatmap(
+    view: RecordingView,
+    w: np.ndarray,
+    names: list[str],
+    name: str,
+    value_label: str,
+    title: str,
+    height: int,
+    axis_index: int = 0,
+    n_panels: int = 1,
+    death: int | None = None,
+) -> dict:
     """Steps x named rows heatmap of attention weights w [T, rows]; panel `axis_index` of
     `n_panels` side by side (sharing the row names); steps from `death` on shaded."""
     ax = "" if axis_index == 0 else str(axis_index + 1)
     gap = 0.02
     wdt = (1 - gap * (n_panels - 1)) / n_panels
     dom = [axis_index * (wdt + gap), axis_index * (wdt + gap) + wdt]
-    data = [{"type": "heatmap", "z": w.T, "x": np.arange(view.T), "y": names, "colorscale": th.ATTENTION_SCALE,
-             "zmin": 0, "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1, "name": name,
-             "xaxis": f"x{ax}", "yaxis": f"y{ax}", "showscale": axis_index == n_panels - 1,
-             "hovertemplate": f"step %{{x}}<br>%{{y}}<br>{value_label} %{{z:.3f}}<extra></extra>",
-             "colorbar": {"thickness": 12, "outlinewidth": 0, "tickfont": {"color": th.MUTED, "size": 11}}}]
+    data = [
+        {
+            "type": "heatmap",
+            "z": w.T,
+            "x": np.arange(view.T),
+            "y": names,
+            "colorscale": th.ATTENTION_SCALE,
+            "zmin": 0,
+            "zmax": float(max(np.nanmax(w), 1e-6)) if w.size else 1,
+            "name": name,
+            "xaxis": f"x{ax}",
+            "yaxis": f"y{ax}",
+            "showscale": axis_index == n_panels - 1,
+            "hovertemplate": f"step %{{x}}<br>%{{y}}<br>{value_label} %{{z:.3f}}<extra></extra>",
+            "colorbar": {"thickness": 12, "outlinewidth": 0, "tickfont": {"color": th.MUTED, "size": 11}},
+        }
+    ]
     shapes, notes = [], []
     if death is not None:
-        shapes.append({"type": "rect", "xref": f"x{ax}", "yref": f"y{ax} domain", "x0": death - 0.5, "x1": view.T - 0.5,
-                       "y0": 0, "y1": 1, "fillcolor": "rgba(13,17,23,0.72)", "line": {"width": 0}, "layer": "above"})
+        shapes.append(
+            {
+                "type": "rect",
+                "xref": f"x{ax}",
+                "yref": f"y{ax} domain",
+                "x0": death - 0.5,
+                "x1": view.T - 0.5,
+                "y0": 0,
+                "y1": 1,
+                "fillcolor": "rgba(13,17,23,0.72)",
+                "line": {"width": 0},
+                "layer": "above",
+            }
+        )
         if axis_index == 0:
-            notes.append({"text": f"† dies at step {death}", "xref": "x", "yref": "paper", "x": death, "y": 1.0,
-                          "xanchor": "left", "yanchor": "bottom", "showarrow": False,
-                          "font": {"size": 11, "color": th.ENEMY_EDGE}})
+            notes.append(
+                {
+                    "text": f"† dies at step {death}",
+                    "xref": "x",
+                    "yref": "paper",
+                    "x": death,
+                    "y": 1.0,
+                    "xanchor": "left",
+                    "yanchor": "bottom",
+                    "showarrow": False,
+                    "font": {"size": 11, "color": th.ENEMY_EDGE},
+                }
+            )
     if n_panels > 1:
-        notes.append({"text": name, "xref": f"x{ax} domain", "yref": "paper", "x": 0.5, "y": -0.02, "xanchor": "center",
-                      "yanchor": "top", "showarrow": False, "font": {"size": 11, "color": th.MUTED}})
-    lay = th.layout(title, height=height, margin={"l": 130, "r": 16, "t": 40, "b": 36}, shapes=shapes,
-                    annotations=notes)
-    lay[f"xaxis{ax}"] = th.axis(range=[-0.5, view.T - 0.5], title={"text": "step" if n_panels == 1 else ""},
-                                showgrid=False, domain=dom, anchor=f"y{ax}")
-    lay[f"yaxis{ax}"] = th.axis(autorange="reversed", showgrid=False, anchor=f"x{ax}",
-                                showticklabels=axis_index == 0, tickfont={"size": 10, "color": th.MUTED},
-                                **({"matches": "y"} if axis_index else {}))
+        notes.append(
+            {
+                "text": name,
+                "xref": f"x{ax} domain",
+                "yref": "paper",
+                "x": 0.5,
+                "y": -0.02,
+                "xanchor": "center",
+                "yanchor": "top",
+                "showarrow": False,
+                "font": {"size": 11, "color": th.MUTED},
+            }
+        )
+    lay = th.layout(
+        title, height=height, margin={"l": 130, "r": 16, "t": 40, "b": 36}, shapes=shapes, annotations=notes
+    )
+    lay[f"xaxis{ax}"] = th.axis(
+        range=[-0.5, view.T - 0.5],
+        title={"text": "step" if n_panels == 1 else ""},
+        showgrid=False,
+        domain=dom,
+        anchor=f"y{ax}",
+    )
+    lay[f"yaxis{ax}"] = th.axis(
+        autorange="reversed",
+        showgrid=False,
+        anchor=f"x{ax}",
+        showticklabels=axis_index == 0,
+        tickfont={"size": 10, "color": th.MUTED},
+        **({"matches": "y"} if axis_index else {}),
+    )
     return {"data": data, "layout": lay}
 
 
@@ -500,16 +931,35 @@ def _bars(names, series, title, height, alive_mask=None, xmax=None):
     data = []
     for label, w, colour in series:
         op = np.where(alive_mask, 1.0, 0.3) if alive_mask is not None else 1.0
-        data.append({"type": "bar", "orientation": "h", "x": np.asarray(w), "y": names, "name": label,
-                     "marker": {"color": colour, "opacity": op},
-                     "hovertemplate": "%{y}<br>" + label + ": %{x:.3f}<extra></extra>"})
-    lay = th.layout(title, height=height, barmode="group", bargap=0.25,
-                    margin={"l": 130, "r": 16, "t": 64 if len(series) > 1 else 40, "b": 40},
-                    showlegend=len(series) > 1,
-                    xaxis=th.axis(range=[0, xmax] if xmax else None, title={"text": "weight"}),
-                    yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
-                    legend={"orientation": "h", "x": 0, "y": 1.0, "xanchor": "left", "yanchor": "bottom",
-                            "font": {"color": th.MUTED, "size": 10}})
+        data.append(
+            {
+                "type": "bar",
+                "orientation": "h",
+                "x": np.asarray(w),
+                "y": names,
+                "name": label,
+                "marker": {"color": colour, "opacity": op},
+                "hovertemplate": "%{y}<br>" + label + ": %{x:.3f}<extra></extra>",
+            }
+        )
+    lay = th.layout(
+        title,
+        height=height,
+        barmode="group",
+        bargap=0.25,
+        margin={"l": 130, "r": 16, "t": 64 if len(series) > 1 else 40, "b": 40},
+        showlegend=len(series) > 1,
+        xaxis=th.axis(range=[0, xmax] if xmax else None, title={"text": "weight"}),
+        yaxis=th.axis(autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}),
+        legend={
+            "orientation": "h",
+            "x": 0,
+            "y": 1.0,
+            "xanchor": "left",
+            "yanchor": "bottom",
+            "font": {"color": th.MUTED, "size": 10},
+        },
+    )
     return {"data": data, "layout": lay}
 
 
@@ -518,8 +968,9 @@ def _dead_note(view: RecordingView, agent: int, s: int, title: str, height: int)
     if view.agent_alive[s, agent]:
         return None
     d = view.death_step(agent)
-    return th.message_figure(f"† {view.agent_label(agent)} is dead at step {s} (died at step {d})", title=title,
-                             height=height)
+    return th.message_figure(
+        f"† {view.agent_label(agent)} is dead at step {s} (died at step {d})", title=title, height=height
+    )
 
 
 def attention_bars(view: RecordingView, agent: int, head="mean", step: int = 0, height: int = 380) -> dict:
@@ -536,9 +987,16 @@ def attention_bars(view: RecordingView, agent: int, head="mean", step: int = 0, 
         w = head_weights(view.ent_att[s, agent], view.ent_att_mean[s, agent], head)
         series = [(_head_label(view, head), w, th.ACCENT)]
         xmax = None
-    return _bars(names, series, f"At step {s} · {view.agent_label(agent)} · {_head_label(view, head)}"
-                 if head != "all" else f"At step {s} · {view.agent_label(agent)} · all heads",
-                 height, alive_mask=alive, xmax=xmax)
+    return _bars(
+        names,
+        series,
+        f"At step {s} · {view.agent_label(agent)} · {_head_label(view, head)}"
+        if head != "all"
+        else f"At step {s} · {view.agent_label(agent)} · all heads",
+        height,
+        alive_mask=alive,
+        xmax=xmax,
+    )
 
 
 def mixer_bars(view: RecordingView, agent: int, step: int = 0, height: int = 380) -> dict:
@@ -547,14 +1005,28 @@ def mixer_bars(view: RecordingView, agent: int, step: int = 0, height: int = 380
     if dead:
         return dead
     alive = np.concatenate([[True], view.alive[s]])
-    return _bars(view.mixer_names, [("mixer attention", view.mixer_att[s, agent], "#4cc9f0")],
-                 f"Mixer at step {s} · query {view.agent_label(agent)}", height, alive_mask=alive)
+    return _bars(
+        view.mixer_names,
+        [("mixer attention", view.mixer_att[s, agent], "#4cc9f0")],
+        f"Mixer at step {s} · query {view.agent_label(agent)}",
+        height,
+        alive_mask=alive,
+    )
 
 
 # ------------------------------------------------------------------ cross-task comparison
-def compare_figure(views: list[RecordingView], coords: list[np.ndarray], mode: str = "task", method: str = "PCA",
-                   extent=None, alive_only: bool = False, height: int = 560, caption: str | None = None,
-                   explained=(), rec_index: list[int] | None = None) -> dict:
+def compare_figure(
+    views: list[RecordingView],
+    coords: list[np.ndarray],
+    mode: str = "task",
+    method: str = "PCA",
+    extent=None,
+    alive_only: bool = False,
+    height: int = 560,
+    caption: str | None = None,
+    explained=(),
+    rec_index: list[int] | None = None,
+) -> dict:
     """Several recordings in one joint projection, every step, coloured by task, checkpoint or cluster.
     Points carry customdata [recording index in the projection, step, agent] for box / lasso."""
     data = []
@@ -576,35 +1048,75 @@ def compare_figure(views: list[RecordingView], coords: list[np.ndarray], mode: s
             for cat in order:
                 m = names == cat
                 if m.any():
-                    data.append({"type": "scatter", "mode": "markers", "name": f"{cat} · {v.task}",
-                                 "legendgroup": v.label, "x": c[tt[m], ii[m], 0], "y": c[tt[m], ii[m], 1],
-                                 "hovertext": hover[m], "hoverinfo": "text", "customdata": cd[m],
-                                 "marker": {"size": 5, "symbol": symbol, "color": colours[cat], "opacity": 0.6}})
+                    data.append(
+                        {
+                            "type": "scatter",
+                            "mode": "markers",
+                            "name": f"{cat} · {v.task}",
+                            "legendgroup": v.label,
+                            "x": c[tt[m], ii[m], 0],
+                            "y": c[tt[m], ii[m], 1],
+                            "hovertext": hover[m],
+                            "hoverinfo": "text",
+                            "customdata": cd[m],
+                            "marker": {"size": 5, "symbol": symbol, "color": colours[cat], "opacity": 0.6},
+                        }
+                    )
         else:
             g = keys.get(mode, keys["task"])(v)
             colour = groups.setdefault(g, th.TASKS[len(groups) % len(th.TASKS)])
-            data.append({"type": "scatter", "mode": "markers", "name": f"{v.task} ({kind}) · {v.checkpoint} · s{v.header.get('seed')}",
-                         "x": c[tt, ii, 0], "y": c[tt, ii, 1], "hovertext": hover, "hoverinfo": "text", "customdata": cd,
-                         "marker": {"size": 5, "symbol": symbol, "color": colour, "opacity": 0.55}})
+            data.append(
+                {
+                    "type": "scatter",
+                    "mode": "markers",
+                    "name": f"{v.task} ({kind}) · {v.checkpoint} · s{v.header.get('seed')}",
+                    "x": c[tt, ii, 0],
+                    "y": c[tt, ii, 1],
+                    "hovertext": hover,
+                    "hoverinfo": "text",
+                    "customdata": cd,
+                    "marker": {"size": 5, "symbol": symbol, "color": colour, "opacity": 0.55},
+                }
+            )
     xr = [extent[0], extent[1]] if extent else None
     yr = [extent[2], extent[3]] if extent else None
     xt, yt = axis_titles(method, explained)
     n = len(views)
-    lay = th.layout(f"Cross-task comparison · one {method} fit over {n} recording{'s' if n != 1 else ''}",
-                    height=height, dragmode="select",
-                    xaxis=th.axis(range=xr, showticklabels=False, title={"text": xt}),
-                    yaxis=th.axis(range=yr, showticklabels=False, title={"text": yt}),
-                    legend={"orientation": "v", "x": 1.0, "xanchor": "right", "y": 1, "bgcolor": "rgba(21,27,35,0.8)",
-                            "font": {"color": th.TEXT, "size": 11}},
-                    margin={"l": 30, "r": 16, "t": 40, "b": 40}, uirevision="compare")
+    lay = th.layout(
+        f"Cross-task comparison · one {method} fit over {n} recording{'s' if n != 1 else ''}",
+        height=height,
+        dragmode="select",
+        xaxis=th.axis(range=xr, showticklabels=False, title={"text": xt}),
+        yaxis=th.axis(range=yr, showticklabels=False, title={"text": yt}),
+        legend={
+            "orientation": "v",
+            "x": 1.0,
+            "xanchor": "right",
+            "y": 1,
+            "bgcolor": "rgba(21,27,35,0.8)",
+            "font": {"color": th.TEXT, "size": 11},
+        },
+        margin={"l": 30, "r": 16, "t": 40, "b": 40},
+        uirevision="compare",
+    )
     add_caption(lay, caption if caption is not None else (_caption(views[0], method, mode) if views else ""))
     ckpts = sorted({v.checkpoint for v in views})
     if len(ckpts) > 1:
         lay.setdefault("annotations", []).append(
-            {"text": "⚠ different checkpoints (" + ", ".join(ckpts) + "): each has its own role space, "
-             "so positions compare within a checkpoint only", "showarrow": False, "xref": "paper", "yref": "paper",
-             "x": 0, "y": 1.0, "yshift": 18, "xanchor": "left", "yanchor": "bottom",
-             "font": {"color": th.ACCENT, "size": 12}})
+            {
+                "text": "⚠ different checkpoints (" + ", ".join(ckpts) + "): each has its own role space, "
+                "so positions compare within a checkpoint only",
+                "showarrow": False,
+                "xref": "paper",
+                "yref": "paper",
+                "x": 0,
+                "y": 1.0,
+                "yshift": 18,
+                "xanchor": "left",
+                "yanchor": "bottom",
+                "font": {"color": th.ACCENT, "size": 12},
+            }
+        )
         lay["margin"]["t"] = 78
         lay["title"]["y"] = 0.99
     return {"data": data, "layout": lay}

@@ -22,6 +22,7 @@ starts the fit on a background thread and reports its phase, progress and elapse
 new fit runs (another method, or a refit of a growing live recording), the newest projection of
 the same recordings is returned as "stale" so the views keep drawing it.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -45,16 +46,19 @@ from .data import UnsafePath, file_stamp, load_view, resolve_id
 from .server_guard import LIMITS, prune_projection_cache
 
 METHODS = {"pca": "PCA", "tsne": "t-SNE", "umap": "UMAP"}
-PARAMS = {"pca": {}, "tsne": {"perplexity": 30.0, "max_iter": 1000, "init": "pca", "random_state": 0},
-          "umap": {"n_neighbors": 15, "min_dist": 0.1, "random_state": 0}}
+PARAMS = {
+    "pca": {},
+    "tsne": {"perplexity": 30.0, "max_iter": 1000, "init": "pca", "random_state": 0},
+    "umap": {"n_neighbors": 15, "min_dist": 0.1, "random_state": 0},
+}
 CACHE_VERSION = 2
-MAX_FIT_POINTS = 20_000        # t-SNE / UMAP fit at most this many points; the rest are placed by transform
-SYNC_PCA_MAX_POINTS = 50_000   # PCA below this size is fitted inside the request (milliseconds)
-ABANDONED_S = 2.0              # a queued fit nobody polled for this long is dropped (the page polls every 0.3 s)
+MAX_FIT_POINTS = 20_000  # t-SNE / UMAP fit at most this many points; the rest are placed by transform
+SYNC_PCA_MAX_POINTS = 50_000  # PCA below this size is fitted inside the request (milliseconds)
+ABANDONED_S = 2.0  # a queued fit nobody polled for this long is dropped (the page polls every 0.3 s)
 
 
 # ------------------------------------------------------------------ fitting
-Progress = "callable[[int, int], None] | None"   # (iterations done, iterations in all)
+Progress = "callable[[int, int], None] | None"  # (iterations done, iterations in all)
 
 
 def fit_2d(x: np.ndarray, method: str, progress=None) -> np.ndarray:
@@ -87,7 +91,7 @@ def fit_2d_info(x: np.ndarray, method: str, progress=None, max_fit: int = MAX_FI
     return out, len(fit_idx)
 
 
-_TSNE_PROGRESS = threading.local()   # the progress callback of the t-SNE running on this thread
+_TSNE_PROGRESS = threading.local()  # the progress callback of the t-SNE running on this thread
 
 
 def _install_tsne_progress() -> bool:
@@ -95,6 +99,7 @@ def _install_tsne_progress() -> bool:
     function) evaluates the objective once per iteration, so wrapping the objective counts them.
     The wrapper reports only on a thread whose fit asked for it; False if sklearn lacks the hook."""
     from sklearn.manifold import _t_sne
+
     orig = getattr(_t_sne, "_gradient_descent", None)
     if orig is None:
         return False
@@ -125,6 +130,7 @@ def _tsne(x: np.ndarray, rest: np.ndarray, progress=None):
     FFT t-SNE, with the same trustworthiness: docs/dashboard.md). Points beyond the fit are
     placed at the mean of their 5 nearest fitted neighbours' positions (t-SNE has no transform)."""
     from sklearn.manifold import TSNE
+
     p = PARAMS["tsne"]
     P = x.shape[0]
     total = p["max_iter"]
@@ -132,8 +138,15 @@ def _tsne(x: np.ndarray, rest: np.ndarray, progress=None):
     if hooked:
         _TSNE_PROGRESS.callback = lambda done: progress(min(done, total), total)
     try:
-        tsne = TSNE(n_components=2, perplexity=min(p["perplexity"], (P - 1) / 3.0), max_iter=p["max_iter"],
-                    init=p["init"], learning_rate="auto", random_state=p["random_state"], n_jobs=1)
+        tsne = TSNE(
+            n_components=2,
+            perplexity=min(p["perplexity"], (P - 1) / 3.0),
+            max_iter=p["max_iter"],
+            init=p["init"],
+            learning_rate="auto",
+            random_state=p["random_state"],
+            n_jobs=1,
+        )
         y = tsne.fit_transform(x).astype(np.float32)
     finally:
         _TSNE_PROGRESS.callback = None
@@ -142,6 +155,7 @@ def _tsne(x: np.ndarray, rest: np.ndarray, progress=None):
     rest_y = None
     if len(rest):
         from sklearn.neighbors import NearestNeighbors
+
         nn = NearestNeighbors(n_neighbors=min(5, P)).fit(x)
         idx = nn.kneighbors(rest, return_distance=False)
         rest_y = y[idx].mean(axis=1).astype(np.float32)
@@ -151,20 +165,27 @@ def _tsne(x: np.ndarray, rest: np.ndarray, progress=None):
 def numba_cache_dir() -> str:
     """Where numba keeps UMAP's compiled functions: compiled once per machine, not per process."""
     d = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "mcrr", "numba")
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "mcrr", "numba"
+    )
     os.environ["NUMBA_CACHE_DIR"] = d
     return d
 
 
 def _umap(x: np.ndarray, rest: np.ndarray):
     import warnings
+
     numba_cache_dir()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "n_jobs overridden by random_state" and numba notes
         import umap
+
         p = PARAMS["umap"]
-        reducer = umap.UMAP(n_components=2, n_neighbors=min(p["n_neighbors"], x.shape[0] - 1), min_dist=p["min_dist"],
-                            random_state=p["random_state"])
+        reducer = umap.UMAP(
+            n_components=2,
+            n_neighbors=min(p["n_neighbors"], x.shape[0] - 1),
+            min_dist=p["min_dist"],
+            random_state=p["random_state"],
+        )
         y = reducer.fit_transform(x).astype(np.float32)
         rest_y = reducer.transform(rest).astype(np.float32) if len(rest) else None
     return y, rest_y
@@ -185,12 +206,12 @@ class Projection:
     key: str
     method: str
     ids: tuple[str, ...]
-    coords: list[np.ndarray]          # one [T_r, N_r, 2] per recording, in ids order
-    seconds: float = 0.0              # time the fit took
-    source: str = "fitted"            # "fitted" or "disk cache"
+    coords: list[np.ndarray]  # one [T_r, N_r, 2] per recording, in ids order
+    seconds: float = 0.0  # time the fit took
+    source: str = "fitted"  # "fitted" or "disk cache"
     extent: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 1.0)
-    fitted_points: int = -1           # points the fit itself saw (< n_points: the rest placed by transform)
-    explained: tuple[float, ...] = () # PCA: fraction of the variance along each axis
+    fitted_points: int = -1  # points the fit itself saw (< n_points: the rest placed by transform)
+    explained: tuple[float, ...] = ()  # PCA: fraction of the variance along each axis
 
     def __post_init__(self):
         allc = np.concatenate([c.reshape(-1, 2) for c in self.coords]) if self.coords else np.zeros((0, 2))
@@ -218,8 +239,15 @@ def trace_token(rid: str) -> str:
 
 
 def projection_key(entries: list[tuple[str, int, int]], method: str) -> str:
-    blob = json.dumps({"v": CACHE_VERSION, "method": method, "params": PARAMS.get(method, {}),
-                       "traces": [[trace_token(e[0]), *e[1:]] for e in entries]}, sort_keys=True)
+    blob = json.dumps(
+        {
+            "v": CACHE_VERSION,
+            "method": method,
+            "params": PARAMS.get(method, {}),
+            "traces": [[trace_token(e[0]), *e[1:]] for e in entries],
+        },
+        sort_keys=True,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -230,10 +258,17 @@ def cache_path(first_trace: Path, method: str, key: str) -> Path:
 def save_cache(path: Path, proj: Projection) -> None:
     buf = io.BytesIO()
     shapes = np.array([c.shape[:2] for c in proj.coords], dtype=np.int64).reshape(-1, 2)
-    np.savez(buf, coords=np.concatenate([c.reshape(-1, 2) for c in proj.coords]).astype(np.float32),
-             shapes=shapes, key=np.array(proj.key), method=np.array(proj.method),
-             ids=np.array([trace_token(i) for i in proj.ids]), seconds=np.array(proj.seconds),
-             fitted_points=np.array(proj.fitted_points), explained=np.array(proj.explained, dtype=np.float64))
+    np.savez(
+        buf,
+        coords=np.concatenate([c.reshape(-1, 2) for c in proj.coords]).astype(np.float32),
+        shapes=shapes,
+        key=np.array(proj.key),
+        method=np.array(proj.method),
+        ids=np.array([trace_token(i) for i in proj.ids]),
+        seconds=np.array(proj.seconds),
+        fitted_points=np.array(proj.fitted_points),
+        explained=np.array(proj.explained, dtype=np.float64),
+    )
     write_bytes_atomic(path, buf.getvalue())
 
 
@@ -256,31 +291,45 @@ def load_cache(path: Path, key: str, ids: tuple[str, ...], shapes: list[tuple[in
         return None
     out, i = [], 0
     for t, n in got:
-        out.append(coords[i:i + t * n].reshape(t, n, 2))
+        out.append(coords[i : i + t * n].reshape(t, n, 2))
         i += t * n
-    return Projection(key=key, method=method, ids=tuple(ids), coords=out, seconds=seconds, source="disk cache",
-                      fitted_points=fitted, explained=explained)
+    return Projection(
+        key=key,
+        method=method,
+        ids=tuple(ids),
+        coords=out,
+        seconds=seconds,
+        source="disk cache",
+        fitted_points=fitted,
+        explained=explained,
+    )
 
 
 # ------------------------------------------------------------------ the service the page polls
 @dataclass
 class Status:
-    state: str                        # ready | stale | running | queued | error | empty
+    state: str  # ready | stale | running | queued | error | empty
     key: str = ""
     method: str = "pca"
     ids: tuple[str, ...] = ()
     projection: Projection | None = None
     phase: str = ""
-    fraction: float | None = None     # known progress in [0, 1], None while fitting
+    fraction: float | None = None  # known progress in [0, 1], None while fitting
     elapsed: float = 0.0
     error: str | None = None
-    iterations: tuple[int, int] | None = None   # (done, total) of the optimiser, when it reports them
-    eta: float | None = None          # seconds left, extrapolated from the iterations so far
+    iterations: tuple[int, int] | None = None  # (done, total) of the optimiser, when it reports them
+    eta: float | None = None  # seconds left, extrapolated from the iterations so far
 
     def as_store(self) -> dict:
         """What the page keeps (small; the arrays stay on the server)."""
-        return {"key": self.key, "state": self.state, "method": self.method, "ids": list(self.ids),
-                "shown": self.projection.key if self.projection else None, "error": self.error}
+        return {
+            "key": self.key,
+            "state": self.state,
+            "method": self.method,
+            "ids": list(self.ids),
+            "shown": self.projection.key if self.projection else None,
+            "error": self.error,
+        }
 
 
 @dataclass
@@ -293,7 +342,7 @@ class _Job:
     started: float = field(default_factory=time.monotonic)
     finished: float | None = None
     error: str | None = None
-    wanted: float = field(default_factory=time.monotonic)   # last time the page asked for it
+    wanted: float = field(default_factory=time.monotonic)  # last time the page asked for it
     iterations: tuple[int, int] | None = None
     fit_started: float | None = None
 
@@ -301,8 +350,8 @@ class _Job:
 class ProjectionService:
     def __init__(self, max_results: int = 32):
         self._lock = threading.Lock()
-        self._results: "OrderedDict[str, Projection]" = OrderedDict()
-        self._latest: dict[tuple, str] = {}    # family -> key of its newest result
+        self._results: OrderedDict[str, Projection] = OrderedDict()
+        self._latest: dict[tuple, str] = {}  # family -> key of its newest result
         self._latest_ids: dict[tuple, str] = {}  # recordings -> key of their newest result, any method
         self._jobs: dict[str, _Job] = {}
         self._max = max_results
@@ -339,8 +388,11 @@ class ProjectionService:
         if not ids:
             return Status(state="empty", method=method)
         if len(ids) > LIMITS.ids_per_request:
-            return Status(state="error", method=method, error=f"{len(ids)} recordings in one projection, "
-                                                                f"at most {LIMITS.ids_per_request}")
+            return Status(
+                state="error",
+                method=method,
+                error=f"{len(ids)} recordings in one projection, at most {LIMITS.ids_per_request}",
+            )
         try:
             paths = [resolve_id(root, rid) for rid in ids]
             stamps = [file_stamp(p) for p in paths]
@@ -388,8 +440,14 @@ class ProjectionService:
         if job.state == "done" and job.key in self._results:
             return Status(state="ready", key=job.key, method=method, ids=ids, projection=self._results[job.key])
         if job.state == "error":
-            return Status(state="error", key=job.key, method=method, ids=ids, error=job.error,
-                          projection=self._stale((method, ids)))
+            return Status(
+                state="error",
+                key=job.key,
+                method=method,
+                ids=ids,
+                error=job.error,
+                projection=self._stale((method, ids)),
+            )
         stale = self._stale((method, ids))
         now = job.finished or time.monotonic()
         elapsed = now - job.started
@@ -397,9 +455,18 @@ class ProjectionService:
         if job.iterations and job.fit_started is not None and job.iterations[0] > 0:
             done, total = job.iterations
             eta = (now - job.fit_started) / done * max(total - done, 0)
-        return Status(state="stale" if stale is not None else job.state, key=job.key, method=method, ids=ids,
-                      projection=stale, phase=job.phase, fraction=job.fraction, elapsed=elapsed,
-                      iterations=job.iterations, eta=eta)
+        return Status(
+            state="stale" if stale is not None else job.state,
+            key=job.key,
+            method=method,
+            ids=ids,
+            projection=stale,
+            phase=job.phase,
+            fraction=job.fraction,
+            elapsed=elapsed,
+            iterations=job.iterations,
+            eta=eta,
+        )
 
     def wait(self, root, ids, method, timeout: float = 120.0) -> Status:
         """Block until the projection is ready or failed (tests, benchmark, warm-up)."""
@@ -424,8 +491,10 @@ class ProjectionService:
                 views.append(load_view(p))
             dims = sorted({v.points.shape[-1] for v in views})
             if len(dims) > 1:
-                raise ValueError("these recordings have role vectors of different widths "
-                                 f"({', '.join(map(str, dims))}); project recordings of one checkpoint family together")
+                raise ValueError(
+                    "these recordings have role vectors of different widths "
+                    f"({', '.join(map(str, dims))}); project recordings of one checkpoint family together"
+                )
             x = np.concatenate([v.points.reshape(-1, v.points.shape[-1]) for v in views])
             if len(x) == 0:
                 raise ValueError("no steps recorded yet")
@@ -446,15 +515,22 @@ class ProjectionService:
             coords, i = [], 0
             for v in views:
                 n = v.T * v.N
-                coords.append(y[i:i + n].reshape(v.T, v.N, 2))
+                coords.append(y[i : i + n].reshape(v.T, v.N, 2))
                 i += n
-            proj = Projection(key=job.key, method=method, ids=tuple(ids), coords=coords, seconds=seconds,
-                              fitted_points=fitted, explained=explained_variance(x) if method == "pca" else ())
-            if all(not v.running for v in views):   # a live trace's projection stays in memory
+            proj = Projection(
+                key=job.key,
+                method=method,
+                ids=tuple(ids),
+                coords=coords,
+                seconds=seconds,
+                fitted_points=fitted,
+                explained=explained_variance(x) if method == "pca" else (),
+            )
+            if all(not v.running for v in views):  # a live trace's projection stays in memory
                 job.phase = "saving cache"
                 try:
                     save_cache(cache_path(paths[0], method, job.key), proj)
-                    prune_projection_cache(root)   # the oldest cache files go past LIMITS.projection_cache_bytes
+                    prune_projection_cache(root)  # the oldest cache files go past LIMITS.projection_cache_bytes
                 except OSError:
                     pass  # read-only recordings: memory only
             self._remember(proj, job.family)
@@ -482,6 +558,8 @@ def precompute(traces, methods=("pca",), log=print) -> list[Path]:
             if st.state != "ready":
                 raise RuntimeError(st.error or f"{method} projection of {path} did not finish")
             out.append(cache_path(path, method, st.key))
-            log(f"projection {METHODS[method]} of {path.name}: {st.projection.n_points:,} points in "
-                f"{st.projection.seconds:.1f} s -> {out[-1]}")
+            log(
+                f"projection {METHODS[method]} of {path.name}: {st.projection.n_points:,} points in "
+                f"{st.projection.seconds:.1f} s -> {out[-1]}"
+            )
     return out

@@ -6,6 +6,7 @@ projection shown, the role cluster and its name, and the agent's profile at that
 hit points, action, target, Q of the chosen action). With nothing selected, the export holds
 every agent-step of the focus recording.
 """
+
 from __future__ import annotations
 
 import csv
@@ -18,10 +19,28 @@ from mcrr_core.replay.trace import TraceError, load_trace
 
 from .data import UnsafePath, load_view, resolve_id
 
-CSV_COLUMNS = ["recording", "checkpoint", "task", "step", "agent", "unit", "unit_type", "projection", "x", "y",
-               "cluster", "role_name", "cluster_episode", "alive", "hp", "action", "action_name", "target",
-               "q_chosen"]
-LIST_MAX = 12          # agents listed by name in the page; the rest are counted
+CSV_COLUMNS = [
+    "recording",
+    "checkpoint",
+    "task",
+    "step",
+    "agent",
+    "unit",
+    "unit_type",
+    "projection",
+    "x",
+    "y",
+    "cluster",
+    "role_name",
+    "cluster_episode",
+    "alive",
+    "hp",
+    "action",
+    "action_name",
+    "target",
+    "q_chosen",
+]
+LIST_MAX = 12  # agents listed by name in the page; the rest are counted
 MOVES = ["no-op", "stop", "move north", "move south", "move east", "move west"]
 
 
@@ -72,8 +91,13 @@ def describe_selection(root, selection) -> list | str:
         items.append(f"{where}{name}: steps {_ranges(steps)}")
     more = f" · and {len(by) - LIST_MAX} more agents" if len(by) > LIST_MAX else ""
     n = len(pts)
-    return [f"{n} agent-step{'s' if n != 1 else ''} selected"
-            + (f" in {len(rids)} recordings" if len(rids) > 1 else "") + " · " + " · ".join(items) + more]
+    return [
+        f"{n} agent-step{'s' if n != 1 else ''} selected"
+        + (f" in {len(rids)} recordings" if len(rids) > 1 else "")
+        + " · "
+        + " · ".join(items)
+        + more
+    ]
 
 
 def _action_name(a: int, n_agents: int) -> str:
@@ -117,14 +141,33 @@ def selection_csv(service, root, selection, proj, focus) -> tuple[str | None, st
             x, y = f"{float(coords[t, i, 0]):.6g}", f"{float(coords[t, i, 1]):.6g}"
         c = int(v.cluster[t, i])
         names = v.header.get("role_names")
-        role_name = (str(names[c]) if isinstance(names, list) and 0 <= c < len(names) else
-                     (f"role {c}" if c >= 0 else "dead"))
+        role_name = (
+            str(names[c]) if isinstance(names, list) and 0 <= c < len(names) else (f"role {c}" if c >= 0 else "dead")
+        )
         a = int(arr["action"][t, i])
         tgt = int(v.target[t, i])
-        w.writerow([rid, v.checkpoint, v.task, t, i, v.agent_label(i), v.type_names[i],
-                    p.method if p is not None else "", x, y, c, role_name, int(arr["cluster_episode"][t, i]),
-                    int(bool(v.agent_alive[t, i])), f"{float(v.hp[t, i]):.4g}", a, _action_name(a, v.N),
-                    v.unit_labels[tgt] if 0 <= tgt < len(v.unit_labels) else "",
-                    "" if not np.isfinite(arr["q_chosen"][t, i]) else f"{float(arr['q_chosen'][t, i]):.6g}"])
+        w.writerow(
+            [
+                rid,
+                v.checkpoint,
+                v.task,
+                t,
+                i,
+                v.agent_label(i),
+                v.type_names[i],
+                p.method if p is not None else "",
+                x,
+                y,
+                c,
+                role_name,
+                int(arr["cluster_episode"][t, i]),
+                int(bool(v.agent_alive[t, i])),
+                f"{float(v.hp[t, i]):.4g}",
+                a,
+                _action_name(a, v.N),
+                v.unit_labels[tgt] if 0 <= tgt < len(v.unit_labels) else "",
+                "" if not np.isfinite(arr["q_chosen"][t, i]) else f"{float(arr['q_chosen'][t, i]):.6g}",
+            ]
+        )
     stem = Path(focus or "selection").name.replace(".trace.safetensors", "")
     return buf.getvalue(), f"mcrr-selection-{stem}.csv"

@@ -24,6 +24,7 @@ docs/dashboard-security.md):
   handler, without the interpreter lock) kills the server `stop_grace_s` later if it is still
   alive, so a callback stuck in native code holding the lock cannot keep it serving.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -42,20 +43,36 @@ from pathlib import Path
 
 from mcrr_core.replay.trace import TRACE_SUFFIX
 
-__all__ = ["Limits", "LIMITS", "UnsafePath", "BadArgument", "CallbackTimeout", "short", "check_id",
-           "listed_ids", "id_list", "head_choice", "install_request_guard", "prune_projection_cache",
-           "port_number", "is_loopback", "warn_if_exposed", "install_stop_handlers", "ARGUMENT_RULES"]
+__all__ = [
+    "Limits",
+    "LIMITS",
+    "UnsafePath",
+    "BadArgument",
+    "CallbackTimeout",
+    "short",
+    "check_id",
+    "listed_ids",
+    "id_list",
+    "head_choice",
+    "install_request_guard",
+    "prune_projection_cache",
+    "port_number",
+    "is_loopback",
+    "warn_if_exposed",
+    "install_stop_handlers",
+    "ARGUMENT_RULES",
+]
 
 
 @dataclass(frozen=True)
 class Limits:
-    body_bytes: int = 1 << 20                    # a callback request (the page's largest is a few kB)
-    id_chars: int = 512                          # a recording id (relative path)
-    ids_per_request: int = 16                    # recordings in one selection / projection
-    callback_s: float = 20.0                     # one callback's run time
-    projection_cache_bytes: int = 256 << 20      # all projection cache files under the root
-    listing_ttl_s: float = 1.0                   # how long a listing of the root is reused
-    stop_grace_s: float = 1.0                    # SIGTERM -> forced exit after this long
+    body_bytes: int = 1 << 20  # a callback request (the page's largest is a few kB)
+    id_chars: int = 512  # a recording id (relative path)
+    ids_per_request: int = 16  # recordings in one selection / projection
+    callback_s: float = 20.0  # one callback's run time
+    projection_cache_bytes: int = 256 << 20  # all projection cache files under the root
+    listing_ttl_s: float = 1.0  # how long a listing of the root is reused
+    stop_grace_s: float = 1.0  # SIGTERM -> forced exit after this long
 
 
 LIMITS = Limits()
@@ -173,6 +190,7 @@ def _int_rule(lo: int, hi: int):
         if not lo <= v <= hi:
             return f"expected an integer from {lo} to {hi}, got {short(v)}"
         return None
+
     return check
 
 
@@ -185,6 +203,7 @@ def _text_rule(max_chars: int = 64, choices=None):
         if choices is not None and v not in choices:
             return f"expected one of {', '.join(choices)}, got {short(v)}"
         return None
+
     return check
 
 
@@ -238,25 +257,39 @@ _COUNT = _int_rule(0, 2**53)
 # (component id, property) -> rule(value) -> None or what is wrong. Components of the page's
 # layout (app.py); an id not listed here is passed to its callback unchecked.
 ARGUMENT_RULES = {
-    ("step", "value"): _int_rule(0, 10**6), ("step", "max"): _int_rule(0, 10**6),
-    ("agent", "value"): _int_rule(0, 1024), ("head", "value"): _head_rule,
-    ("trail", "value"): _int_rule(0, 1000), ("focus", "value"): _id_rule,
-    ("selected", "data"): _ids_rule, ("version", "data"): _object_rule, ("proj", "data"): _object_rule,
+    ("step", "value"): _int_rule(0, 10**6),
+    ("step", "max"): _int_rule(0, 10**6),
+    ("agent", "value"): _int_rule(0, 1024),
+    ("head", "value"): _head_rule,
+    ("trail", "value"): _int_rule(0, 1000),
+    ("focus", "value"): _id_rule,
+    ("selected", "data"): _ids_rule,
+    ("version", "data"): _object_rule,
+    ("proj", "data"): _object_rule,
     ("listing-sig", "data"): _list_rule,
-    ("method", "value"): _text_rule(16), ("colour", "value"): _text_rule(32),
+    ("method", "value"): _text_rule(16),
+    ("colour", "value"): _text_rule(32),
     ("compare-colour", "value"): _text_rule(32),
-    ("map-opts", "value"): _options_rule, ("follow", "value"): _options_rule,
+    ("map-opts", "value"): _options_rule,
+    ("follow", "value"): _options_rule,
     ("compare-alive", "value"): _options_rule,
-    ("poll", "n_intervals"): _COUNT, ("progress-tick", "n_intervals"): _COUNT,
-    ("play-tick", "n_intervals"): _COUNT, ("play", "n_clicks"): _COUNT,
-    ("play-tick", "disabled"): lambda v: None if v is None or isinstance(v, bool) else f"expected true or false, got {short(v)}",
+    ("poll", "n_intervals"): _COUNT,
+    ("progress-tick", "n_intervals"): _COUNT,
+    ("play-tick", "n_intervals"): _COUNT,
+    ("play", "n_clicks"): _COUNT,
+    ("play-tick", "disabled"): lambda v: (
+        None if v is None or isinstance(v, bool) else f"expected true or false, got {short(v)}"
+    ),
 }
-PATTERN_RULES = {("rec-row", "n_clicks"): _COUNT, ("rec-row", "id"): lambda v: None if v is None or isinstance(v, dict) else "expected an id object"}
+PATTERN_RULES = {
+    ("rec-row", "n_clicks"): _COUNT,
+    ("rec-row", "id"): lambda v: None if v is None or isinstance(v, dict) else "expected an id object",
+}
 
 
 def _check_item(item) -> str | None:
     """One entry of a callback request's inputs/state: None when fine, else what is wrong."""
-    if isinstance(item, list):          # a pattern-matching (ALL) input: a list of entries
+    if isinstance(item, list):  # a pattern-matching (ALL) input: a list of entries
         if len(item) > 4096:
             return "too many pattern-matched components"
         for sub in item:
@@ -312,7 +345,7 @@ class CallbackDeadline:
     def __init__(self, seconds: float):
         self.seconds = float(seconds)
         self._cond = threading.Condition()
-        self._armed: dict[int, list] = {}     # token -> [thread id, deadline, fired]
+        self._armed: dict[int, list] = {}  # token -> [thread id, deadline, fired]
         self._next = 0
         self._watcher: threading.Thread | None = None
 
@@ -332,7 +365,7 @@ class CallbackDeadline:
         with self._cond:
             entry = self._armed.pop(token, None)
             if entry is not None and entry[2]:
-                _set_async_exc(entry[0], ctypes.py_object())   # NULL: drop it if not raised yet
+                _set_async_exc(entry[0], ctypes.py_object())  # NULL: drop it if not raised yet
                 return True
             return False
 
@@ -361,10 +394,18 @@ def _with_deadline(view, deadline: CallbackDeadline):
             finally:
                 deadline.disarm(token)
         except CallbackTimeout:
-            print(f"mcrr dashboard: a callback ran past {deadline.seconds:.0f} s and was stopped", file=sys.stderr,
-                  flush=True)
-            return Response(f"callback stopped: it ran past {deadline.seconds:.0f} s (the recording may be too "
-                            f"large for this view)", status=503, mimetype="text/plain")
+            print(
+                f"mcrr dashboard: a callback ran past {deadline.seconds:.0f} s and was stopped",
+                file=sys.stderr,
+                flush=True,
+            )
+            return Response(
+                f"callback stopped: it ran past {deadline.seconds:.0f} s (the recording may be too "
+                f"large for this view)",
+                status=503,
+                mimetype="text/plain",
+            )
+
     return guarded
 
 
@@ -399,7 +440,7 @@ def _host_name(header: str) -> str:
     """'Example.com:8050' -> 'example.com', '[::1]:8050' -> '::1'."""
     h = header.strip().lower()
     if h.startswith("["):
-        return h[1:h.find("]")] if "]" in h else h
+        return h[1 : h.find("]")] if "]" in h else h
     return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
 
 
@@ -418,11 +459,18 @@ def install_request_guard(app, bind_host: str = "127.0.0.1", extra_hosts=(), lim
     def _guard():
         name = _host_name(request.host or "")
         if name not in hosts:
-            return Response(f"refused: Host {short(name)} is not an address this dashboard serves "
-                            f"(bound to {bound}; see --allow-host)", status=403, mimetype="text/plain")
+            return Response(
+                f"refused: Host {short(name)} is not an address this dashboard serves "
+                f"(bound to {bound}; see --allow-host)",
+                status=403,
+                mimetype="text/plain",
+            )
         if request.content_length is not None and request.content_length > limits.body_bytes:
-            return Response(f"refused: request body of {request.content_length} bytes, at most {limits.body_bytes}",
-                            status=413, mimetype="text/plain")
+            return Response(
+                f"refused: request body of {request.content_length} bytes, at most {limits.body_bytes}",
+                status=413,
+                mimetype="text/plain",
+            )
         if request.method == "POST" and request.path.endswith("/_dash-update-component"):
             body = request.get_json(silent=True)
             check_callback_request(body)
@@ -485,6 +533,7 @@ def prune_projection_cache(root, max_bytes: int | None = None) -> list[Path]:
 def port_number(text: str) -> int:
     """argparse type: a TCP port 1-65535."""
     import argparse
+
     try:
         value = int(text)
     except ValueError:
@@ -498,9 +547,13 @@ def warn_if_exposed(host: str, root) -> bool:
     """Print a warning when host is not a loopback address; True if it printed one."""
     if is_loopback(host):
         return False
-    print(f"mcrr dashboard: warning: --host {host} is not a loopback address: anyone who can reach this "
-          f"machine on that address can read every recording under {root} (there is no login); "
-          f"bind 127.0.0.1 and use an SSH tunnel instead where you can", file=sys.stderr, flush=True)
+    print(
+        f"mcrr dashboard: warning: --host {host} is not a loopback address: anyone who can reach this "
+        f"machine on that address can read every recording under {root} (there is no login); "
+        f"bind 127.0.0.1 and use an SSH tunnel instead where you can",
+        file=sys.stderr,
+        flush=True,
+    )
     return True
 
 
@@ -540,8 +593,9 @@ def install_stop_handlers(label: str = "mcrr dashboard", grace_s: float | None =
     r, w = os.pipe()
     os.set_blocking(w, False)
     try:
-        watcher = subprocess.Popen([sys.executable, "-I", "-S", "-c", _WATCHER, str(os.getpid()), str(grace)],
-                                   stdin=r, close_fds=True)
+        watcher = subprocess.Popen(
+            [sys.executable, "-I", "-S", "-c", _WATCHER, str(os.getpid()), str(grace)], stdin=r, close_fds=True
+        )
     finally:
         os.close(r)
     signal.set_wakeup_fd(w, warn_on_full_buffer=False)

@@ -8,6 +8,7 @@ server reads it when it builds the layout, from the layout request's Referer (th
 URL), so every control starts at its value from the URL. Values are checked here; a recording
 id is checked again against the root (data.resolve_id) before anything is read.
 """
+
 from __future__ import annotations
 
 from urllib.parse import parse_qs, urlsplit
@@ -15,8 +16,18 @@ from urllib.parse import parse_qs, urlsplit
 TABS = ("episode", "fig3", "compare")
 HEADS_NAMED = ("mean", "all")
 WINDOW_MAX = 30
-DEFAULTS = {"rec": [], "focus": None, "step": None, "projection": "pca", "colour": "cluster", "agent": None,
-            "heads": "mean", "tab": "episode", "window": 8, "compare": "task"}
+DEFAULTS = {
+    "rec": [],
+    "focus": None,
+    "step": None,
+    "projection": "pca",
+    "colour": "cluster",
+    "agent": None,
+    "heads": "mean",
+    "tab": "episode",
+    "window": 8,
+    "compare": "task",
+}
 
 
 def _int(v, lo=0, hi=None):
@@ -29,9 +40,13 @@ def _int(v, lo=0, hi=None):
     return x
 
 
-def parse_query(url_or_query: str | None, methods=("pca", "tsne", "umap"),
-                colours=("cluster", "type", "agent", "alive"), tabs=TABS,
-                compare_modes=("task", "checkpoint", "recording", "cluster")) -> dict:
+def parse_query(
+    url_or_query: str | None,
+    methods=("pca", "tsne", "umap"),
+    colours=("cluster", "type", "agent", "alive"),
+    tabs=TABS,
+    compare_modes=("task", "checkpoint", "recording", "cluster"),
+) -> dict:
     """The view state in a URL (or its query string); unknown or malformed values -> defaults."""
     out = {k: (list(v) if isinstance(v, list) else v) for k, v in DEFAULTS.items()}
     if not url_or_query:

@@ -7,6 +7,7 @@ and leaves it out of the pooled mean (and the runner masks its Q before mixing),
 attention row a dead agent's query still computes feeds nothing. Its row is blanked to 0, drawn
 in the lowest colour like a masked token (Rerun's tensor view draws NaN in the highest colour).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -17,9 +18,9 @@ from mcrr_core.replay.trace import Trace
 from .. import palette
 from .columns import markdown, md_table, steps, tensor_column
 from .map_view import entity_units, short_name
-from .paths import (MIXER_ATTENTION, MIXER_TOKENS, agent_attention_path, agent_heads_path, agent_status_path)
+from .paths import MIXER_ATTENTION, MIXER_TOKENS, agent_attention_path, agent_heads_path, agent_status_path
 
-BAR_HALF_HEIGHT = 0.36          # bars are one unit apart
+BAR_HALF_HEIGHT = 0.36  # bars are one unit apart
 
 
 def entity_short_names(trace: Trace, i: int) -> list[str]:
@@ -44,7 +45,7 @@ def entity_is_enemy(trace: Trace, i: int) -> np.ndarray:
 
 def death_step(trace: Trace, i: int) -> int | None:
     """The first step at which agent i is dead (None if it lives through the episode)."""
-    dead = np.flatnonzero(~trace.unit_alive[:trace.n_steps, i].astype(bool))
+    dead = np.flatnonzero(~trace.unit_alive[: trace.n_steps, i].astype(bool))
     return int(dead[0]) if len(dead) else None
 
 
@@ -53,7 +54,7 @@ def attention_bars(trace: Trace, i: int):
     (centers [K, 2], half_sizes [K, 2], colors [K, 4], labels [K], lengths [T]); one bar per
     entity at each step the agent is alive, none while it is dead."""
     T = trace.n_steps
-    w = trace.entity_attention[:, i].mean(axis=1)                  # [T, E]
+    w = trace.entity_attention[:, i].mean(axis=1)  # [T, E]
     E = w.shape[1]
     alive = trace.unit_alive[:T, i].astype(bool)
     names = entity_short_names(trace, i)
@@ -73,7 +74,7 @@ def log_entity_attention(trace: Trace, rec: rr.RecordingStream) -> None:
     dead) and attention/agent_<i>/heads (Tensor heads x entities, the agent's episode range, 0
     while dead)."""
     T = trace.n_steps
-    att = trace.entity_attention            # [T, N, heads, E]
+    att = trace.entity_attention  # [T, N, heads, E]
     for i in range(trace.n_agents):
         centers, half, colors, labels, lengths = attention_bars(trace, i)
         cols = rr.Boxes2D.columns(centers=centers, half_sizes=half, colors=colors, labels=labels)
@@ -86,20 +87,22 @@ def log_entity_attention(trace: Trace, rec: rr.RecordingStream) -> None:
         n_dead = int(dead.sum())
         cols = rr.Points2D.columns(
             positions=np.tile([[max(top, 0.05) / 2, -(E - 1) / 2]], (n_dead, 1)).astype(np.float32),
-            radii=np.full(n_dead, -8.0, np.float32),         # negative radius: UI points (an 8 px disc)
+            radii=np.full(n_dead, -8.0, np.float32),  # negative radius: UI points (an 8 px disc)
             colors=np.tile(palette.rgba(palette.ENEMY), (n_dead, 1)),
-            labels=[f"{short_name(trace, i)} is dead (from step {dead_from})"] * n_dead).partition(dead.astype(np.int64))
+            labels=[f"{short_name(trace, i)} is dead (from step {dead_from})"] * n_dead,
+        ).partition(dead.astype(np.int64))
         rec.send_columns(agent_status_path(i), indexes=steps(T), columns=cols)
         heads = np.where(dead[:, None, None], 0.0, att[:, i])
-        rec.send_columns(agent_heads_path(i), indexes=steps(T),
-                         columns=[tensor_column(heads, dim_names=["head", "entity"])])
+        rec.send_columns(
+            agent_heads_path(i), indexes=steps(T), columns=[tensor_column(heads, dim_names=["head", "entity"])]
+        )
         rec.log(agent_heads_path(i), rr.Tensor.from_fields(value_range=(0.0, max(top, 1e-6))), static=True)
 
 
 def mixer_rows(trace: Trace) -> np.ndarray:
     """[T, N, X] the mixer attention with dead agents' rows blanked (0, the weight they get)."""
     T = trace.n_steps
-    alive = trace.unit_alive[:T, :trace.n_agents].astype(bool)
+    alive = trace.unit_alive[:T, : trace.n_agents].astype(bool)
     return np.where(alive[:, :, None], trace.mixer_attention, 0.0).astype(np.float32)
 
 
@@ -108,7 +111,7 @@ def mixer_value_range(trace: Trace) -> tuple[float, float]:
     the colour range of the mixer tensor (masked tokens are exactly 0 and would flatten it)."""
     T, N = trace.n_steps, trace.n_agents
     alive_rows = trace.unit_alive[:T, :N].astype(bool)
-    tokens = np.concatenate([np.ones((T, 1), bool), trace.unit_alive[:T].astype(bool)], axis=1)   # [T, X]
+    tokens = np.concatenate([np.ones((T, 1), bool), trace.unit_alive[:T].astype(bool)], axis=1)  # [T, X]
     valid = alive_rows[:, :, None] & tokens[:, None, :]
     vals = trace.mixer_attention[valid]
     if vals.size == 0:
@@ -121,12 +124,18 @@ def log_mixer_attention(trace: Trace, rec: rr.RecordingStream) -> None:
     """attention/mixer: tensor agents x tokens (token 0 = env, then every unit), dead agents'
     rows 0, on the episode's value range; attention/mixer_tokens: which column is which."""
     T = trace.n_steps
-    rec.send_columns(MIXER_ATTENTION, indexes=steps(T),
-                     columns=[tensor_column(mixer_rows(trace), dim_names=["agent", "token"])])
+    rec.send_columns(
+        MIXER_ATTENTION, indexes=steps(T), columns=[tensor_column(mixer_rows(trace), dim_names=["agent", "token"])]
+    )
     rec.log(MIXER_ATTENTION, rr.Tensor.from_fields(value_range=mixer_value_range(trace)), static=True)
     tokens = trace.header["mixer_token_names"]
     lo, hi = mixer_value_range(trace)
-    rec.log(MIXER_TOKENS, markdown(
-        f"### Mixer attention tokens\n\nColour range {lo:.3f} to {hi:.3f} (this episode's living agents "
-        f"over living tokens); a dead agent's row is blanked to 0 (drawn like a masked token): the mixer gives it no weight.\n\n"
-        + md_table([(str(j), n) for j, n in enumerate(tokens)], head=("token", "name"))), static=True)
+    rec.log(
+        MIXER_TOKENS,
+        markdown(
+            f"### Mixer attention tokens\n\nColour range {lo:.3f} to {hi:.3f} (this episode's living agents "
+            f"over living tokens); a dead agent's row is blanked to 0 (drawn like a masked token): the mixer gives it no weight.\n\n"
+            + md_table([(str(j), n) for j, n in enumerate(tokens)], head=("token", "name"))
+        ),
+        static=True,
+    )

@@ -1,7 +1,8 @@
 """Column helpers for rr.send_columns: the step index, one tensor per row, markdown tables."""
+
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pyarrow as pa
@@ -15,7 +16,7 @@ def steps(n: int) -> list[rr.TimeColumn]:
     return [rr.TimeColumn(TIMELINE, sequence=np.arange(n, dtype=np.int64))]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _tensor_component(kind: str):
     """(descriptor, arrow type) of the tensor-valued component of rr.Tensor / rr.BarChart."""
     if kind == "tensor":
@@ -54,31 +55,37 @@ def tensor_column(stacked: np.ndarray, dim_names=None, kind: str = "tensor") -> 
     size = int(np.prod(inner)) if inner else 1
     shape = pa.ListArray.from_arrays(
         pa.array(np.arange(rows + 1, dtype=np.int32) * len(inner)),
-        pa.array(np.tile(np.array(inner, np.uint64), rows), type=pa.uint64()), type=dtype.field("shape").type)
+        pa.array(np.tile(np.array(inner, np.uint64), rows), type=pa.uint64()),
+        type=dtype.field("shape").type,
+    )
     if dim_names is None:
         names = pa.nulls(rows, type=dtype.field("names").type)
     else:
         dim_names = [str(n) for n in dim_names]
         if len(dim_names) != len(inner):
             raise ValueError(f"{len(dim_names)} dim names for a {len(inner)}-d tensor")
-        names = pa.ListArray.from_arrays(pa.array(np.arange(rows + 1, dtype=np.int32) * len(inner)),
-                                         pa.array(dim_names * rows, type=pa.string()),
-                                         type=dtype.field("names").type)
+        names = pa.ListArray.from_arrays(
+            pa.array(np.arange(rows + 1, dtype=np.int32) * len(inner)),
+            pa.array(dim_names * rows, type=pa.string()),
+            type=dtype.field("names").type,
+        )
     union = dtype.field("buffer").type
     fields = list(union)
     k = [f.name for f in fields].index("F32")
     children = [pa.nulls(0, type=f.type) for f in fields]
-    children[k] = pa.ListArray.from_arrays(pa.array(np.arange(rows + 1, dtype=np.int32) * size),
-                                           pa.array(x.reshape(-1)), type=fields[k].type)
+    children[k] = pa.ListArray.from_arrays(
+        pa.array(np.arange(rows + 1, dtype=np.int32) * size), pa.array(x.reshape(-1)), type=fields[k].type
+    )
     type_ids = pa.array(np.full(rows, union.type_codes[k], np.int8))
     offsets = pa.array(np.arange(rows, dtype=np.int32))
-    buffer = pa.Array.from_buffers(type=union, length=rows,
-                                   buffers=[None, type_ids.buffers()[1], offsets.buffers()[1]], children=children)
+    buffer = pa.Array.from_buffers(
+        type=union, length=rows, buffers=[None, type_ids.buffers()[1], offsets.buffers()[1]], children=children
+    )
     data = pa.StructArray.from_arrays([shape, names, buffer], fields=list(dtype))
     return rr.ComponentColumn(descriptor, _ArrowBatch(descriptor, data))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _strips_component():
     batch = rr.LineStrips2D([[(0.0, 0.0), (1.0, 1.0)]]).as_component_batches()
     b = next(b for b in batch if "LineStrips2D:strips" in str(b.component_descriptor()))

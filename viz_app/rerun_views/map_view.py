@@ -6,6 +6,7 @@ Labels are short so 20+ units stay readable: allies `a3 r1` (agent 3, role clust
 `e5`. The full text of a unit ("ally 3 (marine) hp 33/45 role 1 (back-line focus fire) attacks
 enemy 5 (marine)") is its `unit` component, shown on hover and in the selection panel.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -21,9 +22,9 @@ from .role_names import EpisodeRoles
 DEFAULT_RADIUS = 0.5
 ARROW_RADIUS = 0.06
 BORDER_RADIUS = 0.08
-MAP_MARGIN = 2.0               # map units around the units' extent over the episode
-ATTENTION_MIN = 0.02           # attention lines below this weight are not drawn
-ATTENTION_RADIUS = (0.03, 0.45)   # line radius at weight 0 and at weight 1
+MAP_MARGIN = 2.0  # map units around the units' extent over the episode
+ATTENTION_MIN = 0.02  # attention lines below this weight are not drawn
+ATTENTION_RADIUS = (0.03, 0.45)  # line radius at weight 0 and at weight 1
 
 
 def map_size(trace: Trace) -> tuple[float, float]:
@@ -44,6 +45,7 @@ def draw_pos(trace: Trace) -> np.ndarray:
 def unit_radii(trace: Trace) -> np.ndarray:
     """[U] draw radius = the unit type's game radius (units.toml), so sizes are to map scale."""
     from mcrr_core.env.units import UNIT_TYPES_DATA
+
     names = trace.header.get("unit_type_names") or []
     radii = []
     for t in trace.unit_type:
@@ -61,7 +63,12 @@ def padded_bounds(points: np.ndarray, margin: float, min_span: float = 1e-3) -> 
         return -0.5, 0.5, -0.5, 0.5
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2 + margin, min_span / 2)
-    return float(centre[0] - half[0]), float(centre[0] + half[0]), float(centre[1] - half[1]), float(centre[1] + half[1])
+    return (
+        float(centre[0] - half[0]),
+        float(centre[0] + half[0]),
+        float(centre[1] - half[1]),
+        float(centre[1] + half[1]),
+    )
 
 
 def map_bounds(trace: Trace, margin: float = MAP_MARGIN) -> tuple[float, float, float, float]:
@@ -131,9 +138,17 @@ def unit_details(trace: Trace, roles: EpisodeRoles | None = None) -> np.ndarray:
 def log_border(trace: Trace, rec: rr.RecordingStream) -> None:
     """map/border: the playable area, static."""
     w, h = map_size(trace)
-    rec.log(BORDER, rr.LineStrips2D([[(0, 0), (w, 0), (w, h), (0, h), (0, 0)]], radii=BORDER_RADIUS,
-                                    colors=[palette.rgba(palette.NO_CLUSTER)], labels=[f"map {w:.0f} x {h:.0f}"],
-                                    show_labels=False), static=True)
+    rec.log(
+        BORDER,
+        rr.LineStrips2D(
+            [[(0, 0), (w, 0), (w, h), (0, h), (0, 0)]],
+            radii=BORDER_RADIUS,
+            colors=[palette.rgba(palette.NO_CLUSTER)],
+            labels=[f"map {w:.0f} x {h:.0f}"],
+            show_labels=False,
+        ),
+        static=True,
+    )
 
 
 def log_units(trace: Trace, rec: rr.RecordingStream, roles: EpisodeRoles | None = None) -> None:
@@ -145,14 +160,17 @@ def log_units(trace: Trace, rec: rr.RecordingStream, roles: EpisodeRoles | None 
     radii = unit_radii(trace)
     labels, details = unit_labels(trace), unit_details(trace, roles)
     rows = pos.shape[0]
-    ally_colors = palette.cluster_rgba(unit_clusters(trace))            # [T+1, N, 4]
+    ally_colors = palette.cluster_rgba(unit_clusters(trace))  # [T+1, N, 4]
     for path, sl in ((ALLIES, slice(0, N)), (ENEMIES, slice(N, None))):
         a = alive[:, sl]
         lengths = a.sum(axis=1)
         colors = ally_colors[a] if path == ALLIES else np.tile(palette.rgba(palette.ENEMY), (int(lengths.sum()), 1))
         cols = rr.Points2D.columns(
-            positions=pos[:, sl][a], radii=np.broadcast_to(radii[sl], a.shape)[a],
-            colors=colors, labels=list(labels[:, sl][a]))
+            positions=pos[:, sl][a],
+            radii=np.broadcast_to(radii[sl], a.shape)[a],
+            colors=colors,
+            labels=list(labels[:, sl][a]),
+        )
         extra = rr.AnyValues.columns(unit=list(details[:, sl][a]))
         rec.send_columns(path, indexes=steps(rows), columns=[*cols.partition(lengths), *extra.partition(lengths)])
 
@@ -173,15 +191,16 @@ def attack_arrows(trace: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     is_ally = u_idx < N
     colors[is_ally] = palette.cluster_rgba(clusters[t_idx[is_ally], u_idx[is_ally]])
     colors[~is_ally] = palette.rgba(palette.ENEMY)
-    heal = (u_idx < N) == (v_idx < N)      # same team: a medivac healing
+    heal = (u_idx < N) == (v_idx < N)  # same team: a medivac healing
     colors[heal] = palette.rgba(palette.HEAL)
     return origins, vectors, colors, active.sum(axis=1)
 
 
 def log_attacks(trace: Trace, rec: rr.RecordingStream) -> None:
     origins, vectors, colors, lengths = attack_arrows(trace)
-    cols = rr.Arrows2D.columns(origins=origins, vectors=vectors, colors=colors,
-                               radii=np.full(len(origins), ARROW_RADIUS, np.float32)).partition(lengths)
+    cols = rr.Arrows2D.columns(
+        origins=origins, vectors=vectors, colors=colors, radii=np.full(len(origins), ARROW_RADIUS, np.float32)
+    ).partition(lengths)
     rec.send_columns(ATTACKS, indexes=steps(len(lengths)), columns=cols)
 
 
@@ -202,9 +221,9 @@ def attention_lines(trace: Trace, i: int, min_weight: float = ATTENTION_MIN):
     (strips [K, 2, 2], radii [K], colors [K, 4], lengths [T]). A line per entity with weight
     >= min_weight while agent i is alive; radius and opacity grow with the weight."""
     T = trace.n_steps
-    pos = draw_pos(trace)[:T]                                   # the state each step was decided on
-    w = trace.entity_attention[:, i].mean(axis=1)               # [T, E]
-    units = entity_units(trace)[i]                              # [E]
+    pos = draw_pos(trace)[:T]  # the state each step was decided on
+    w = trace.entity_attention[:, i].mean(axis=1)  # [T, E]
+    units = entity_units(trace)[i]  # [E]
     alive = trace.unit_alive[:T, i].astype(bool)
     keep = (w >= min_weight) & (units >= 0)[None, :] & alive[:, None]
     t_idx, j_idx = np.nonzero(keep)

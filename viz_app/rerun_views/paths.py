@@ -1,5 +1,6 @@
 """Entity paths of an episode recording (chosen once; the views, the blueprint, tests and
 docs/replay.md use these names), the application id and the one timeline."""
+
 from __future__ import annotations
 
 APPLICATION_ID = "mcrr-replay"

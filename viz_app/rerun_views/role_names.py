@@ -3,6 +3,7 @@
 
 When `mcrr_core.roles` is not installed, or profiling an episode fails, a cluster is named by
 its number only (`r1`), and the recording has no role-profile table."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -12,9 +13,9 @@ from mcrr_core.replay.trace import Trace
 
 @dataclass
 class EpisodeRoles:
-    names: dict[int, str] = field(default_factory=dict)    # cluster id -> role name
-    table_markdown: str | None = None                       # the role-profile table, if profiled
-    error: str | None = None                                # why there is no profile
+    names: dict[int, str] = field(default_factory=dict)  # cluster id -> role name
+    table_markdown: str | None = None  # the role-profile table, if profiled
+    error: str | None = None  # why there is no profile
 
 
 def episode_roles(trace: Trace) -> EpisodeRoles:

@@ -2,6 +2,7 @@
 values (Q_tot, the discounted return to go it estimates, the return so far) and its per-step
 quantities (reward, the silhouette of the step's clusters), in separate charts since values
 run to ~20 while per-step quantities stay in [0, 1]."""
+
 from __future__ import annotations
 
 import numpy as np
