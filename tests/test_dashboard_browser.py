@@ -306,7 +306,8 @@ def test_a_projection_switch_keeps_the_old_plot_while_fitting(browser, server):
     # while t-SNE fits, the PCA plot stays drawn (not blanked) and says what is shown
     assert labels.count() == 10
     sync_api.expect(title_of(pg, "role-graph")).to_contain_text("PCA of role", timeout=UI_TIMEOUT)
-    sync_api.expect(pg.locator("#role-graph .annotation-text").first).to_contain_text("t-SNE fitting; PCA shown")
+    note = pg.locator("#role-graph .annotation-text", has_text="t-SNE fitting; PCA shown")
+    sync_api.expect(note).to_have_count(1, timeout=UI_TIMEOUT)
     shot(pg, "11-tsne-fitting-pca-shown")
     pg.locator("body").click(position={"x": 3, "y": 3})
     pg.keyboard.press("ArrowRight")  # the views keep working meanwhile

@@ -2,7 +2,7 @@
 grows a trace. Checks what the server owes every client under that load: no HTTP 5xx, no
 traceback in its log, its memory measured, and the browser actions really sent. Whether every
 tab still answers at the end is reported (`tabs_answering`, `errors`), not asserted: under a
-long soak the tabs stall in the browser (net::ERR_INSUFFICIENT_RESOURCES) while the server keeps
+long soak on a loaded machine the tabs stall in the browser (net::ERR_INSUFFICIENT_RESOURCES) while the server keeps
 answering, an open defect recorded in docs/dashboard-security.md. Timings are the benchmark's
 business (`mcrr bench dashboard --soak`), not this test's."""
 

@@ -282,5 +282,7 @@ def test_array_values_a_view_draws_are_checked(tmp_path, name, value, expected):
 def test_a_real_replay_passes_every_check(replay):
     trace, out = replay
     header = read_header(out / "episode_000.trace.safetensors")
-    assert 1 <= header["n_clusters"] <= header["n_agents"] and header["cluster_on"] == "embedding"
+    assert 1 <= header["n_clusters"] <= header["n_agents"]
+    # replays cluster the vector the views plot: z with a role encoder, else e
+    assert header["cluster_on"] == ("role" if trace.role.shape[-1] > 0 else "embedding")
     assert np.isnan(load_trace(out / "episode_000.trace.safetensors").q).any()  # NaN where unavailable, allowed
