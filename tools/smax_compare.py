@@ -8,7 +8,10 @@ the project does not depend on, so this runs in its own environment:
 
 Agents: SMAX's own heuristic in "closest" mode (attack the closest enemy in range, else walk
 toward one), i.e. the enemy's policy mirrored, and uniformly random legal actions. The
-counterpart here: `mcrr play MAP --policy closest --episodes 256` (and `--policy random`).
+counterpart here, against the same heuristic on the step clock under the simulator's default
+rules: `mcrr play MAP --policy closest --opponent smax_heuristic --opponent-decides step
+--episodes 256 --json` (and `--policy random`); docs/simulator.md, "Compared with SMAX under the
+default rules", has both sides.
 Prints win rate and the fraction of the enemies' health removed (SMAX's return without the
 win bonus of 1).
 """
