@@ -11,20 +11,11 @@ from pathlib import Path
 import pytest
 
 from mcrr_core.replay.trace import save_trace
+from viz_app.browser_harness import CHROMIUM
+from viz_app.browser_harness import CHROMIUM_ARGS as ARGS
 from viz_app.dashboard_browser_bench import free_port, start_server, stop_server
 from viz_app.synthetic_traces import make_trace, write_recording
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "test-artifacts" / "dashboard"
 

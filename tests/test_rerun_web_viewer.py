@@ -21,27 +21,19 @@ rr = pytest.importorskip("rerun")
 sync_api = pytest.importorskip("playwright.sync_api")
 
 from viz_app import rerun_stream as rs  # noqa: E402
+from viz_app.browser_harness import CHROMIUM as HARNESS_CHROMIUM  # noqa: E402
+from viz_app.browser_harness import CHROMIUM_ARGS  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "test-artifacts" / "rerun"
 CHROMIUM = next(
     (
         p
-        for p in ("/usr/bin/chromium", shutil.which("chromium") or "", shutil.which("chromium-browser") or "")
+        for p in (HARNESS_CHROMIUM, shutil.which("chromium") or "", shutil.which("chromium-browser") or "")
         if p and Path(p).exists()
     ),
     None,
 )
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 LOAD_TIMEOUT_S = 420  # the wasm viewer on a software rasterizer; minutes on a busy 2-core machine
 CRASH_TEXTS = ("Rerun has crashed", "An error occurred during loading")
 

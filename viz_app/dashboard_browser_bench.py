@@ -38,17 +38,8 @@ import time
 import urllib.request
 from pathlib import Path
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from .browser_harness import CHROMIUM, CHROMIUM_ARGS
+
 TARGETS = {
     "first_plot_ms": ("<=", 2000.0),
     "step_change_p50_ms": ("<=", 120.0),

@@ -31,16 +31,11 @@ import time
 import urllib.request
 from pathlib import Path
 
-CHROMIUM = "/usr/bin/chromium"
+from .browser_harness import CHROMIUM
+from .browser_harness import CHROMIUM_ARGS as _BASE_ARGS
+
 CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
+    *_BASE_ARGS,
     # every tab keeps polling and drawing as if it were in front (4 windows side by side)
     "--disable-background-timer-throttling",
     "--disable-backgrounding-occluded-windows",

@@ -426,6 +426,8 @@ def allowed_host_names(bind_host: str, extra=()) -> frozenset:
     """Names a Host header may carry for a server bound to bind_host: the loopback names, the
     bound address itself, for a wildcard bind this machine's name and addresses, and extra."""
     names = set(LOOPBACK_NAMES) | {bind_host.strip("[]").lower()} | {e.lower() for e in extra}
+    # The server binds 127.0.0.1 unless the user passes --host; only an explicit wildcard --host
+    # (which warn_if_exposed warns about) reaches this branch.
     if bind_host in ("0.0.0.0", "::", ""):
         for name in {socket.gethostname(), socket.getfqdn()}:
             names.add(name.lower())
