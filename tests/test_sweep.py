@@ -78,6 +78,9 @@ def test_shipped_sweeps():
     assert [t.name for t in m.trials] == [f"{v}-s{s}" for v in ("mcrr", "no_role", "mattar") for s in (0, 1, 2)]
     smoke = load_sweep(REPO / "examples/sweeps/smoke.toml")
     assert len(smoke.trials) == 4
+    for series in ("SZ", "MMM"):
+        s = load_sweep(REPO / f"examples/sweeps/{series}.toml")
+        assert s.config.name == f"{series}-collisions.toml" and [t.name for t in s.trials] == ["mcrr-s0", "mcrr-s1"]
 
 
 @pytest.mark.parametrize(
@@ -240,3 +243,53 @@ def test_killed_trial_is_retried_and_resumes_without_logging_a_step_twice(local_
     assert history[-1]["from_env_steps"] >= steps_at_kill > 0  # the retry went on from the saved state
     assert f"pid {killed_pid}" in " ".join(history[0]["command"])
     assert int((trial_dir / LOCK).read_text().split()[0]) != killed_pid
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _stop_cluster(temp_dir: str) -> None:
+    """Kill the processes of the cluster under temp_dir only (`ray stop` would stop every Ray
+    on the machine, a sweep in the background included)."""
+    import subprocess
+
+    subprocess.run(["pkill", "-9", "-f", temp_dir], check=False)
+
+
+@needs_ray
+def test_address_joins_a_cluster_started_with_ray_start(tmp_path):
+    """`mcrr sweep --address` on a cluster made by `ray start --head` (token authentication on,
+    as Ray >= 2.59 does): the trial runs there, and RAY_AUTH_MODE=disabled gives a one-line
+    error naming the address and the mode."""
+    import subprocess
+    import sys
+    import tempfile
+
+    ray_cli = str(Path(sys.executable).with_name("ray"))
+    port = _free_port()
+    temp_dir = tempfile.mkdtemp(prefix="ray-join-", dir="/tmp")  # short: Ray's socket paths are limited
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    env.update(PYTHONPATH=str(REPO), RAY_USAGE_STATS_ENABLED="0")
+    start = [ray_cli, "start", "--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false"]
+    start += ["--node-ip-address=127.0.0.1", f"--temp-dir={temp_dir}", "--disable-usage-stats"]
+    subprocess.run(start, env=env, check=True, capture_output=True, timeout=120)
+    try:
+        sweep = write_sweep(tmp_path / "join.toml", "join", 100, ["no_role"], [0], tmp_path / "task-rep-cache")
+        cmd = [sys.executable, "-m", "mcrr_core.cli", "sweep", str(sweep), "--address", f"127.0.0.1:{port}"]
+        cmd += ["--out", str(tmp_path / "runs")]
+        refused = subprocess.run(
+            cmd, env=dict(env, RAY_AUTH_MODE="disabled"), capture_output=True, text=True, timeout=300
+        )
+        assert refused.returncode != 0
+        assert f"cannot join the Ray cluster at 127.0.0.1:{port} (RAY_AUTH_MODE=disabled)" in refused.stderr
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+        steps = metric_steps(tmp_path / "runs" / "join" / "no_role-s0")
+        assert steps and steps[-1] >= 100 and steps == sorted(set(steps))
+    finally:
+        _stop_cluster(temp_dir)

@@ -65,6 +65,26 @@ def write_record(sweep: Sweep, out: Path, rows: list[dict]) -> None:
     write_text_atomic(record_path(out, sweep.name), json.dumps(record, indent=1) + "\n")
 
 
+def join_cluster(ray, address: str) -> None:
+    """ray.init on an existing cluster. A cluster made by `ray start` (Ray >= 2.59) checks a
+    token on every request, but a client joining by address sends none unless RAY_AUTH_MODE
+    says token: so token is the default here (RAY_AUTH_MODE=disabled for a cluster without
+    authentication); the token comes from RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH or
+    ~/.ray/auth_token, as Ray reads it. Ray reads the mode when it is imported: run_sweep
+    sets it before importing Ray."""
+    try:
+        ray.init(address=address, runtime_env={"env_vars": {"PYTHONPATH": os.environ.get("PYTHONPATH", "")}})
+    except ConnectionError as e:
+        mode = os.environ["RAY_AUTH_MODE"]
+        hint = (
+            "the cluster's token must be in RAY_AUTH_TOKEN or ~/.ray/auth_token (`ray get-auth-token` on the head), "
+            "or set RAY_AUTH_MODE=disabled for a cluster without authentication"
+            if mode == "token"
+            else "set RAY_AUTH_MODE=token (and the cluster's token) for a cluster with authentication"
+        )
+        raise SystemExit(f"mcrr sweep: cannot join the Ray cluster at {address} (RAY_AUTH_MODE={mode}): {hint}") from e
+
+
 def run_sweep(
     sweep: Sweep,
     out: str | Path,
@@ -94,11 +114,13 @@ def run_sweep(
     )
     if not todo:
         return results
+    if address:
+        os.environ.setdefault("RAY_AUTH_MODE", "token")  # before Ray is imported: join_cluster
     ray = import_ray()
     started_here = not ray.is_initialized()
     if started_here:
         if address:
-            ray.init(address=address, runtime_env={"env_vars": {"PYTHONPATH": os.environ.get("PYTHONPATH", "")}})
+            join_cluster(ray, address)
         else:
             ray.init(
                 num_cpus=max_concurrent or os.cpu_count(),
