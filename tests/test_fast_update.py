@@ -4,6 +4,8 @@ attention and Q head over all E entity slots of every row, written out below as 
 within float noise. And the packed pieces equal their dense counterparts on random inputs,
 empty observers and visible all-zero entities included."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -130,3 +132,35 @@ def test_packed_entities_attention_and_q_head_equal_the_dense_ones():
     e = torch.randn(*mask.shape[:-1], H)
     for q_p, q_d in zip(head.q_parts(e, packed), head.q_parts(e, dense)):
         torch.testing.assert_close(q_p, q_d, rtol=1e-5, atol=1e-5)
+
+
+def test_compiled_segment_attention_equals_the_torch_softmax_and_its_gradients():
+    """EntityAttention.forward_packed on CPU float32 runs the compiled per-row loops of
+    segment_attention.py; in float64 it runs the torch formulation. Same outputs, attention
+    weights and gradients (of the query, the keys and every weight), with a gradient through
+    the weights too, rows without a key and present-but-masked keys included."""
+    torch.manual_seed(2)
+    H = 16
+    attention = EntityAttention(H, H, H, heads=4, out_dim=H)
+    entities, mask = random_entities(seed=3, rows=(6, 5, 4), n_slots=9)
+    entity_mlp = mlp(layout.ENTITY_DIM, H, H, out_activation=True)
+    packed = encode_entities(entity_mlp, entities, mask)
+    assert (~mask.reshape(-1)[packed.index]).any()  # present keys that are not visible
+    values = packed.values.detach().requires_grad_()
+    query = torch.randn(*mask.shape[:-1], H, requires_grad=True)
+    weight_grad = torch.randn(*mask.shape[:-1], 4, mask.shape[-1])
+
+    def grads(att, q, v):
+        keys = type(packed)(v, packed.fill.to(v.dtype), packed.index, packed.row, packed.slots)
+        out, w = att.forward_packed(q, keys, mask)
+        (out.sin().sum() + (w * weight_grad.to(w.dtype)).sum()).backward()
+        return out, w, [q.grad, v.grad] + [p.grad for p in att.parameters()]
+
+    fast = grads(attention, query, values)
+    reference = copy.deepcopy(attention).double()
+    slow = grads(reference, query.detach().double().requires_grad_(), values.detach().double().requires_grad_())
+    torch.testing.assert_close(fast[0].double(), slow[0], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(fast[1].double(), slow[1], rtol=1e-5, atol=1e-6)
+    assert torch.all(fast[0][0, 0, 0] == 0) and torch.all(fast[1][0, 0, 0] == 0)  # no key: zeros
+    for a, b in zip(fast[2], slow[2]):
+        torch.testing.assert_close(a.double(), b, rtol=1e-4, atol=1e-5)

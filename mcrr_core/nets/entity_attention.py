@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
+from mcrr_core.nets.segment_attention import segment_attention
+
 if TYPE_CHECKING:
     from mcrr_core.nets.packed_entities import PackedEntities
 
@@ -96,12 +98,20 @@ class EntityAttention(nn.Module):
         q = self.q_proj(query).reshape(rows, h, dh)  # [R, h, dh]
         # Projected per present key (one GEMM over P rows) instead of folded into the queries:
         # the two are the same numbers, and with few keys per row the GEMM is the cheaper.
-        k, v = self.kv_proj(keys.values).view(-1, 2, h, dh).unbind(1)  # [P, h, dh] each
+        kv = self.kv_proj(keys.values)  # [P, 2 * h * dh]: keys, then values
+        valid = mask.reshape(-1).index_select(0, keys.index)  # [P]
+        if kv.device.type == "cpu" and kv.dtype == torch.float32:
+            # the softmax over each row's keys as one compiled loop (segment_attention.py)
+            attended, w, has_key = segment_attention(q, kv, keys.row, valid)
+            out = self.out_proj(attended.reshape(*lead, h * dh)) * has_key.reshape(*lead, 1)  # [..., out_dim]
+            weights = w.new_zeros(rows * n_keys, h).index_copy(0, keys.index, w)  # [R*K, h]
+            return out, weights.view(*lead, n_keys, h).transpose(-1, -2)  # [..., h, K]
+        k, v = kv.view(-1, 2, h, dh).unbind(1)  # [P, h, dh] each
         logit = (k * q.index_select(0, keys.row)).sum(-1) / math.sqrt(dh)  # [P, h]
         # The softmax over each row's valid keys, on the packed keys: exp(l - max) / sum. The
         # max only shifts the exponents (the softmax does not depend on it), so it carries no
         # gradient; masked keys weigh exactly 0; a row with no valid key gets weights 0.
-        valid = mask.reshape(-1).index_select(0, keys.index).unsqueeze(-1)  # [P, 1]
+        valid = valid.unsqueeze(-1)  # [P, 1]
         logit = logit.masked_fill(~valid, torch.finfo(logit.dtype).min)
         with torch.no_grad():
             row_max = logit.new_full((rows, h), torch.finfo(logit.dtype).min).scatter_reduce_(
