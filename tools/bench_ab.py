@@ -1,12 +1,17 @@
-"""A/B training throughput of two source trees, interleaved: `mcrr bench train --config` runs
-in tree A, then B, then A, ... (same config, seed and iterations), so both see the same load of
-a shared machine. Prints each run's env steps/s and the median per tree, and their ratio.
+"""A/B training throughput of two source trees, interleaved: the training benchmark of
+`mcrr bench train --config` runs in tree A, then B, then A, ... (same config, seed and
+iterations), so both see the same load of a shared machine. Prints each run's env steps/s and
+the median per tree, and their ratio.
 
     git worktree add --detach /tmp/base <commit>
     python tools/bench_ab.py /tmp/base . --config configs/M-collisions.toml --iterations 4 --repeats 3
 
-Each tree must have `mcrr bench train --config`. Extra arguments after `--` go to the benchmark
-of both trees (e.g. `-- --set train.length_chunks=1`).
+Both trees run the same timing code: this repository's ``mcrr_core/bench.py``
+(``bench_train_config``), loaded into the package ``mcrr_core`` of the tree under test (its
+PYTHONPATH), so a tree from before `mcrr bench train --config` existed is measured too (the
+module that held ``orthogonal_task_representations`` there, ``learn/task_transfer.py``, is
+mapped to its later name). Extra arguments after `--` are config overrides for both trees
+(e.g. `-- train.length_chunks=1`).
 """
 
 from __future__ import annotations
@@ -20,21 +25,32 @@ import sys
 from pathlib import Path
 
 
+HARNESS = Path(__file__).resolve().parents[1] / "mcrr_core" / "bench.py"
+
+
+def run_in_tree(config: str, iterations: int, overrides: list[str]) -> None:
+    """Run in the tree under test (cwd, PYTHONPATH): this repository's bench_train_config
+    against that tree's package; prints one JSON line per row."""
+    import importlib
+    import importlib.util
+
+    import mcrr_core.learn
+
+    try:
+        importlib.import_module("mcrr_core.learn.transfer")
+    except ModuleNotFoundError:  # the tree's older layout
+        sys.modules["mcrr_core.learn.transfer"] = importlib.import_module("mcrr_core.learn.task_transfer")
+    spec = importlib.util.spec_from_file_location("mcrr_core._ab_bench", HARNESS)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    for row in bench.bench_train_config(config, iterations, overrides=overrides):
+        print(json.dumps(row), flush=True)
+    print(f"# {mcrr_core.learn.__file__}", file=sys.stderr)
+
+
 def run_bench(tree: Path, args, extra: list[str]) -> list[dict]:
     env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
-    cmd = [
-        sys.executable,
-        "-m",
-        "mcrr_core.cli",
-        "bench",
-        "train",
-        "--config",
-        args.config,
-        "--iterations",
-        str(args.iterations),
-        "--json",
-        *extra,
-    ]
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--run-in-tree", args.config, str(args.iterations), *extra]
     out = subprocess.run(cmd, env=env, cwd=tree, capture_output=True, text=True)
     if out.returncode != 0:
         raise SystemExit(f"bench in {tree} failed:\n{out.stderr[-2000:]}")
@@ -49,6 +65,9 @@ def main() -> int:
     p.add_argument("--iterations", type=int, default=4, help="timed rounds per benchmark run")
     p.add_argument("--repeats", type=int, default=2, help="A/B pairs")
     argv = sys.argv[1:]
+    if argv[:1] == ["--run-in-tree"]:
+        run_in_tree(argv[1], int(argv[2]), argv[3:])
+        return 0
     extra = argv[argv.index("--") + 1 :] if "--" in argv else []
     args = p.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
     trees = {"A": Path(args.tree_a), "B": Path(args.tree_b)}

@@ -22,7 +22,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from numba import njit
 from torch import nn
 
 
@@ -54,8 +56,29 @@ class PackedEntities:
         return flat.index_copy(0, self.index, self.values).reshape(*self.slots, width)
 
 
+@njit(cache=True)
+def _present_index(entities, mask):
+    """entities [S, F], mask [S] bool -> the slots with a nonzero feature or visible, ascending."""
+    n_slots, n_features = entities.shape
+    index = np.empty(n_slots, np.int64)
+    count = 0
+    for s in range(n_slots):
+        present = mask[s]
+        f = 0
+        while not present and f < n_features:
+            present = entities[s, f] != 0
+            f += 1
+        if present:
+            index[count] = s
+            count += 1
+    return index[:count]
+
+
 def present_slots(entities: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """entities [..., E, F], mask [..., E] bool -> [P] flat positions of the present slots."""
+    if entities.device.type == "cpu":  # one compiled pass instead of abs, sum, compare, or, nonzero
+        flat = entities.detach().reshape(-1, entities.shape[-1]).contiguous().numpy()
+        return torch.from_numpy(_present_index(flat, mask.reshape(-1).bool().contiguous().numpy()))
     present = (entities.abs().sum(-1) > 0) | mask.bool()  # (a sum: faster than any() on CPU)
     return present.reshape(-1).nonzero().squeeze(-1)
 
@@ -71,3 +94,52 @@ def encode_entities(mlp: nn.Module, entities: torch.Tensor, mask: torch.Tensor) 
     return PackedEntities(
         values, fill, index, torch.div(index, n_slots, rounding_mode="floor"), tuple(entities.shape[:-1])
     )
+
+
+@njit(cache=True)
+def _row_dot_forward(values, query, row, out):
+    for p in range(values.shape[0]):
+        r = row[p]
+        s = np.float32(0.0)
+        for d in range(values.shape[1]):
+            s += values[p, d] * query[r, d]
+        out[p] = s
+
+
+@njit(cache=True)
+def _row_dot_backward(values, query, row, g_out, g_values, g_query):
+    for p in range(values.shape[0]):
+        r = row[p]
+        g = g_out[p]
+        for d in range(values.shape[1]):
+            g_values[p, d] = g * query[r, d]
+            g_query[r, d] += g * values[p, d]
+
+
+class _RowDot(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, values, query, row):
+        out = np.empty(values.shape[0], np.float32)
+        _row_dot_forward(_np(values), _np(query), _np(row), out)
+        ctx.save_for_backward(values, query, row)
+        return torch.from_numpy(out)
+
+    @staticmethod
+    def backward(ctx, g_out):
+        values, query, row = ctx.saved_tensors
+        g_values = np.empty(tuple(values.shape), np.float32)
+        g_query = np.zeros(tuple(query.shape), np.float32)
+        _row_dot_backward(_np(values), _np(query), _np(row), _np(g_out), g_values, g_query)
+        return torch.from_numpy(g_values), torch.from_numpy(g_query), None
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().contiguous().numpy()
+
+
+def row_dot(values: torch.Tensor, query: torch.Tensor, row: torch.Tensor) -> torch.Tensor:
+    """values [P, H], query [R, H], row [P] -> [P]: values[p] . query[row[p]]. On CPU float32
+    one compiled loop each way (no [P, H] gather of the queries and its backward)."""
+    if values.device.type == "cpu" and values.dtype == torch.float32 and query.dtype == torch.float32:
+        return _RowDot.apply(values, query, row)
+    return (values * query.index_select(0, row)).sum(-1)

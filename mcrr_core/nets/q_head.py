@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from mcrr_core.env import layout
-from mcrr_core.nets.packed_entities import PackedEntities
+from mcrr_core.nets.packed_entities import PackedEntities, row_dot
 
 # Q-value written into target slots that address no entity (slot_entity == -1). Such actions are
 # never available; the large finite value keeps argmax/max well-defined without producing inf.
@@ -97,7 +97,7 @@ class QHead(nn.Module):
     def _packed_scores(query_fold: torch.Tensor, ent: PackedEntities) -> torch.Tensor:
         """query_fold [R, H_ent] . the entity embeddings of each row's E slots -> [R, E]: the
         present slots from their values, the empty ones from ``fill`` (one number per row)."""
-        present = (ent.values * query_fold.index_select(0, ent.row)).sum(-1)  # [P]
+        present = row_dot(ent.values, query_fold, ent.row)  # [P]
         empty = query_fold @ ent.fill  # [R]
         n_ent = ent.slots[-1]
         return empty.unsqueeze(-1).expand(-1, n_ent).reshape(-1).index_copy(0, ent.index, present).view(-1, n_ent)
