@@ -24,7 +24,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 HARNESS = Path(__file__).resolve().parents[1] / "mcrr_core" / "bench.py"
 
 
