@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import socket
 import statistics
 import subprocess
@@ -93,6 +94,35 @@ class _MemoryProbe(threading.Thread):
         return statistics.median(got) / 1024 if got else None
 
 
+ACCESS_LINE = re.compile(r'"[A-Z]+ \S+ HTTP/[\d.]+" (\d{3}) ')
+
+
+class _ServerLog(threading.Thread):
+    """Reads the server's stderr as it comes: its access log (one line per request) and errors.
+
+    The server writes every request's log line to stderr and blocks in that write while the pipe
+    is full (64 KiB on Linux); the request threads queue behind the logging handler's lock, so a
+    server whose stderr nobody reads stops answering after some 900 requests. Counted: requests
+    and 5xx answers by the access log, tracebacks; kept: the last lines that are not access lines."""
+
+    def __init__(self, stream, keep: int = 40):
+        super().__init__(daemon=True, name="mcrr-soak-server-log")
+        self.stream = stream
+        self.requests = self.http_5xx = self.tracebacks = 0
+        self.tail: list[str] = []
+        self.keep = keep
+
+    def run(self):
+        for line in self.stream:
+            m = ACCESS_LINE.search(line)
+            if m:
+                self.requests += 1
+                self.http_5xx += m.group(1).startswith("5")
+                continue
+            self.tracebacks += line.startswith("Traceback")
+            self.tail = [*self.tail[-(self.keep - 1) :], line.rstrip()]
+
+
 def _prepare(root: Path, log) -> Path:
     """An untrained checkpoint and four replayed recordings under root; returns the checkpoint."""
     import torch
@@ -129,15 +159,13 @@ class _Tab:
         self.page, self.k = page, k
         self.times_ms: list[float] = []
         self.errors: list[str] = []
+        self.open: dict = {}  # callback request -> (monotonic time sent, its output)
+        self.sent = 0
+        self.cdp = page.context.new_cdp_session(page)
+        self.cdp.send("Performance.enable")
+        page.on("request", self._sent)
         page.on("requestfinished", self._finished)
-        page.on(
-            "requestfailed",
-            lambda r: (
-                self.errors.append(f"tab {k}: request failed {r.url} {r.failure}")
-                if "_dash-update-component" in r.url
-                else None
-            ),
-        )
+        page.on("requestfailed", self._failed)
         page.on(
             "response", lambda r: self.errors.append(f"tab {k}: HTTP {r.status} {r.url}") if r.status >= 400 else None
         )
@@ -146,8 +174,40 @@ class _Tab:
             "console", lambda m: self.errors.append(f"tab {k}: console {m.text[:200]}") if m.type == "error" else None
         )
 
+    def _sent(self, req):
+        if "_dash-update-component" in req.url:
+            self.sent += 1
+            try:
+                output = json.loads(req.post_data or "{}").get("output", "?")
+            except ValueError:
+                output = "?"
+            self.open[req] = (time.monotonic(), str(output)[:80])
+
+    def _failed(self, req):
+        if "_dash-update-component" in req.url:
+            self.open.pop(req, None)
+            self.errors.append(f"tab {self.k}: request failed {req.url} {req.failure}")
+
+    def sample(self, t0: float) -> dict:
+        """In-flight callback requests and the page's counters (CDP Performance.getMetrics, after a
+        full garbage collection, so the heap and listener counts are what the page still holds)."""
+        now = time.monotonic()
+        try:
+            self.cdp.send("HeapProfiler.collectGarbage")
+            m = {x["name"]: x["value"] for x in self.cdp.send("Performance.getMetrics")["metrics"]}
+        except Exception as e:  # a crashed page
+            return {"t": round(now - t0, 1), "tab": self.k, "error": f"{type(e).__name__}: {e}"[:200]}
+        oldest = min(self.open.values(), default=None)
+        return {
+            "t": round(now - t0, 1), "tab": self.k, "sent": self.sent, "answered": len(self.times_ms),
+            "in_flight": len(self.open), "oldest_s": round(now - oldest[0], 1) if oldest else 0,
+            "oldest_output": oldest[1] if oldest else None,
+            **{k: m.get(k) for k in ("JSHeapUsedSize", "Nodes", "JSEventListeners", "Documents", "LayoutObjects")},
+        }
+
     def _finished(self, req):
         if "_dash-update-component" in req.url:
+            self.open.pop(req, None)
             t = req.timing
             if t and t.get("responseEnd", -1) >= 0:
                 self.times_ms.append(float(t["responseEnd"]))
@@ -229,7 +289,14 @@ def _page_alerts(tab: _Tab) -> list[str]:
     return texts
 
 
-def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> list[dict]:
+def _mb(sample) -> float | None:
+    v = (sample or {}).get("JSHeapUsedSize")
+    return None if v is None else round(v / 2**20, 1)
+
+
+def run_soak(
+    minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print, trace_path=None, sample_every_s: float = 15.0
+) -> list[dict]:
     from playwright.sync_api import sync_playwright
 
     if not Path(CHROMIUM).exists():
@@ -254,6 +321,8 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
             stderr=subprocess.PIPE,
             text=True,
         )
+        server_log = _ServerLog(server.stderr)
+        server_log.start()
         procs.append(server)
         live = subprocess.Popen(
             [sys.executable, "-c", LIVE_REPLAY, str(ckpt), TASKS[1], str(root / "soak-live")],
@@ -283,9 +352,14 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
                     f"soak: {tabs} tabs open on {url} after {time.monotonic() - probe.t0:.1f} s; "
                     f"running {minutes:g} min"
                 )
-                t_end = time.monotonic() + duration
+                t_start = time.monotonic()
+                t_end = t_start + duration
                 k = 0
+                samples, next_sample = [], 0.0
                 while time.monotonic() < t_end:
+                    if time.monotonic() >= next_sample:
+                        next_sample = time.monotonic() + sample_every_s
+                        samples += [t.sample(probe.t0) for t in open_tabs]
                     tab = open_tabs[k % tabs]
                     k += 1
                     try:
@@ -293,7 +367,11 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
                     except Exception as e:  # a control that did not respond within 5 s
                         action_errors.append(f"tab {tab.k}: {type(e).__name__}: {str(e).splitlines()[0][:160]}")
                     tab.page.wait_for_timeout(rng.randint(100, 400))  # (Playwright delivers events meanwhile)
+                samples += [t.sample(probe.t0) for t in open_tabs]
                 alive = [_still_answers(t) for t in open_tabs]
+                samples += [t.sample(probe.t0) for t in open_tabs]
+                if trace_path:
+                    Path(trace_path).write_text("\n".join(json.dumps(x) for x in samples) + "\n")
                 alerts = [a for t in open_tabs for a in _page_alerts(t)]
                 times = sorted(ms for t in open_tabs for ms in t.times_ms)
                 errors = [e for t in open_tabs for e in t.errors]
@@ -310,16 +388,19 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
                     except subprocess.TimeoutExpired:
                         proc.kill()
                         proc.wait()
-        stderr = server.stderr.read() if server.stderr else ""
-    tracebacks = stderr.count("Traceback")
+        server_log.join(timeout=10)
+    tracebacks = server_log.tracebacks
     n = len(times)
 
     def pct(q):
         return times[min(n - 1, int(q * (n - 1)))] if n else float("nan")
 
     peak = max((kb for _, kb in probe.samples), default=0) / 1024
-    at_warmup = probe.median_mb(warmup - 10, warmup + 10)
-    at_end = probe.median_mb(duration - 20, duration + 60)
+    run0 = t_start - probe.t0  # the memory probe started before the tabs were opened
+    at_warmup = probe.median_mb(run0 + warmup - 10, run0 + warmup + 10)
+    at_end = probe.median_mb(run0 + duration - 20, run0 + duration)
+    first = {x["tab"]: x for x in samples[::-1] if "error" not in x}
+    last = {x["tab"]: x for x in samples if "error" not in x}
     n_errors = len(errors) + tracebacks + (0 if server_alive else 1)  # a silent tab is in errors
     row = {
         "bench": "dashboard-soak",
@@ -332,15 +413,26 @@ def run_soak(minutes: float = 10.0, tabs: int = 4, seed: int = 0, log=print) -> 
         "max_ms": round(pct(1.0), 1),
         "errors": n_errors,
         "tabs_answering": sum(alive),
-        "http_5xx": sum("HTTP 5" in e for e in errors),
+        "http_5xx": max(server_log.http_5xx, sum("HTTP 5" in e for e in errors)),
+        "server_requests": server_log.requests,
         "slow_controls": len(action_errors),
         "page_alerts": len(alerts),
         "server_tracebacks": tracebacks,
         "peak_rss_mb": round(peak, 1),
         "rss_after_warmup_mb": None if at_warmup is None else round(at_warmup, 1),
         "rss_end_mb": None if at_end is None else round(at_end, 1),
+        # per tab: callbacks answered, requests still in flight at the end, JS heap (MB) and
+        # event listeners at the first and the last sample
+        "tab_callbacks": [len(t.times_ms) for t in open_tabs],
+        "tab_in_flight_end": [last.get(t.k, {}).get("in_flight") for t in open_tabs],
+        "tab_heap_mb": [[_mb(first.get(t.k)), _mb(last.get(t.k))] for t in open_tabs],
+        "tab_listeners": [
+            [first.get(t.k, {}).get("JSEventListeners"), last.get(t.k, {}).get("JSEventListeners")] for t in open_tabs
+        ],
     }
     log(f"soak: actions {json.dumps(counts)}")
+    for line in server_log.tail[-10:] if n_errors else []:
+        log(f"soak: server: {line}")
     for line in (errors + alerts + action_errors)[:40]:
         log(f"soak: {line}")
     return [row]
@@ -353,8 +445,9 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--tabs", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--trace", help="write per-tab samples (in-flight requests, page counters) as JSON lines")
     args = ap.parse_args(argv)
-    for row in run_soak(args.minutes, args.tabs, args.seed):
+    for row in run_soak(args.minutes, args.tabs, args.seed, trace_path=args.trace):
         print(json.dumps(row))
     return 0
 
