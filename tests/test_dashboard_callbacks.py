@@ -346,6 +346,29 @@ def test_live_trace_is_reread_and_the_view_grows(tmp_path, service):
     assert np.asarray(timeline["data"][0]["z"]).shape == (10, 100)
 
 
+def test_live_trace_that_restarts_shorter_is_drawn_with_the_longer_fit(tmp_path, service):
+    """A live replay re-records its episode at the same path: the trace shrinks (100 -> 40 steps)
+    while the page still holds the fit of the 100-step version. Figure 3 and the role plot
+    draw the first 40 steps of that fit (and say it is being refitted) instead of failing."""
+    D.clear_cache()
+    path = write_recording(tmp_path, n_steps=100, status="running", seed=4)
+    rid = path.relative_to(tmp_path).as_posix()
+    _, sig, *_ = A.refresh_recordings(tmp_path, 0, [], None)
+    store = _pca_store(service, tmp_path, [rid])
+    assert service.get(store["shown"]).for_id(rid).shape[0] == 100
+    old = path.stat().st_mtime_ns
+    save_trace(make_trace(n_steps=40, status="running", seed=5), path)
+    if path.stat().st_mtime_ns == old:
+        os.utime(path, ns=(old + 10**9, old + 10**9))
+    fig3 = A.figure3_view(service, tmp_path, store, rid, "cluster")
+    panels = [d for d in fig3["data"] if d.get("mode") == "markers+text"]
+    assert panels and all(len(d["x"]) > 0 for d in panels)
+    out = _step(service, tmp_path, store, rid, 39)
+    assert out[4] == "step 39 / 39"
+    notes = [a["text"] for a in out[0]["layout"].get("annotations", [])]
+    assert any("earlier version" in n and "refitting" in n for n in notes), notes
+
+
 def test_damaged_trace_is_reported_while_others_still_work(root, service):
     root_dir, ids = root
     bad = root_dir / "broken-s0" / "episode_000.trace.safetensors"

@@ -161,6 +161,7 @@ class _Tab:
         self.errors: list[str] = []
         self.open: dict = {}  # callback request -> (monotonic time sent, its output)
         self.sent = 0
+        self.method = None  # the projection it clicked last
         self.cdp = page.context.new_cdp_session(page)
         self.cdp.send("Performance.enable")
         page.on("request", self._sent)
@@ -238,6 +239,7 @@ def _act(tab: _Tab, rng: random.Random) -> str:
                 rows.nth(rng.randrange(n)).click(timeout=short)
     elif action == "projection":
         name = rng.choices(list(METHOD_WEIGHTS), weights=list(METHOD_WEIGHTS.values()))[0]
+        tab.method = name
         page.locator("#method label", has_text=name).click(timeout=short)
     elif action == "play":
         page.locator("#play").click(timeout=short)
@@ -363,7 +365,11 @@ def run_soak(
                     tab = open_tabs[k % tabs]
                     k += 1
                     try:
-                        counts[_act(tab, rng)] += 1
+                        action = _act(tab, rng)
+                        counts[action] += 1
+                        if action == "projection":  # which method, when: a first fit's memory is warm-up
+                            samples.append({"t": round(time.monotonic() - probe.t0, 1), "tab": tab.k,
+                                            "projection": tab.method})
                     except Exception as e:  # a control that did not respond within 5 s
                         action_errors.append(f"tab {tab.k}: {type(e).__name__}: {str(e).splitlines()[0][:160]}")
                     tab.page.wait_for_timeout(rng.randint(100, 400))  # (Playwright delivers events meanwhile)
@@ -371,7 +377,9 @@ def run_soak(
                 alive = [_still_answers(t) for t in open_tabs]
                 samples += [t.sample(probe.t0) for t in open_tabs]
                 if trace_path:
-                    Path(trace_path).write_text("\n".join(json.dumps(x) for x in samples) + "\n")
+                    rss = [{"t": round(t, 1), "server_rss_mb": round(kb / 1024, 1)} for t, kb in probe.samples[::5]]
+                    lines = sorted(samples + rss, key=lambda x: x.get("t", 0))
+                    Path(trace_path).write_text("\n".join(json.dumps(x) for x in lines) + "\n")
                 alerts = [a for t in open_tabs for a in _page_alerts(t)]
                 times = sorted(ms for t in open_tabs for ms in t.times_ms)
                 errors = [e for t in open_tabs for e in t.errors]

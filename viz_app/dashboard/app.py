@@ -808,6 +808,9 @@ def _projected(service, root, proj, focus):
     note = ""
     if coords.shape[0] < view.T:
         note = f"projection covers steps 0–{coords.shape[0] - 1}; refitting"
+    elif coords.shape[0] > view.T:  # a live recording restarted its episode since the fit
+        coords = coords[: view.T]
+        note = "projection of an earlier version of this recording; refitting"
     wanted = (proj or {}).get("method")
     if wanted and wanted != p.method:
         note = (note + " · " if note else "") + f"{METHODS.get(wanted, wanted)} fitting; {METHODS.get(p.method)} shown"
