@@ -444,9 +444,10 @@ def test_symlink_out_of_the_root_is_refused(root):
 
 def test_play_and_layout(root):
     root_dir, _ = root
-    assert A.toggle_play(0, True) == (True, "▶ Play", "play-btn")
-    assert A.toggle_play(1, True)[0] is False  # playing: the tick runs
-    assert A.toggle_play(2, False)[0] is True  # paused again
+    assert A.toggle_play(0) == (True, "▶ Play", "play-btn")
+    assert A.toggle_play(1) == (False, "❚❚ Pause", "play-btn playing")  # playing: the tick runs
+    assert A.toggle_play(2) == (True, "▶ Play", "play-btn")  # paused again, whatever the first answer was
+    assert A.toggle_play(7)[0] is False and A.toggle_play(None)[0] is True
     app = A.create_app(root_dir)
     assert app.title == "mcrr · role studio" and len(app.callback_map) >= 10
 

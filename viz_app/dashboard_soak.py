@@ -10,10 +10,19 @@ Playwright) opens `--tabs` tabs that, in turn, step (typed step, arrow keys, pla
 switch recordings, switch projections (PCA, t-SNE, UMAP) and switch tabs (episode, Figure 3,
 comparison).
 
+The first two actions switch two tabs to t-SNE and UMAP, so what a method costs the server the
+first time (imports, UMAP's numba compilation: some 100 MB) falls in the warm-up (the first
+quarter). The server's stderr (its access log, a line per request) is read as it comes
+(`_ServerLog`): a pipe nobody reads fills and blocks the server.
+
 Reported: callback requests (count, p50 / p95 / max time from request to last byte, as Chromium
 measured it), errors (HTTP >= 400, failed requests, JavaScript errors, error lines in the page,
-a tab that stopped answering a step change at the end), and the server's resident memory:
-peak, at the end of the warm-up (the first quarter) and at the end.
+a tab that stopped answering a step change at the end), 5xx answers and tracebacks in the
+server's log, the server's resident memory (peak, median around the end of the warm-up and
+over the last 20 s), and per tab: callbacks answered, callback requests still in flight at the
+end, JS heap and event listeners (after a forced garbage collection) at the first and the last
+sample. `--trace FILE` writes every sample (each tab every 15 s, the server's memory every 5 s,
+the projection clicks) as JSON lines.
 """
 
 from __future__ import annotations
@@ -44,6 +53,7 @@ CHROMIUM_ARGS = [
 ]
 TASKS = ("2s3z", "3s5z")
 METHOD_WEIGHTS = {"PCA": 0.5, "t-SNE": 0.35, "UMAP": 0.15}
+WARMUP_METHODS = ("t-SNE", "UMAP")
 ACTIONS = {"step": 0.4, "arrows": 0.15, "recording": 0.2, "projection": 0.1, "play": 0.08, "tab": 0.07}
 LIVE_REPLAY = r"""
 import sys, itertools
@@ -214,9 +224,10 @@ class _Tab:
                 self.times_ms.append(float(t["responseEnd"]))
 
 
-def _act(tab: _Tab, rng: random.Random) -> str:
+def _act(tab: _Tab, rng: random.Random, method: str | None = None) -> str:
+    """One random action in the tab (or, given a method, a click on that projection)."""
     page = tab.page
-    action = rng.choices(list(ACTIONS), weights=list(ACTIONS.values()))[0]
+    action = "projection" if method else rng.choices(list(ACTIONS), weights=list(ACTIONS.values()))[0]
     short = 5000
     if action == "step":
         box = page.locator("#step input[type=number]")
@@ -238,7 +249,7 @@ def _act(tab: _Tab, rng: random.Random) -> str:
             elif selected.count() == 0:
                 rows.nth(rng.randrange(n)).click(timeout=short)
     elif action == "projection":
-        name = rng.choices(list(METHOD_WEIGHTS), weights=list(METHOD_WEIGHTS.values()))[0]
+        name = method or rng.choices(list(METHOD_WEIGHTS), weights=list(METHOD_WEIGHTS.values()))[0]
         tab.method = name
         page.locator("#method label", has_text=name).click(timeout=short)
     elif action == "play":
@@ -273,10 +284,12 @@ def _still_answers(tab: _Tab, timeout_ms: int = 60_000) -> bool:
     except Exception as e:  # a Playwright timeout: the tab no longer answers
         try:
             shown = page.locator("#step-label").inner_text(timeout=5000)
+            play = page.locator("#play").get_attribute("class", timeout=5000)
         except Exception:
-            shown = "?"
+            shown = play = "?"
         tab.errors.append(
-            f"tab {tab.k}: did not answer a step change at the end ({type(e).__name__}; it shows {shown!r})"
+            f"tab {tab.k}: did not answer a step change at the end ({type(e).__name__}; it shows {shown!r}, "
+            f"play button {play!r}, {len(tab.open)} callbacks in flight)"
         )
         return False
 
@@ -365,7 +378,9 @@ def run_soak(
                     tab = open_tabs[k % tabs]
                     k += 1
                     try:
-                        action = _act(tab, rng)
+                        # the first actions fit each non-default projection once: what a method costs
+                        # the first time (imports, UMAP's numba compilation) lands in the warm-up
+                        action = _act(tab, rng, WARMUP_METHODS[k - 1] if k <= len(WARMUP_METHODS) else None)
                         counts[action] += 1
                         if action == "projection":  # which method, when: a first fit's memory is warm-up
                             samples.append({"t": round(time.monotonic() - probe.t0, 1), "tab": tab.k,

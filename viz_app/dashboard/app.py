@@ -966,12 +966,12 @@ def compare_view(service, root, proj, mode, alive_only):
 
 
 # ================================================================== play
-def toggle_play(n_clicks, paused):
-    """Play/pause: a click flips `paused`; assets/page.js steps while the button says playing."""
-    if not n_clicks:
-        return True, "▶ Play", "play-btn"
-    start = bool(paused)  # it was paused: start playing
-    return (not start), ("❚❚ Pause" if start else "▶ Play"), ("play-btn playing" if start else "play-btn")
+def toggle_play(n_clicks):
+    """Play/pause: an odd number of clicks plays; assets/page.js steps while the button says
+    playing. The state follows from the click count alone: two clicks whose requests are in
+    flight together (the second request leaves the first's answer unused) end paused."""
+    playing = bool(n_clicks) and int(n_clicks) % 2 == 1
+    return (not playing), ("❚❚ Pause" if playing else "▶ Play"), ("play-btn playing" if playing else "play-btn")
 
 
 # ================================================================== linked views
@@ -1239,7 +1239,6 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         Output("play", "children"),
         Output("play", "className"),
         Input("play", "n_clicks"),
-        State("paused", "data"),
         prevent_initial_call=True,
     )(toggle_play)
 
