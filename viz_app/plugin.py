@@ -96,6 +96,7 @@ def _add_dashboard_bench_arguments(parser) -> None:
     )
     parser.add_argument("--minutes", type=float, default=10.0, help="soak duration (default 10)")
     parser.add_argument("--tabs", type=int, default=4, help="soak: Chromium tabs (default 4)")
+    parser.add_argument("--trace", help="soak: write per-tab samples and server memory to this file (JSON lines)")
     parser.add_argument("--browser", action="store_true", help="measure in headless Chromium (Playwright)")
     parser.add_argument("--quick", action="store_true", help="with --browser: the short CI mode")
     parser.add_argument("--plotly-js", help="with --browser: serve this plotly.js bundle")
@@ -105,7 +106,7 @@ def _run_dashboard_bench(args) -> list[dict]:
     if args.soak:
         from .dashboard_soak import run_soak
 
-        return run_soak(minutes=args.minutes, tabs=args.tabs)
+        return run_soak(minutes=args.minutes, tabs=args.tabs, trace_path=args.trace)
     from .dashboard_bench import main
 
     argv = ["--steps", str(args.steps), "--repeats", str(args.repeats), "--points", str(args.points)]
