@@ -254,21 +254,40 @@ def _act(tab: _Tab, rng: random.Random, method: str | None = None) -> str:
         page.locator("#method label", has_text=name).click(timeout=short)
     elif action == "play":
         page.locator("#play").click(timeout=short)
-        page.wait_for_timeout(rng.randint(500, 1500))
-        page.locator("#play").click(timeout=short)
+        try:
+            page.wait_for_timeout(rng.randint(500, 1500))
+            page.locator("#play").click(timeout=short)
+        finally:
+            _pause(page)
     else:
         name = rng.choice(["Episode", "Figure 3", "Cross-task", "Episode"])
         page.locator("#tabs .tab", has_text=name).click(timeout=short)
     return action
 
 
+def _pause(page, timeout_ms: int = 30_000) -> None:
+    """Play ends paused: a click that timed out under load (or one that is still on its way)
+    must not leave the tab playing, which would step on from any step typed later."""
+    from playwright.sync_api import expect
+
+    play = page.locator("#play")
+    deadline = time.monotonic() + timeout_ms / 1000
+    while "playing" in (play.get_attribute("class", timeout=5000) or "") and time.monotonic() < deadline:
+        play.click(timeout=5000)
+        try:
+            expect(play).not_to_have_class("play-btn playing", timeout=5000)
+        except AssertionError:
+            pass
+
+
 def _still_answers(tab: _Tab, timeout_ms: int = 60_000) -> bool:
-    """At the end: the tab shows the episode, and a typed step is drawn."""
+    """At the end: the tab shows the episode, paused, and a typed step is drawn."""
     from playwright.sync_api import expect
 
     page = tab.page
     try:
         page.locator("#tabs .tab", has_text="Episode").click(timeout=10_000)
+        _pause(page)
         follow = page.locator("#follow input")
         if follow.is_checked(timeout=10_000):
             follow.click(timeout=10_000)  # a live focus recording would pull the step to its end
