@@ -19,6 +19,7 @@ from viz_app.dashboard import app as A
 from viz_app.dashboard import data as D
 from viz_app.dashboard import figures as fg
 from viz_app.dashboard.projections import ProjectionService, cache_path, fit_2d
+from viz_app.dashboard.roles_tab import profiles_of
 from viz_app.synthetic_traces import MMM_ALLIES, make_trace, unit_label, write_recording, write_sample_root
 
 
@@ -166,9 +167,10 @@ def test_step_change_updates_role_scatter_map_and_labels(root, service):
         assert all(s["type"] == "rect" for s in fig["layout"].get("shapes", []))
     js = (A.ASSETS / "step_marker.js").read_text()
     assert "markStep" in js and all(g in js for g in ("timeline-graph", "attn-heat", "mixer-heat"))
-    # hovering a point names agent, unit type, step and cluster
+    # hovering a point names agent, unit type, step and cluster (its id and its profile name)
     hover = current[0]["hovertext"][0]
-    assert "ally " in hover and "step 60" in hover and "role cluster" in hover
+    c = int(view.cluster[60, current[0]["customdata"][0][1]])
+    assert "ally " in hover and "step 60" in hover and f"role {c} · {view.role_names[c]}" in hover
     assert any(t in hover for t in ("marine", "marauder", "medivac"))
     # the step is clamped to the episode
     assert _step(service, root_dir, store, focus, 10_000)[4] == "step 149 / 149"
@@ -177,7 +179,7 @@ def test_step_change_updates_role_scatter_map_and_labels(root, service):
 @pytest.mark.parametrize(
     "mode,expected",
     [
-        ("cluster", {"role 0", "role 1", "role 2", "dead"}),
+        ("cluster", None),  # the role profiles' names: "0 front-line focus fire", ..., "dead"
         ("type", {"marauder", "marine", "medivac"}),
         ("agent", {unit_label(0, i, kind) for i, kind in enumerate(MMM_ALLIES)}),  # one name per unit everywhere
         ("alive", {"alive", "dead"}),
@@ -190,6 +192,8 @@ def test_colour_modes(root, service, mode, expected):
     names = {d["name"] for d in role["data"] if d.get("mode") == "markers+text"}
     view = D.load_view(root_dir / ids["source"])
     want = set(fg.categories(view, np.full(view.N, 149), np.arange(view.N), mode)[0])
+    if expected is None:
+        expected = {f"{k} {view.role_names[k]}" for k in range(view.n_clusters)} | {"dead"}
     assert names == want and names <= expected
 
 
@@ -206,9 +210,12 @@ def test_figure3_has_early_middle_late_panels(root, service):
     assert stages[0][1] == 0 and stages[-1][2] == 149
     view = D.load_view(root_dir / ids["source"])
     shown = [s[3] for s in fg.stage_steps(view.T, view.agent_alive.sum(axis=1))]
-    numbered = [d for d in fig["data"] if d.get("mode") == "markers+text"]
-    # numbers only for the agents alive at each panel's step (the dead keep their faint points)
-    assert sum(len(d["x"]) for d in numbered) == sum(int(view.agent_alive[t].sum()) for t in shown)
+    numbered = [d for d in fig["data"] if d.get("name") == "agent numbers"]
+    # numbers only for the agents alive at each panel's step (the dead keep their faint points),
+    # each once (agents on one spot share a label "0,3,5")
+    for d, t in zip(numbered, shown):
+        listed = sorted(int(n) for text in d["text"] for n in text.split(","))
+        assert listed == [int(i) for i in np.nonzero(view.agent_alive[t])[0]]
     assert any(s["type"] == "circle" for s in lay["shapes"])
     # no circle is wider than 30% of the panel
     span = min(lay["xaxis"]["range"][1] - lay["xaxis"]["range"][0], lay["yaxis"]["range"][1] - lay["yaxis"]["range"][0])
@@ -624,7 +631,9 @@ def test_box_selection_is_outlined_listed_and_exported_as_csv(root, service):
         assert float(r["x"]) == pytest.approx(float(coords[t, i, 0]), rel=1e-5)
         assert float(r["y"]) == pytest.approx(float(coords[t, i, 1]), rel=1e-5)
         assert int(r["cluster"]) == int(raw["cluster_step"][t, i]) and int(r["action"]) == int(raw["action"][t, i])
-        assert r["role_name"] == (f"role {r['cluster']}" if int(r["cluster"]) >= 0 else "dead")
+        # the Roles tab's name of the cluster (whole episode, recorded clusters)
+        roles = profiles_of(root_dir / focus, "recorded", "all")
+        assert r["role_name"] == (roles.clusters[int(r["cluster"])].name if int(r["cluster"]) >= 0 else "dead")
     # the cross-task plot's customdata names the recording by its index in the projection
     both = [ids["source"], ids["unseen"]]
     store2, _, _ = A.projection_status(service, root_dir, _version(root_dir, both), "pca", 0, None)
@@ -767,7 +776,7 @@ def test_map_is_zoomed_to_the_living_units_and_has_a_legend(root, service):
     span = max(xy[:, 0].max() - xy[:, 0].min(), xy[:, 1].max() - xy[:, 1].min())
     assert max(x1 - x0, y1 - y0) < 1.3 * span + 4  # padded a little, not the whole map
     legend = str(A.map_legend(root_dir, ids["source"]))
-    for item in ("● marine", "■ marauder", "◆ medivac", "enemy (grey, red edge)", "role 0", "ally attacks", "heals"):
+    for item in ("● marine", "■ marauder", "◆ medivac", "enemy (grey, red edge)", view.role_label(0), "ally attacks", "heals"):
         assert item.split(" ", 1)[-1] in legend
     assert [g for g, _, name in fg.map_legend_items(view) if name == "marauder"] == ["■"]
 

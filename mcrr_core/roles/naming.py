@@ -20,6 +20,12 @@ map). They are data (NAME_RULES) so the documentation (docs/roles.md) and the co
 
 (move = the four move directions together; retreat = share of move steps away from the
 nearest enemy; a missing number, e.g. focus_fire without attacks, fails its comparison.)
+
+Within one recording the names tell the clusters apart (distinct_names): clusters whose names
+say the same thing (equal, or "mixed" activities of the same two families in another order,
+e.g. "mixed move/attack" and "mixed attack/move") each get the quantity that differs most
+between them (of DISTINGUISH_BY, as a share), e.g. "back-line mixed move/attack · move 62%" and
+"back-line mixed attack/move · move 38%"; equal numbers too: the cluster id, "· #2".
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ NAME_RULES = (
 ACTIVITY_DEFAULT = "mixed"
 MIX_FAMILIES = ("attack", "heal", "move", "hold")
 UNUSED = "unused"
+# the shares a name may add to tell clusters apart, in order of preference on a tie
+DISTINGUISH_BY = ("attack", "heal", "move", "hold", "focus_fire", "retreat", "front_share")
 
 
 def _holds(value, op: str, threshold: float) -> bool:
@@ -74,3 +82,42 @@ def role_name(share: float, actions: dict, focus_fire: float, retreat: float, fr
         top = sorted(MIX_FAMILIES, key=lambda fam: -q[fam])[:2]  # stable: ties keep MIX_FAMILIES order
         activity = f"{ACTIVITY_DEFAULT} {'/'.join(top)}"
     return f"{position} {activity}"
+
+
+def _same_meaning(name: str) -> str:
+    """The name with a "mixed a/b" activity's families sorted: names that say the same thing."""
+    head, sep, mix = name.rpartition(f"{ACTIVITY_DEFAULT} ")
+    return f"{head}{sep}{'/'.join(sorted(mix.split('/')))}" if sep else name
+
+
+def distinct_names(names: list[str], quantities: list[dict]) -> list[str]:
+    """names [K] (role_name's) made distinct within a recording: each group of names that say the
+    same thing gets the quantity (name_quantities' dict per cluster, DISTINGUISH_BY) with the
+    widest spread in the group, as a rounded share; an exact tie left after that gets "· #c"."""
+    out = list(names)
+    groups: dict[str, list[int]] = {}
+    for c, n in enumerate(names):
+        if n != UNUSED:
+            groups.setdefault(_same_meaning(n), []).append(c)
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+
+        def spread(key):
+            vals = [quantities[c].get(key) for c in members]
+            vals = [v for v in vals if v is not None and math.isfinite(v)]
+            return (max(vals) - min(vals)) if len(vals) == len(members) else -1.0
+
+        key = max(DISTINGUISH_BY, key=spread)  # max keeps the first of equal spreads
+        if spread(key) > 0:
+            for c in members:
+                out[c] = f"{names[c]} · {key.replace('_', ' ')} {100 * quantities[c][key]:.0f}%"
+    seen: dict[str, list[int]] = {}
+    for c, n in enumerate(out):
+        if n != UNUSED:
+            seen.setdefault(n, []).append(c)
+    for members in seen.values():
+        if len(members) > 1:
+            for c in members:
+                out[c] = f"{out[c]} · #{c}"
+    return out

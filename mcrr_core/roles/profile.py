@@ -24,7 +24,8 @@ whose label is c >= 0). Its fields (features.py says how each per-step number is
     dwell_steps    mean length of an agent's runs in the cluster (consecutive steps before it
                    leaves, dies, or the window ends)
     n_agent_steps  the count behind share
-    name           naming.role_name of these numbers
+    name           naming.role_name of these numbers, made distinct within the recording
+                   (naming.distinct_names)
 
 The recording's `transitions` [K, K]: row c = where the agents of cluster c are one step later
 (both steps in the window, the agent alive at both), as shares of that row (a row without any
@@ -41,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .features import ACTION_KINDS, ATTACK, HEAL, StepFeatures, step_features
-from .naming import role_name
+from .naming import distinct_names, name_quantities, role_name
 from .space import cluster_on_of
 
 WINDOWS = ("all", "early", "middle", "late")
@@ -215,6 +216,9 @@ def _profile_clusters(f: StepFeatures, labels: np.ndarray, k: int) -> list[RoleP
         )
         name = role_name(profile["share"], actions, profile["focus_fire"], profile["retreat"], profile["front_share"])
         out.append(RoleProfile(cluster=c, name=name, **profile))
+    quantities = [name_quantities(p.actions, p.focus_fire, p.retreat, p.front_share) for p in out]
+    for p, name in zip(out, distinct_names([p.name for p in out], quantities)):
+        p.name = name
     return out
 
 

@@ -459,6 +459,11 @@ def _page(root: Path, q: dict) -> html.Div:
                         ],
                     ),
                     _graph("compare-graph", 560),
+                    html.Div(  # the same selection summary as the Episode tab's, for a lasso here
+                        id="compare-selection-list",
+                        className="selection-list muted",
+                        children="box or lasso points (toolbar) to select agent-steps",
+                    ),
                 ],
             )
         ],
@@ -1146,9 +1151,12 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         State("focus", "value"),
         prevent_initial_call=True,
     )(lambda rs, cs, p, f: update_selection(service, root, p, f, rs, cs, dash.ctx.triggered_id))
-    cb(Output("selection-list", "children"), Input("selection", "data"), prevent_initial_call=True)(
-        lambda sel: selection_summary(root, sel)
-    )
+    cb(
+        Output("selection-list", "children"),
+        Output("compare-selection-list", "children"),
+        Input("selection", "data"),
+        prevent_initial_call=True,
+    )(lambda sel: (selection_summary(root, sel),) * 2)
     cb(
         Output("download-csv", "data"),
         Input("export-csv", "n_clicks"),

@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +28,7 @@ from mcrr_core.roles.features import step_features
 from mcrr_core.roles.space import SPACE_SYMBOL, cluster_on_of
 from mcrr_core.roles.space import caption as space_caption
 
+from . import role_labels
 from .server_guard import UnsafePath, check_id, short
 
 __all__ = [
@@ -179,6 +180,15 @@ class RecordingView:
     action_text: np.ndarray  # [T, N] str: "attack → enemy 2 (marine) · Q 1.23"
     map_extent: tuple  # (x0, x1, y0, y1) over the whole episode, padded
     n_clusters: int
+    role_names: list = field(default_factory=list)  # [n_clusters] profile names (role_labels.py)
+
+    def role_label(self, c: int) -> str:
+        """Legend entry of cluster c: "2 back-line healer" ("dead" for -1)."""
+        return role_labels.role_label(self.role_names, int(c))
+
+    def role_text(self, c: int) -> str:
+        """Hover line of cluster c: "role 2 · back-line healer"."""
+        return role_labels.role_text(self.role_names, int(c))
 
     @property
     def n_heads(self) -> int:
@@ -256,11 +266,13 @@ def _build_view(path: Path, stamp) -> RecordingView:
     agent_alive = alive[:T, :N]
     steps = np.arange(T)[:, None]
     acts = action_texts(h, a, labels)
+    n_clusters = max(int(h.get("n_clusters") or 0), int(cluster.max(initial=-1)) + 1, 1)
+    names = role_labels.recording_role_names(tr, n_clusters)
     hover = np.empty((T, N), dtype=object)
     for i in range(N):
         for t in range(T):
             c = int(cluster[t, i])
-            hover[t, i] = f"<b>{labels[i]}</b><br>step {t}<br>role cluster {c if c >= 0 else '—'}<br>" + (
+            hover[t, i] = f"<b>{labels[i]}</b><br>step {t}<br>{role_labels.role_text(names, c)}<br>" + (
                 acts[t, i] if agent_alive[t, i] else "dead"
             )
     ent_unit = np.array(
@@ -273,7 +285,6 @@ def _build_view(path: Path, stamp) -> RecordingView:
     lo, hi = np.nanmin(xy, axis=0), np.nanmax(xy, axis=0)
     pad = 0.06 * max(float((hi - lo).max()), 1.0) + 1.5
     map_extent = (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
-    n_clusters = max(int(h.get("n_clusters") or 0), int(cluster.max(initial=-1)) + 1, 1)
     return RecordingView(
         path=path,
         stamp=stamp,
@@ -309,6 +320,7 @@ def _build_view(path: Path, stamp) -> RecordingView:
         action_text=acts,
         map_extent=map_extent,
         n_clusters=n_clusters,
+        role_names=names,
     )
 
 

@@ -8,8 +8,11 @@ HTML element placed by assets/step_marker.js, so a step change never redraws a h
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
+from . import figure3_labels as F3
 from . import theme as th
 from .data import RecordingView
 
@@ -36,11 +39,17 @@ def categories(view: RecordingView, t: np.ndarray, i: np.ndarray, mode: str):
         order, colours = ["alive", "dead"], {"alive": "#06d6a0", "dead": th.DEAD}
     else:
         c = view.cluster[t, i]
-        names = np.array([f"role {k}" if k >= 0 else "dead" for k in np.ravel(c)], dtype=object).reshape(np.shape(c))
-        order = [f"role {k}" for k in range(view.n_clusters)] + ["dead"]
-        colours = {f"role {k}": th.CLUSTER[k % len(th.CLUSTER)] for k in range(view.n_clusters)}
+        label = [view.role_label(k) for k in range(view.n_clusters)]  # "0 front-line focus fire"
+        names = np.array([label[k] if k >= 0 else "dead" for k in np.ravel(c)], dtype=object).reshape(np.shape(c))
+        order = label + ["dead"]
+        colours = {label[k]: th.CLUSTER[k % len(th.CLUSTER)] for k in range(view.n_clusters)}
         colours["dead"] = th.DEAD
     return names, colours, order
+
+
+def _short(text: str, n: int) -> str:
+    """text cut to n characters with an ellipsis (a tick label; the full text is in the hover)."""
+    return text if len(text) <= n else text[: n - 1].rstrip() + "…"
 
 
 def add_caption(lay: dict, text: str) -> dict:
@@ -248,13 +257,22 @@ def stage_steps(T: int, n_alive=None) -> list[tuple[str, int, int, int]]:
     return out
 
 
-def _label_positions(pts: np.ndarray, min_gap: float) -> list[str]:
-    """Text positions for point labels that would overlap: alternate above / below / right / left."""
-    cycle = ["top center", "bottom center", "middle right", "middle left"]
+FIG3_MARKER, FIG3_FONT = 7, 11  # px on screen; the publication export scales both (assets/page.js)
+
+
+def _fig3_circles(view: RecordingView, coords: np.ndarray, shown: int, span: float) -> list[tuple]:
+    """[(cluster, cx, cy, r)] dashed circles around the role clusters at the shown step; a
+    spread-out cluster (r > 0.3 of the span) gets none: it would cover the panel and say nothing."""
     out = []
-    for k in range(len(pts)):
-        near = sum(1 for j in range(k) if np.hypot(*(pts[k] - pts[j])) < min_gap)
-        out.append(cycle[near % len(cycle)])
+    for c in range(view.n_clusters):
+        m = (view.cluster[shown] == c) & view.agent_alive[shown]
+        if m.sum() < 2:
+            continue
+        pts = coords[shown, m]
+        ctr = pts.mean(axis=0)
+        r = float(np.linalg.norm(pts - ctr, axis=1).max()) * 1.15 + 0.02 * span
+        if r <= 0.3 * span:
+            out.append((c, float(ctr[0]), float(ctr[1]), r))
     return out
 
 
@@ -269,8 +287,11 @@ def figure3(
 ) -> dict:
     """The paper's Figure 3: role embeddings at the start, middle and end of the episode.
 
-    Each panel shows the stage's points faintly and the agents' numbers at one step of it,
-    with a dashed circle around each role cluster (as in the paper).
+    Each panel shows the stage's points faintly and the agents' numbers at one step of it, with
+    a dashed circle around each role cluster (as in the paper). The numbers sit beside their
+    markers, agents on one spot share a label (figure3_labels.py); the panels' shared ranges
+    hold every circle and label; the role legend lies in the bottom margin, under the axis
+    titles, at screen and at publication size.
     """
     T = coords.shape[0]
     data, shapes, annotations = [], [], []
@@ -285,24 +306,41 @@ def figure3(
     lay = th.layout(
         f"Role evolution in three stages · {method} · {view.label}",
         height=height,
-        margin={"l": 30, "r": 16, "t": 64, "b": 64},
-        legend={"orientation": "h", "y": -0.1, "x": 0, "yanchor": "top", "font": {"color": th.MUTED, "size": 11}},
+        margin={"l": 30, "r": 16, "t": 66, "b": 58},
+        # in the container's bottom margin, below the axis titles (which sit just under the panels)
+        legend={
+            "orientation": "h",
+            "yref": "container",
+            "y": 0.0,
+            "yanchor": "bottom",
+            "x": 0,
+            "xanchor": "left",
+            "font": {"color": th.MUTED, "size": 11},
+            "itemwidth": 30,
+            "tracegroupgap": 0,
+        },
     )
     seen = set()
     agents = np.arange(view.N)
     span = min(extent[1] - extent[0], extent[3] - extent[2])
+    stages = stage_steps(T, view.agent_alive[:T].sum(axis=1))
+    circles = {shown: _fig3_circles(view, coords, shown, span) for _, _, _, shown in stages}
+    xr, yr = F3.panel_ranges(extent, [c[1:] for cs in circles.values() for c in cs])
     xt, yt = axis_titles(method, explained)
-    for k, (name, lo, hi, shown) in enumerate(stage_steps(T, view.agent_alive[:T].sum(axis=1))):
+    for k, (name, lo, hi, shown) in enumerate(stages):
         ax = "" if k == 0 else str(k + 1)
         lay[f"xaxis{ax}"] = th.axis(
             domain=[k * (w + gap), k * (w + gap) + w],
-            range=_axis_range(extent, "x"),
+            range=xr,
             showticklabels=False,
             anchor=f"y{ax}",
-            title={"text": xt},
+            title={"text": xt, "standoff": 4, "font": {"size": 11}},
         )
         lay[f"yaxis{ax}"] = th.axis(
-            range=_axis_range(extent, "y"), showticklabels=False, anchor=f"x{ax}", title={"text": yt if k == 0 else ""}
+            range=yr,
+            showticklabels=False,
+            anchor=f"x{ax}",
+            title={"text": yt if k == 0 else "", "standoff": 4, "font": {"size": 11}},
         )
         tt = np.repeat(np.arange(lo, hi + 1), view.N)
         ii = np.tile(agents, hi - lo + 1)
@@ -323,12 +361,11 @@ def figure3(
                         "showlegend": False,
                         "hovertext": view.hover[tt[m], ii[m]],
                         "hoverinfo": "text",
-                        "marker": {"size": 4, "color": colours[cat], "opacity": 0.22},
+                        "marker": {"size": 3, "color": colours[cat], "opacity": 0.22},
                     }
                 )
         sn, _, _ = categories(view, np.full(view.N, shown), agents, mode)
         living = view.agent_alive[shown]
-        positions = dict(zip(agents[living], _label_positions(coords[shown, living], 0.06 * span)))
         for cat in order:
             m = (sn == cat) & living  # dead agents keep only their faint points
             if not m.any():
@@ -337,7 +374,7 @@ def figure3(
             data.append(
                 {
                     "type": "scatter",
-                    "mode": "markers+text",
+                    "mode": "markers",
                     "xaxis": f"x{ax}",
                     "yaxis": f"y{ax}",
                     "x": coords[shown, idx, 0],
@@ -345,34 +382,48 @@ def figure3(
                     "name": cat,
                     "legendgroup": cat,
                     "showlegend": cat not in seen,
-                    "text": [str(i) for i in idx],
                     "customdata": np.stack([np.full(len(idx), shown), idx], axis=1),
-                    "textposition": [positions[i] for i in idx],
-                    "textfont": {"size": 12, "color": colours[cat]},
                     "hovertext": view.hover[shown, idx],
                     "hoverinfo": "text",
-                    "marker": {"size": 9, "color": colours[cat], "line": {"width": 1, "color": "#0d1117"}},
+                    "marker": {"size": FIG3_MARKER, "color": colours[cat], "line": {"width": 0.8, "color": "#0d1117"}},
                 }
             )
             seen.add(cat)
-        for c in range(view.n_clusters):  # dashed circles around the role clusters at the shown step
-            m = view.cluster[shown] == c
-            if m.sum() < 2:
-                continue
-            pts = coords[shown, m]
-            ctr = pts.mean(axis=0)
-            r = float(np.linalg.norm(pts - ctr, axis=1).max()) * 1.15 + 0.02 * span
-            if r > 0.3 * span:  # a spread-out cluster: a circle would cover the panel and say nothing
-                continue
+        live = agents[living]
+        uv = np.stack(
+            [(coords[shown, live, 0] - xr[0]) / (xr[1] - xr[0]), (coords[shown, live, 1] - yr[0]) / (yr[1] - yr[0])],
+            axis=1,
+        )
+        labels = F3.place_labels(uv, [str(i) for i in live], FIG3_FONT, FIG3_MARKER)
+        if labels:
+            groups = [live[g] for g, _, _, _ in labels]
+            data.append(  # the numbers: one label per group of agents on one spot, beside the markers
+                {
+                    "type": "scatter",
+                    "mode": "markers+text",
+                    "xaxis": f"x{ax}",
+                    "yaxis": f"y{ax}",
+                    "x": [float(coords[shown, g, 0].mean()) for g in groups],
+                    "y": [float(coords[shown, g, 1].mean()) for g in groups],
+                    "text": [text for _, text, _, _ in labels],
+                    "textposition": [pos for _, _, pos, _ in labels],
+                    "textfont": {"size": FIG3_FONT},  # the layout's text colour: legible on dark and on white
+                    "marker": {"size": FIG3_MARKER, "opacity": 0},
+                    "name": "agent numbers",
+                    "showlegend": False,
+                    "hoverinfo": "skip",
+                }
+            )
+        for c, cx, cy, r in circles[shown]:
             shapes.append(
                 {
                     "type": "circle",
                     "xref": f"x{ax}",
                     "yref": f"y{ax}",
-                    "x0": ctr[0] - r,
-                    "x1": ctr[0] + r,
-                    "y0": ctr[1] - r,
-                    "y1": ctr[1] + r,
+                    "x0": cx - r,
+                    "x1": cx + r,
+                    "y0": cy - r,
+                    "y1": cy + r,
                     "layer": "below",
                     "line": {"dash": "dash", "width": 1.2, "color": th.CLUSTER[c % len(th.CLUSTER)]},
                 }
@@ -384,10 +435,11 @@ def figure3(
                 "xref": "paper",
                 "yref": "paper",
                 "x": k * (w + gap),
-                "y": 1.01,
+                "y": 1.0,
+                "yshift": 2,
                 "xanchor": "left",
                 "yanchor": "bottom",
-                "font": {"size": 12, "color": th.MUTED},
+                "font": {"size": 11, "color": th.MUTED},
             }
         )
     lay["shapes"] = shapes
@@ -400,7 +452,8 @@ def figure3(
                 "xref": "paper",
                 "yref": "paper",
                 "x": 0,
-                "y": 1.09,
+                "y": 1.0,
+                "yshift": 20,
                 "xanchor": "left",
                 "yanchor": "bottom",
                 "font": {"color": th.MUTED, "size": 11},
@@ -532,7 +585,7 @@ def map_figure(
     def hover(u):
         tgt_u = int(tgt[u])
         line = f"<br>→ {view.unit_labels[tgt_u]}" if alive[u] and 0 <= tgt_u < U else ""
-        c = f"<br>role cluster {int(view.cluster[tc, u])}" if u < N and view.cluster[tc, u] >= 0 else ""
+        c = f"<br>{view.role_text(int(view.cluster[tc, u]))}" if u < N and view.cluster[tc, u] >= 0 else ""
         if u < N and alive[u] and t < view.T:  # an agent's action this step, its target and its Q
             line = f"<br>{view.action_text[t, u]}"
         state = f"hp {view.hp[t, u]:.0f}/{view.hp_max[u]:.0f}" if alive[u] else "dead"
@@ -575,10 +628,14 @@ def map_figure(
         data.append(
             {
                 "type": "scatter",
-                "mode": "markers",
+                "mode": "markers+text",
                 "name": "enemies",
                 "x": pos[enemy, 0],
                 "y": pos[enemy, 1],
+                # the inspector's "enemy 2 (marine)" number, small and beside the marker
+                "text": [str(u - N) for u in enemy],
+                "textposition": "top right",
+                "textfont": {"size": 9, "color": th.ENEMY_EDGE},
                 "hovertext": [hover(u) for u in enemy],
                 "hoverinfo": "text",
                 "showlegend": False,
@@ -621,7 +678,7 @@ def map_legend_items(view: RecordingView) -> list[tuple[str, str, str]]:
         if n in set(view.type_names)
     ]
     out.append(("●", th.ENEMY_EDGE, "enemy (grey, red edge)"))
-    out += [("●", th.CLUSTER[k % len(th.CLUSTER)], f"role {k}") for k in range(view.n_clusters)]
+    out += [("●", th.CLUSTER[k % len(th.CLUSTER)], view.role_label(k)) for k in range(view.n_clusters)]
     out += [
         ("—", "#4cc9f0", "ally attacks"),
         ("—", th.ENEMY_EDGE, "enemy attacks"),
@@ -650,7 +707,7 @@ def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: 
             [
                 f"{labels[i]}<br>step {t}<br>"
                 + (
-                    f"role cluster {int(view.cluster[t, i])}<br>{view.action_text[t, i]}"
+                    f"{view.role_text(int(view.cluster[t, i]))}<br>{view.action_text[t, i]}"
                     if view.cluster[t, i] >= 0
                     else "dead"
                 )
@@ -680,7 +737,7 @@ def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: 
             "customdata": np.repeat(np.arange(view.N)[:, None], view.T, axis=1),
             "colorbar": {
                 "tickvals": [v + 0.5 for v in range(n)],
-                "ticktext": ["dead"] + [f"role {k}" for k in range(K)],
+                "ticktext": ["dead"] + [_short(view.role_label(k), 24) for k in range(K)],
                 "len": 0.72,
                 "y": 1,
                 "yanchor": "top",
@@ -716,7 +773,7 @@ def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: 
         )
     lay = th.layout(
         "Cluster timeline · role cluster of each agent per step"
-        + (f" · {len(sel)} selected agent-steps outlined" if sel else ""),
+        + (f" · {len(sel)} selected agent-steps of this recording outlined" if sel else ""),
         height=height,
         margin={"l": 120, "r": 16, "t": 40, "b": 36},
         showlegend=False,
@@ -797,7 +854,8 @@ def attention_heatmap(view: RecordingView, agent: int, head="mean", height: int 
                 fig["data"] += part["data"]
                 fig["layout"]["shapes"] += part["layout"]["shapes"]
                 fig["layout"]["annotations"] += part["layout"]["annotations"]
-                fig["layout"].update({k: v for k, v in part["layout"].items() if k.startswith(("xaxis", "yaxis"))})
+                # only the panel's own axes: its layout also holds the theme's default xaxis / yaxis
+                fig["layout"].update({k: v for k, v in part["layout"].items() if re.fullmatch(r"[xy]axis\d+", k)})
         fig["layout"]["title"]["text"] = f"Entity attention · {view.agent_label(agent)} · each of {H} heads"
         return fig
     w = head_weights(view.ent_att[:, agent], view.ent_att_mean[:, agent], head)  # [T, E]
@@ -842,7 +900,7 @@ def _time_heatmap(
     """Steps x named rows heatmap of attention weights w [T, rows]; panel `axis_index` of
     `n_panels` side by side (sharing the row names); steps from `death` on shaded."""
     ax = "" if axis_index == 0 else str(axis_index + 1)
-    gap = 0.02
+    gap = 0.035  # room between panels for the last step tick of one and the first of the next
     wdt = (1 - gap * (n_panels - 1)) / n_panels
     dom = [axis_index * (wdt + gap), axis_index * (wdt + gap) + wdt]
     data = [
@@ -892,29 +950,21 @@ def _time_heatmap(
                     "font": {"size": 11, "color": th.ENEMY_EDGE},
                 }
             )
-    if n_panels > 1:
-        notes.append(
-            {
-                "text": name,
-                "xref": f"x{ax} domain",
-                "yref": "paper",
-                "x": 0.5,
-                "y": -0.02,
-                "xanchor": "center",
-                "yanchor": "top",
-                "showarrow": False,
-                "font": {"size": 11, "color": th.MUTED},
-            }
-        )
     lay = th.layout(
-        title, height=height, margin={"l": 130, "r": 16, "t": 40, "b": 36}, shapes=shapes, annotations=notes
+        title,
+        height=height,
+        margin={"l": 130, "r": 16, "t": 40, "b": 36 if n_panels == 1 else 48},
+        shapes=shapes,
+        annotations=notes,
     )
+    # several panels: each names its head in its own axis title, under its tick labels
     lay[f"xaxis{ax}"] = th.axis(
         range=[-0.5, view.T - 0.5],
-        title={"text": "step" if n_panels == 1 else ""},
+        title={"text": "step" if n_panels == 1 else f"{name} · step", "standoff": 4},
         showgrid=False,
         domain=dom,
         anchor=f"y{ax}",
+        **({"nticks": 4} if n_panels > 1 else {}),
     )
     lay[f"yaxis{ax}"] = th.axis(
         autorange="reversed",
@@ -1052,7 +1102,7 @@ def compare_figure(
                         {
                             "type": "scatter",
                             "mode": "markers",
-                            "name": f"{cat} · {v.task}",
+                            "name": f"{cat} · {v.task} ep{v.header.get('episode')}",
                             "legendgroup": v.label,
                             "x": c[tt[m], ii[m], 0],
                             "y": c[tt[m], ii[m], 1],
@@ -1069,7 +1119,7 @@ def compare_figure(
                 {
                     "type": "scatter",
                     "mode": "markers",
-                    "name": f"{v.task} ({kind}) · {v.checkpoint} · s{v.header.get('seed')}",
+                    "name": f"{v.task} ({kind}) · {v.checkpoint} · s{v.header.get('seed')} ep{v.header.get('episode')}",
                     "x": c[tt, ii, 0],
                     "y": c[tt, ii, 1],
                     "hovertext": hover,

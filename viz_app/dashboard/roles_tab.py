@@ -280,21 +280,39 @@ def role_card(p, colour: str) -> html.Div:
     )
 
 
+def wrap_label(text: str, width: int) -> str:
+    """text broken at spaces into lines of at most `width` characters (a word longer stays whole),
+    joined by <br> for a Plotly tick label."""
+    lines: list[str] = []
+    for word in text.split():
+        if lines and len(lines[-1]) + 1 + len(word) <= width:
+            lines[-1] += " " + word
+        else:
+            lines.append(word)
+    return "<br>".join(lines)
+
+
 def transition_figure(rr, height: int = 360) -> dict:
+    """The transition matrix, its tick labels the cluster id and its name wrapped into short lines
+    (the columns are narrow); the hover names both clusters in full."""
     k = rr.k
-    labels = [f"{c} {rr.clusters[c].name}" for c in range(k)]
+    full = [f"{c} {rr.clusters[c].name}" for c in range(k)]
     z = np.asarray(rr.transitions, float)
     text = [[f"{z[a, b]:.2f}" for b in range(k)] for a in range(k)]
     hover = [
-        [f"from role {a} to role {b}: {z[a, b]:.3f} ({int(rr.transition_counts[a, b])} agent-steps)" for b in range(k)]
+        [
+            f"from {full[a]}<br>to {full[b]}<br>share {z[a, b]:.3f} ({int(rr.transition_counts[a, b])} agent-steps)"
+            for b in range(k)
+        ]
         for a in range(k)
     ]
+    ids = list(range(k))
     data = [
         {
             "type": "heatmap",
             "z": z,
-            "x": labels,
-            "y": labels,
+            "x": ids,
+            "y": ids,
             "zmin": 0,
             "zmax": 1,
             "text": text,
@@ -309,9 +327,24 @@ def transition_figure(rr, height: int = 360) -> dict:
     lay = th.layout(
         "Role transitions · row: role at t, column: role at t+1",
         height=height,
-        xaxis=th.axis(side="bottom", tickangle=0, title={"text": "to"}),
-        yaxis=th.axis(autorange="reversed", title={"text": "from"}),
-        margin={"l": 200, "r": 16, "t": 40, "b": 60},
+        xaxis=th.axis(
+            side="bottom",
+            tickangle=0,
+            title={"text": "to"},
+            tickmode="array",
+            tickvals=ids,
+            ticktext=[wrap_label(t, max(8, 60 // max(k, 1))) for t in full],
+            tickfont={"size": 11},
+        ),
+        yaxis=th.axis(
+            autorange="reversed",
+            title={"text": "from"},
+            tickmode="array",
+            tickvals=ids,
+            ticktext=[wrap_label(t, 22) for t in full],
+            tickfont={"size": 11},
+        ),
+        margin={"l": 170, "r": 16, "t": 40, "b": 92},
     )
     return {"data": data, "layout": lay}
 
@@ -440,7 +473,14 @@ def with_matched_roles(views: list, projection: str = "PCA") -> tuple[list, str]
     out = []
     for j, v in enumerate(views):
         glob = m.relabel(j, v.cluster)
-        out.append(replace(v, cluster=glob, n_clusters=max(int(glob.max(initial=-1)) + 1, v.n_clusters)))
+        k = max(int(glob.max(initial=-1)) + 1, v.n_clusters)
+        # a global role keeps the name of the local cluster it matches in this recording
+        local = m.relabel(j, np.arange(len(v.role_names)))
+        names = [f"role {g}" for g in range(k)]
+        for c, g in enumerate(local):
+            if 0 <= g < k:
+                names[g] = v.role_names[c]
+        out.append(replace(v, cluster=glob, n_clusters=k, role_names=names))
     how = {
         "centroid": f"centroid distance in {SPACE_SYMBOL.get(m.roles[0].cluster_on, m.roles[0].cluster_on)}",
         "profile": "standardised behaviour profiles (different checkpoints)",

@@ -2,9 +2,21 @@
 
 A selection is `{"points": [[recording id, step, agent], ...]}` (the page's "selection" store).
 The CSV has one row per agent-step: the recording, step and unit, the 2-D coordinates in the
-projection shown, the role cluster and its name, and the agent's profile at that step (alive,
-hit points, action, target, Q of the chosen action). With nothing selected, the export holds
-every agent-step of the focus recording.
+projection shown, the role cluster and its name (the role profiles' name, as in every view),
+the agent's state at that step (alive, hit points, action, target, Q of the chosen action), and
+the per agent-step numbers the role profiles average (mcrr_core.roles.features, PROFILE_COLUMNS):
+
+    action_kind             no_op, stop, move_north .. move_west, attack, heal
+    hp_frac                 (health + shield) / (max health + max shield)
+    dist_nearest_enemy      distance to the nearest living enemy (empty when none lives)
+    dist_team_centroid      distance to the centroid of the living allies
+    front_line              1 closer to the enemy centroid than the team's median ally, 0 not
+    focus_fire              attacks only: 1 on one of the team's most-attacked targets, else 0
+    retreat                 moves only: 1 away from the nearest living enemy, else 0
+    q_margin                Q of the chosen action minus the mean Q of the legal actions
+
+(empty where the number is undefined: no enemy alive, not an attack, not a move). With nothing
+selected, the export holds every agent-step of the focus recording.
 """
 
 from __future__ import annotations
@@ -16,8 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from mcrr_core.replay.trace import TraceError, load_trace
+from mcrr_core.roles.features import ACTION_KINDS, ATTACK, step_features
 
 from .data import UnsafePath, load_view, resolve_id
+from .role_labels import role_name
 
 CSV_COLUMNS = [
     "recording",
@@ -40,6 +54,17 @@ CSV_COLUMNS = [
     "target",
     "q_chosen",
 ]
+PROFILE_COLUMNS = [
+    "action_kind",
+    "hp_frac",
+    "dist_nearest_enemy",
+    "dist_team_centroid",
+    "front_line",
+    "focus_fire",
+    "retreat",
+    "q_margin",
+]
+CSV_COLUMNS += PROFILE_COLUMNS
 LIST_MAX = 12  # agents listed by name in the page; the rest are counted
 MOVES = ["no-op", "stop", "move north", "move south", "move east", "move west"]
 
@@ -106,6 +131,12 @@ def _action_name(a: int, n_agents: int) -> str:
     return f"target slot {a - len(MOVES)}"
 
 
+def _num(x, digits: int = 6) -> str:
+    """A CSV number: "" for NaN / infinity (undefined), integers without a decimal point."""
+    x = float(x)
+    return "" if not np.isfinite(x) else f"{x:.{digits}g}"
+
+
 def selection_csv(service, root, selection, proj, focus) -> tuple[str | None, str]:
     """(CSV text, file name) of the selection, or of every agent-step of `focus` if none."""
     pts = parse_selected_points(selection)
@@ -126,13 +157,14 @@ def selection_csv(service, root, selection, proj, focus) -> tuple[str | None, st
         if rid not in traces:
             try:
                 path = resolve_id(root, rid)
-                traces[rid] = (load_view(path), load_trace(path).arrays)
+                tr = load_trace(path)
+                traces[rid] = (load_view(path), tr.arrays, step_features(tr.header, tr.arrays))
             except (TraceError, UnsafePath):
                 traces[rid] = None
         got = traces[rid]
         if got is None:
             continue
-        v, arr = got
+        v, arr, f = got
         if not (0 <= t < v.T and 0 <= i < v.N):
             continue
         coords = p.for_id(rid) if p is not None else None
@@ -140,10 +172,7 @@ def selection_csv(service, root, selection, proj, focus) -> tuple[str | None, st
         if coords is not None and t < coords.shape[0]:
             x, y = f"{float(coords[t, i, 0]):.6g}", f"{float(coords[t, i, 1]):.6g}"
         c = int(v.cluster[t, i])
-        names = v.header.get("role_names")
-        role_name = (
-            str(names[c]) if isinstance(names, list) and 0 <= c < len(names) else (f"role {c}" if c >= 0 else "dead")
-        )
+        kind = int(f.kind[t, i])
         a = int(arr["action"][t, i])
         tgt = int(v.target[t, i])
         w.writerow(
@@ -159,14 +188,22 @@ def selection_csv(service, root, selection, proj, focus) -> tuple[str | None, st
                 x,
                 y,
                 c,
-                role_name,
+                role_name(v.role_names, c),
                 int(arr["cluster_episode"][t, i]),
                 int(bool(v.agent_alive[t, i])),
                 f"{float(v.hp[t, i]):.4g}",
                 a,
                 _action_name(a, v.N),
                 v.unit_labels[tgt] if 0 <= tgt < len(v.unit_labels) else "",
-                "" if not np.isfinite(arr["q_chosen"][t, i]) else f"{float(arr['q_chosen'][t, i]):.6g}",
+                _num(arr["q_chosen"][t, i]),
+                ACTION_KINDS[kind],
+                _num(f.hp[t, i], 4),
+                _num(f.dist_enemy[t, i], 4),
+                _num(f.dist_centroid[t, i], 4),
+                _num(f.front[t, i]),
+                _num(f.focus[t, i]) if kind == ATTACK and f.target[t, i] >= 0 else "",
+                _num(f.retreat[t, i]),
+                _num(f.q_margin[t, i]),
             ]
         )
     stem = Path(focus or "selection").name.replace(".trace.safetensors", "")

@@ -153,7 +153,11 @@
     if (!gd || !window.Plotly) return;
     var fmt = b.getAttribute("data-format");
     var fig = { data: gd.data, layout: Object.assign({}, gd.layout) };
-    if (b.getAttribute("data-theme") === "light") fig.layout = lightLayout(fig.layout);
+    if (b.getAttribute("data-theme") === "light") {
+      fig.layout = lightLayout(fig.layout);
+      var shownH = (gd._fullLayout && gd._fullLayout.height) || gd.layout.height || 430;
+      fig.data = scaledData(gd.data, Number(b.getAttribute("data-height")) / shownH);
+    }
     fig.layout.width = Number(b.getAttribute("data-width"));
     fig.layout.height = Number(b.getAttribute("data-height"));
     window.Plotly.downloadImage(fig, {
@@ -161,6 +165,22 @@
       scale: fmt === "png" ? Number(b.getAttribute("data-scale")) || 2 : 1, filename: b.getAttribute("data-graph")
     });
   });
+
+  // a publication figure drawn smaller than on screen: its markers and point labels shrink with
+  // the height (never below 3 px markers and 8 px text), so they keep their share of a panel
+  function scaledData(data, ratio) {
+    var r = Math.min(1, ratio || 1);
+    return (data || []).map(function (d) {
+      var out = Object.assign({}, d);
+      if (d.marker && typeof d.marker.size === "number") {
+        out.marker = Object.assign({}, d.marker, { size: Math.max(3, d.marker.size * r) });
+      }
+      if (d.textfont && typeof d.textfont.size === "number") {
+        out.textfont = Object.assign({}, d.textfont, { size: Math.max(8, d.textfont.size * r) });
+      }
+      return out;
+    });
+  }
 
   // a publication figure: white background, dark text, light grid (the same data and axes)
   function lightLayout(layout) {
