@@ -468,3 +468,29 @@ def test_cluster_on_role_without_a_role_encoder_is_a_clear_error(tmp_path):
     assert tr.header["cluster_on"] == "embedding" and tr.role.shape[-1] == 0
     rr = profile_recording(tr)
     assert rr.cluster_on == "embedding" and sum(p.share for p in rr.clusters) == pytest.approx(1.0)
+
+
+def test_names_within_a_recording_are_distinct_by_what_differs():
+    from mcrr_core.roles.naming import distinct_names, name_quantities
+
+    def q(attack, move, front):
+        moves = {"move_north": move / 2, "move_east": move / 2}
+        return name_quantities({"attack": attack, **moves, "stop": 1 - attack - move}, 0.5, 0.5, front)
+
+    names = ["back-line mixed move/attack", "back-line mixed attack/move", "front-line focus fire"]
+    # the two back-line clusters differ most in their attack share (0.45 vs 0.20; move 0.40 vs 0.35)
+    quantities = [q(0.20, 0.40, 0.3), q(0.45, 0.35, 0.3), q(0.8, 0.1, 0.9)]
+    assert distinct_names(names, quantities) == [
+        "back-line mixed move/attack · attack 20%",
+        "back-line mixed attack/move · attack 45%",
+        "front-line focus fire",
+    ]
+    # equal names with equal numbers: the cluster id tells them apart; "unused" stays as it is
+    same = [q(0.8, 0.1, 0.9)] * 2 + [q(0, 0, 0)]
+    assert distinct_names(["front-line focus fire"] * 2 + ["unused"], same) == [
+        "front-line focus fire · #0",
+        "front-line focus fire · #1",
+        "unused",
+    ]
+    # names that already differ are kept
+    assert distinct_names(["a b", "c d"], quantities[:2]) == ["a b", "c d"]

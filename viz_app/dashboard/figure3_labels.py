@@ -1,4 +1,5 @@
-"""Where Figure 3 puts its agent numbers and how far its panels reach.
+"""Where Figure 3 puts its agent numbers (and the map its enemy numbers), and how far Figure 3's
+panels reach.
 
 Figure 3 numbers the living agents of each panel's step beside their markers. Agents within
 `merge` of each other (a fraction of the panel) share one label ("0,3,5"): seven numbers on
@@ -10,7 +11,8 @@ publication size (the smallest the figure is drawn at: a panel about PANEL_PX px
 `panel_ranges` pads the shared x / y ranges of the panels so that every dashed role circle
 and a label beside any marker lie inside them.
 
-All geometry here is in panel fractions: (x - x0) / (x1 - x0), the same for y.
+The map numbers its enemies the same way (`place_labels` with its panel's size, the allies as
+markers to keep clear of). All geometry here is in panel fractions: (x - x0) / (x1 - x0), the same for y.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ POSITIONS = (
     "bottom right",
     "bottom left",
 )
+# beside, then under a unit: the map draws each unit's health bar just above it
+BESIDE_FIRST = ("middle right", "middle left", "bottom center", "bottom right", "bottom left", "top right", "top left")
 PANEL_PX = (215.0, 132.0)  # a panel's plot area at the 700 x 260 px publication size
 CHAR_W, LINE_H = 0.6, 1.25  # a label character's width and a line's height, in font sizes
 
@@ -55,12 +59,14 @@ def group_points(uv: np.ndarray, merge: float) -> list[list[int]]:
     return groups
 
 
-def label_box(u: float, v: float, text: str, position: str, font: float, marker: float) -> tuple:
+def label_box(
+    u: float, v: float, text: str, position: str, font: float, marker: float, panel_px=PANEL_PX
+) -> tuple:
     """(u0, u1, v0, v1) of a label at `position` around a marker at (u, v), in panel fractions;
-    font and marker sizes in px at the publication size."""
-    w = len(text) * CHAR_W * font / PANEL_PX[0]
-    h = LINE_H * font / PANEL_PX[1]
-    ru, rv = 0.5 * marker / PANEL_PX[0], 0.5 * marker / PANEL_PX[1]
+    font and marker sizes in px of a panel `panel_px` (width, height) px large."""
+    w = len(text) * CHAR_W * font / panel_px[0]
+    h = LINE_H * font / panel_px[1]
+    ru, rv = 0.5 * marker / panel_px[0], 0.5 * marker / panel_px[1]
     vert, horiz = position.split()
     cu = {"left": u - ru - w / 2, "right": u + ru + w / 2, "center": u}[horiz]
     cv = {"top": v + rv + h / 2, "bottom": v - rv - h / 2, "middle": v}[vert]
@@ -79,11 +85,23 @@ def _outside(box) -> float:
     return (box[1] - box[0]) * (box[3] - box[2]) - inside
 
 
-def place_labels(uv: np.ndarray, names: list[str], font: float, marker: float, merge: float = 0.05) -> list[tuple]:
+def place_labels(
+    uv: np.ndarray,
+    names: list[str],
+    font: float,
+    marker: float,
+    merge: float = 0.05,
+    panel_px=PANEL_PX,
+    others: np.ndarray | None = None,
+    positions=POSITIONS,
+) -> list[tuple]:
     """Labels for points uv [n, 2] named `names`: [(point indices, text, textposition, box)], one
-    per group of points within `merge` of each other, each at its least-overlapping position."""
-    ru, rv = 0.5 * marker / PANEL_PX[0], 0.5 * marker / PANEL_PX[1]
+    per group of points within `merge` of each other, each at its least-overlapping position;
+    `others` [m, 2]: markers without a label that the labels should not cover either;
+    `positions`: the candidates in order of preference (on equal overlap the first wins)."""
+    ru, rv = 0.5 * marker / panel_px[0], 0.5 * marker / panel_px[1]
     markers = [(u - ru, u + ru, v - rv, v + rv) for u, v in uv]
+    extra = [(u - ru, u + ru, v - rv, v + rv) for u, v in (others if others is not None else [])]
     placed: list[tuple] = []
     for g in group_points(uv, merge):
         text = ",".join(names[k] for k in g)
@@ -91,13 +109,14 @@ def place_labels(uv: np.ndarray, names: list[str], font: float, marker: float, m
         own = set(g)
 
         def cost(pos):
-            box = label_box(u, v, text, pos, font, marker)
+            box = label_box(u, v, text, pos, font, marker, panel_px)
             return (
                 sum(_overlap(box, p[3]) for p in placed)
                 + sum(_overlap(box, m) for k, m in enumerate(markers) if k not in own)
+                + sum(_overlap(box, m) for m in extra)
                 + 4 * _outside(box)
             )
 
-        pos = min(POSITIONS, key=cost)  # min keeps the first of equal costs: above, then below
-        placed.append((g, text, pos, label_box(u, v, text, pos, font, marker)))
+        pos = min(positions, key=cost)  # min keeps the first of equal costs: above, then below
+        placed.append((g, text, pos, label_box(u, v, text, pos, font, marker, panel_px)))
     return placed

@@ -628,14 +628,10 @@ def map_figure(
         data.append(
             {
                 "type": "scatter",
-                "mode": "markers+text",
+                "mode": "markers",
                 "name": "enemies",
                 "x": pos[enemy, 0],
                 "y": pos[enemy, 1],
-                # the inspector's "enemy 2 (marine)" number, small and beside the marker
-                "text": [str(u - N) for u in enemy],
-                "textposition": "top right",
-                "textfont": {"size": 9, "color": th.ENEMY_EDGE},
                 "hovertext": [hover(u) for u in enemy],
                 "hoverinfo": "text",
                 "showlegend": False,
@@ -647,6 +643,36 @@ def map_figure(
                     "opacity": [0.9 if alive[u] else 0.3 for u in enemy],
                     "line": {"width": 1.5, "color": th.ENEMY_EDGE},
                 },
+            }
+        )
+        # the inspector's "enemy 2 (marine)" number, small, beside its marker, enemies on one spot
+        # sharing a label ("2,5"), clear of the other units (figure3_labels.place_labels)
+        x0, x1, y0, y1 = view.map_extent
+        origin, scale = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
+        px = scale * min(560 / scale[0], 410 / scale[1])  # the axes keep x : y = 1 : 1 in a ~560 x 410 px plot
+        tags = F3.place_labels(
+            (pos[enemy] - origin) / scale,
+            [str(u - N) for u in enemy],
+            9,
+            14,
+            merge=0.02,
+            panel_px=px,
+            others=(pos[ally] - origin) / scale,
+            positions=F3.BESIDE_FIRST,
+        )
+        data.append(
+            {
+                "type": "scatter",
+                "mode": "markers+text",
+                "name": "enemy numbers",
+                "x": [float(pos[enemy[g], 0].mean()) for g, _, _, _ in tags],
+                "y": [float(pos[enemy[g], 1].mean()) for g, _, _, _ in tags],
+                "text": [t for _, t, _, _ in tags],
+                "textposition": [p for _, _, p, _ in tags],
+                "textfont": {"size": 9, "color": "#ffb4a8"},
+                "marker": {"size": 14, "opacity": 0},
+                "hoverinfo": "skip",
+                "showlegend": False,
             }
         )
     ex = view.map_extent
