@@ -201,6 +201,8 @@ def test_cross_task_legend_tells_episodes_apart_and_the_tab_lists_the_selection(
     app = A.create_app(tmp_path)
     outs = [k for k in app.callback_map if "compare-selection-list.children" in k]
     assert outs and "selection-list.children" in outs[0]  # one callback fills both lists
+    listing = str(A.selection_summary(tmp_path, {"points": [[str(p.relative_to(tmp_path)), 3, 1] for p in paths]}))
+    assert "MMM1 s0 ep0 · " in listing and "MMM1 s0 ep1 · " in listing  # the list tells them apart too
     tl = fg.timeline_figure(views[0], selected=[(3, 1), (4, 1)])
     assert "2 selected agent-steps of this recording outlined" in tl["layout"]["title"]["text"]
 

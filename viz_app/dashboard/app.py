@@ -462,6 +462,7 @@ def _page(root: Path, q: dict) -> html.Div:
                     html.Div(  # the same selection summary as the Episode tab's, for a lasso here
                         id="compare-selection-list",
                         className="selection-list muted",
+                        style={"marginTop": "8px"},
                         children="box or lasso points (toolbar) to select agent-steps",
                     ),
                 ],

@@ -110,7 +110,7 @@ def describe_selection(root, selection) -> list | str:
         try:
             v = load_view(resolve_id(root, rid))
             name = v.agent_label(i) if 0 <= i < v.N else f"agent {i}"
-            where = f"{v.task} s{v.header.get('seed')} · " if len(rids) > 1 else ""
+            where = f"{v.task} s{v.header.get('seed')} ep{v.header.get('episode')} · " if len(rids) > 1 else ""
         except (TraceError, UnsafePath):
             name, where = f"agent {i}", ""
         items.append(f"{where}{name}: steps {_ranges(steps)}")
