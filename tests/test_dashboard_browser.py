@@ -268,7 +268,7 @@ def test_export_parses_as_csv_with_the_expected_columns(browser, server):
     pg.mouse.move(plot["x"] + plot["width"] - 2, plot["y"] + plot["height"] - 2, steps=8)
     pg.mouse.up()
     expect_text(pg, "#selection-list", "agent-steps selected")
-    sync_api.expect(title_of(pg, "timeline-graph")).to_contain_text("selected agent-steps outlined", timeout=UI_TIMEOUT)
+    sync_api.expect(title_of(pg, "timeline-graph")).to_contain_text("selected agent-steps of this recording outlined", timeout=UI_TIMEOUT)
     n = int(pg.locator("#selection-list").inner_text().split(" ")[0])
     with pg.expect_download(timeout=UI_TIMEOUT) as dl:
         pg.locator("#export-csv").click()

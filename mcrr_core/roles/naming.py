@@ -103,7 +103,7 @@ def distinct_names(names: list[str], quantities: list[dict]) -> list[str]:
         if len(members) < 2:
             continue
 
-        def spread(key):
+        def spread(key, members=members):
             vals = [quantities[c].get(key) for c in members]
             vals = [v for v in vals if v is not None and math.isfinite(v)]
             return (max(vals) - min(vals)) if len(vals) == len(members) else -1.0

@@ -59,9 +59,7 @@ def group_points(uv: np.ndarray, merge: float) -> list[list[int]]:
     return groups
 
 
-def label_box(
-    u: float, v: float, text: str, position: str, font: float, marker: float, panel_px=PANEL_PX
-) -> tuple:
+def label_box(u: float, v: float, text: str, position: str, font: float, marker: float, panel_px=PANEL_PX) -> tuple:
     """(u0, u1, v0, v1) of a label at `position` around a marker at (u, v), in panel fractions;
     font and marker sizes in px of a panel `panel_px` (width, height) px large."""
     w = len(text) * CHAR_W * font / panel_px[0]
@@ -108,7 +106,7 @@ def place_labels(
         u, v = uv[g].mean(axis=0)
         own = set(g)
 
-        def cost(pos):
+        def cost(pos, u=u, v=v, text=text, own=own):
             box = label_box(u, v, text, pos, font, marker, panel_px)
             return (
                 sum(_overlap(box, p[3]) for p in placed)
