@@ -6,6 +6,7 @@ recording, move the slider, switch projection, play, inspect an agent's attentio
 Figure 3 and comparison tabs. Screenshots land in test-artifacts/dashboard/.
 """
 
+import re
 from pathlib import Path
 
 import pytest
@@ -268,7 +269,9 @@ def test_export_parses_as_csv_with_the_expected_columns(browser, server):
     pg.mouse.move(plot["x"] + plot["width"] - 2, plot["y"] + plot["height"] - 2, steps=8)
     pg.mouse.up()
     expect_text(pg, "#selection-list", "agent-steps selected")
-    sync_api.expect(title_of(pg, "timeline-graph")).to_contain_text("selected agent-steps of this recording outlined", timeout=UI_TIMEOUT)
+    sync_api.expect(title_of(pg, "timeline-graph")).to_contain_text(
+        "selected agent-steps of this recording outlined", timeout=UI_TIMEOUT
+    )
     n = int(pg.locator("#selection-list").inner_text().split(" ")[0])
     with pg.expect_download(timeout=UI_TIMEOUT) as dl:
         pg.locator("#export-csv").click()
@@ -305,6 +308,90 @@ def test_a_projection_switch_keeps_the_old_plot_while_fitting(browser, server):
     expect_text(pg, "#step-label", "step 31 / 119")
     expect_text(pg, "#progress", "t-SNE ready", timeout=FIT_TIMEOUT)
     sync_api.expect(title_of(pg, "role-graph")).to_contain_text("t-SNE of role · step 31", timeout=UI_TIMEOUT)
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
+def _drawn_points(pg, graph_id, mode):
+    """{agent: (x, y)} of the graph's drawn traces with this mode that carry units (agent =
+    customdata: the role plot's [step, agent], the map's unit index; the map's enemy-number
+    labels carry none)."""
+    return pg.evaluate(
+        """([id, mode]) => { const gd = document.querySelector('#' + id + ' .js-plotly-plot'); const out = {};
+        gd.data.filter(t => t.mode === mode && t.customdata).forEach(t => (t.x || []).forEach((x, k) => {
+            const cd = t.customdata[k]; out[Array.isArray(cd) ? cd[1] : cd] = [x, t.y[k]]; }));
+        return out; }""",
+        [graph_id, mode],
+    )
+
+
+def test_a_step_change_is_drawn_in_the_browser_without_a_server_callback(browser, server):
+    """Arrow keys redraw the role plot and the map from the episode's tables the page holds: no
+    callback request reaches the server (only the recordings poll may), and the drawn points are
+    the server's own figures' points of that step."""
+    import numpy as np
+
+    from viz_app.dashboard import figures as fg
+    from viz_app.dashboard.data import load_view
+    from viz_app.dashboard.projections import ProjectionService
+
+    url, root = server
+    rid = _rid(root, "mcrr-mmm-MMM1-s1")
+    pg = _new_page(browser, f"{url}?rec={rid}&step=5")
+    posts, answered = [], []
+    pg.on("request", lambda r: posts.append(r.post_data_json["output"]) if r.method == "POST" else None)
+    triggers = []  # what each callback request says changed (Dash's changedPropIds)
+    pg.on("request", lambda r: triggers.append(r.post_data_json.get("changedPropIds")) if r.method == "POST" else None)
+    pg.on(
+        "response",
+        lambda r: answered.append(r.request.post_data_json["output"]) if r.request.method == "POST" else None,
+    )
+    expect_text(pg, "#step-label", "step 5 / 59")
+    expect_text(pg, "#progress", "PCA ready")
+    # the tables arrive after the page's first view; wait until both are there and drawn
+    for _ in range(200):
+        if any("episode-data" in o for o in answered) and any("agent-data" in o for o in answered):
+            break
+        pg.wait_for_timeout(100)
+    else:
+        raise AssertionError(f"the per-step tables never came: {answered}")
+    quiet = 0  # and until the load-time callbacks are all answered (the Roles tab's waits for the tables)
+    for _ in range(400):
+        if quiet >= 10:
+            break
+        n = len(posts)
+        pg.wait_for_timeout(100)
+        quiet = quiet + 1 if len(posts) == n and len(answered) >= len(posts) else 0
+    before = len(posts)
+    pg.locator("#step [role=slider]").focus()
+    for k in range(6, 12):
+        pg.keyboard.press("ArrowRight")
+        sync_api.expect(title_of(pg, "role-graph")).to_have_text(re.compile(rf"step {k}$"), timeout=UI_TIMEOUT)
+        sync_api.expect(title_of(pg, "map-graph")).to_contain_text(f"step {k} ", timeout=UI_TIMEOUT)
+    expect_text(pg, "#step-label", "step 11 / 59")
+    # no request for the step: only the recordings poll (and what a growing live recording of
+    # another test asks for) may reach the server meanwhile
+    assert [t for t in triggers[before:] if any(str(x).startswith("step.") for x in t or [])] == []
+    # the points drawn are the step's: the server's role figure and map of step 11
+    view = load_view(root / rid)
+    proj = ProjectionService().wait(root, [rid], "pca").projection
+    coords = proj.for_id(rid)
+    want = {}
+    for t in fg.role_figure(view, coords, 11, "cluster", 8, extent=proj.extent)["data"]:
+        if t["mode"] == "markers+text":
+            want.update({int(cd[1]): (x, y) for cd, x, y in zip(t["customdata"], t["x"], t["y"])})
+    got = _drawn_points(pg, "role-graph", "markers+text")
+    assert sorted(map(int, got)) == sorted(want) == list(range(view.N))
+    np.testing.assert_allclose([got[str(i)] for i in sorted(want)], [want[i] for i in sorted(want)], atol=1e-3)
+    units = _drawn_points(pg, "map-graph", "markers+text")  # the agents on the map
+    alive = np.nonzero(view.alive[11, : view.N])[0]
+    assert sorted(map(int, units)) == alive.tolist()
+    np.testing.assert_allclose([units[str(u)] for u in alive], view.pos[11, alive], atol=1e-2)
+    # the bars below the fold are drawn when scrolled into view, at the step shown
+    pg.locator("#attn-bars").scroll_into_view_if_needed()
+    sync_api.expect(title_of(pg, "attn-bars")).to_contain_text("At step 11 ·", timeout=UI_TIMEOUT)
+    sync_api.expect(title_of(pg, "mixer-bars")).to_contain_text("Mixer at step 11 ·", timeout=UI_TIMEOUT)
+    assert [t for t in triggers[before:] if any(str(x).startswith("step.") for x in t or [])] == []
     assert pg.errors == [], pg.errors
     pg.context.close()
 

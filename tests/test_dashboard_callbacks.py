@@ -166,7 +166,7 @@ def test_step_change_updates_role_scatter_map_and_labels(root, service):
     for fig in A.episode_views(root_dir, focus, 0, "mean", None):  # only the death shading, no step line
         assert all(s["type"] == "rect" for s in fig["layout"].get("shapes", []))
     js = (A.ASSETS / "step_marker.js").read_text()
-    assert "markStep" in js and all(g in js for g in ("timeline-graph", "attn-heat", "mixer-heat"))
+    assert "mcrrMarkStep" in js and all(g in js for g in ("timeline-graph", "attn-heat", "mixer-heat"))
     # hovering a point names agent, unit type, step and cluster (its id and its profile name)
     hover = current[0]["hovertext"][0]
     c = int(view.cluster[60, current[0]["customdata"][0][1]])
@@ -467,7 +467,7 @@ def test_benchmark_runs_and_prints_its_figures(capsys):
     import json
 
     recs = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
-    assert {r["metric"] for r in recs} == {"first_render_pca_ms", "step_change_ms"}
+    assert {r["metric"] for r in recs} == {"first_render_pca_ms", "step_tables_ms"}
     assert all(r["value"] > 0 and "ok" in r for r in recs), recs  # figures printed; judged by the bench, not here
 
 
@@ -676,7 +676,8 @@ def test_tsne_reports_iterations_and_time_left(tmp_path):
     x = np.random.default_rng(0).normal(size=(120, 6))
     y, fitted = P.fit_2d_info(x, "tsne", lambda d, t: seen.append((d, t)))
     assert y.shape == (120, 2) and fitted == 120
-    assert seen[-1] == (1000, 1000) and [d for d, _ in seen] == sorted(d for d, _ in seen) and len(seen) > 10
+    total = P.PARAMS["tsne"]["max_iter"]
+    assert seen[-1] == (total, total) and [d for d, _ in seen] == sorted(d for d, _ in seen) and len(seen) > 10
     np.testing.assert_array_equal(y, P.fit_2d(x, "tsne"))  # counting does not change the fit
     # the page's progress line: iterations and an estimate of the time left
     st = P.Status(
@@ -776,7 +777,15 @@ def test_map_is_zoomed_to_the_living_units_and_has_a_legend(root, service):
     span = max(xy[:, 0].max() - xy[:, 0].min(), xy[:, 1].max() - xy[:, 1].min())
     assert max(x1 - x0, y1 - y0) < 1.3 * span + 4  # padded a little, not the whole map
     legend = str(A.map_legend(root_dir, ids["source"]))
-    for item in ("● marine", "■ marauder", "◆ medivac", "enemy (grey, red edge)", view.role_label(0), "ally attacks", "heals"):
+    for item in (
+        "● marine",
+        "■ marauder",
+        "◆ medivac",
+        "enemy (grey, red edge)",
+        view.role_label(0),
+        "ally attacks",
+        "heals",
+    ):
         assert item.split(" ", 1)[-1] in legend
     assert [g for g, _, name in fg.map_legend_items(view) if name == "marauder"] == ["■"]
 
@@ -800,3 +809,50 @@ def test_replay_projections_sink_writes_the_cache_after_each_episode(tmp_path):
     assert len(list(path.parent.glob("episode_000.trace.safetensors.proj-pca-*.npz"))) == 1
     st = ProjectionService().request(tmp_path, [path.relative_to(tmp_path).as_posix()], "pca")
     assert st.state == "ready" and st.projection.source == "disk cache"
+
+
+def _bars_at(tables: dict, s: int) -> dict:
+    """A step of step_data's bar tables, put together as assets/step_view.js (barsFigure) does."""
+    from viz_app.dashboard.figures import merged
+
+    if str(s) in tables["dead"]:
+        return tables["dead"][str(s)]
+    data = [
+        merged(tr, {"x": tables["x"][s][k], "marker": {"opacity": tables["opacity"][s]}})
+        for k, tr in enumerate(tables["template"]["data"])
+    ]
+    layout = merged(tables["template"]["layout"], {"title": {"text": tables["title"][s]}})
+    if tables["xmax"]:
+        layout = merged(layout, {"xaxis": {"range": [0, tables["xmax"][s]]}})
+    return {"data": data, "layout": layout}
+
+
+@pytest.mark.parametrize("head", ["mean", "1", "all"])
+def test_the_bar_tables_give_the_servers_bar_figure_of_every_step(tmp_path, head):
+    """The page draws a step's attention and mixer bars from per-step tables; at every step, the
+    living and the dead, they are the server's figures of that step (weights to 4 decimals)."""
+    import json
+
+    from viz_app.dashboard import figures as fg
+    from viz_app.dashboard import step_data as sd
+
+    D.clear_cache()
+    view = D.load_view(write_recording(tmp_path, n_steps=40, seed=2))
+    agent = next(i for i in range(view.N) if view.death_step(i) is not None)  # one that dies
+    tables = json.loads(json.dumps(sd.agent_data(view, agent, head, True)))
+    assert 0 < len(tables["bars"]["dead"]) < view.T
+    for s in range(view.T):
+        for got, want in (
+            (tables["bars"], fg.attention_bars(view, agent, head, s)),
+            (tables["mbars"], fg.mixer_bars(view, agent, s)),
+        ):
+            g, w = _bars_at(got, s), json.loads(json.dumps(sd.plain(want)))
+            if head == "all" and str(s) not in got["dead"]:  # the x range: rounded to 4 decimals
+                assert g["layout"]["xaxis"]["range"] == pytest.approx(w["layout"]["xaxis"]["range"], abs=1e-3)
+                g["layout"]["xaxis"]["range"] = w["layout"]["xaxis"]["range"]
+            assert g["layout"] == w["layout"], s
+            assert len(g["data"]) == len(w["data"])
+            for gt, wt in zip(g["data"], w["data"]):
+                np.testing.assert_allclose(gt["x"], wt["x"], atol=1e-4)
+                assert gt["y"] == wt["y"] and gt["name"] == wt["name"]
+                np.testing.assert_allclose(gt["marker"]["opacity"], wt["marker"]["opacity"])

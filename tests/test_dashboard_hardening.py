@@ -46,7 +46,11 @@ def _body(app, first_output: str, inputs: dict, state: dict | None = None) -> di
         for i in spec["inputs"]
     ]
     sts = [
-        {"id": s["id"], "property": s["property"], "value": (state or {}).get(f"{s['id']}.{s['property']}")}
+        {
+            "id": s["id"],
+            "property": s["property"],
+            "value": {**inputs, **(state or {})}.get(f"{s['id']}.{s['property']}"),
+        }
         for s in spec["state"]
     ]
     return {
@@ -59,6 +63,9 @@ def _body(app, first_output: str, inputs: dict, state: dict | None = None) -> di
 
 
 def _step_inputs(focus, step=0, head="mean", agent=0, proj=None):
+    """Inputs of the callbacks behind the step views: the episode's per-step tables
+    ("episode-data.data"), the inspected agent's ("agent-data.data") and the step range
+    ("step.max", whose state holds the step)."""
     return {
         "step.value": step,
         "proj.data": proj,
@@ -68,6 +75,7 @@ def _step_inputs(focus, step=0, head="mean", agent=0, proj=None):
         "agent.value": agent,
         "head.value": head,
         "map-opts.value": ["attention"],
+        "version.data": None,
     }
 
 
@@ -148,7 +156,7 @@ def test_a_callback_that_cannot_finish_is_stopped_and_answered_with_an_error(roo
     app = A.create_app(root)
     c = app.server.test_client()
     # the first request sets the server up (Dash builds the layout's first view then): before the view gets stuck
-    assert _post(c, _body(app, "role-graph.figure", _step_inputs(GOOD, 0))).status_code == 200
+    assert _post(c, _body(app, "episode-data.data", _step_inputs(GOOD, 0))).status_code == 200
     monkeypatch.setattr(A.fg, "timeline_figure", endless)
     out = {}
 
@@ -170,8 +178,8 @@ def test_a_callback_that_cannot_finish_is_stopped_and_answered_with_an_error(roo
     th.join(timeout=5)
     assert "r" in out and time.perf_counter() - t0 < 15
     assert out["r"].status_code == 503 and "ran past 1 s" in out["r"].get_data(as_text=True)
-    r = _post(c, _body(app, "role-graph.figure", _step_inputs(GOOD, 3)))
-    assert r.status_code == 200 and r.get_json()["response"]["step-label"]["children"] == "step 3 / 29"
+    r = _post(c, _body(app, "episode-data.data", _step_inputs(GOOD, 3)))
+    assert r.status_code == 200 and len(r.get_json()["response"]["episode-data"]["data"]["info"]) == 30
 
 
 # ------------------------------------------------------------------ recording ids
@@ -235,12 +243,12 @@ def test_projection_cache_is_pruned_oldest_first(root):
 def test_a_30_mb_body_is_refused_unread_and_a_long_id_is_not_echoed(root):
     app = A.create_app(root)
     c = app.server.test_client()
-    body = _body(app, "role-graph.figure", _step_inputs(GOOD))
+    body = _body(app, "episode-data.data", _step_inputs(GOOD))
     body["pad"] = "x" * (30 << 20)
     r = _post(c, body)
     assert r.status_code == 413 and len(r.get_data()) < 300
     long_id = "a/" * 200_000 + "episode_000.trace.safetensors"  # 400 kB, under the body limit
-    r = _post(c, _body(app, "role-graph.figure", _step_inputs(long_id)))
+    r = _post(c, _body(app, "episode-data.data", _step_inputs(long_id)))
     text = r.get_data(as_text=True)
     assert r.status_code == 400 and "longer than 512" in text and len(text) < 300
     with pytest.raises(D.UnsafePath) as e:
@@ -254,7 +262,7 @@ def test_a_foreign_host_header_is_refused(root):
     for host in ("evil.example", "evil.example:8050", "127.0.0.1.evil.example"):
         r = c.get("/", headers={"Host": host})
         assert r.status_code == 403 and "Host" in r.get_data(as_text=True), host
-        assert _post(c, _body(app, "role-graph.figure", _step_inputs(GOOD)), headers={"Host": host}).status_code == 403
+        assert _post(c, _body(app, "episode-data.data", _step_inputs(GOOD)), headers={"Host": host}).status_code == 403
     for host in ("localhost:8050", "127.0.0.1:8050", "[::1]:8050", "LOCALHOST"):
         assert c.get("/", headers={"Host": host}).status_code == 200, host
     wide = A.create_app(root, host="0.0.0.0", allow_hosts=["studio.lab.example"])
@@ -273,11 +281,11 @@ def test_a_non_loopback_host_prints_a_warning(capsys, tmp_path):
 @pytest.mark.parametrize(
     "first,inputs,field",
     [
-        ("role-graph.figure", _step_inputs(GOOD, head="999"), "head.value"),
-        ("role-graph.figure", _step_inputs(GOOD, step="abc"), "step.value"),
-        ("role-graph.figure", _step_inputs(GOOD, agent=[1]), "agent.value"),
-        ("role-graph.figure", _step_inputs({"rid": GOOD}), "focus.value"),
-        ("role-graph.figure", _step_inputs([GOOD]), "focus.value"),
+        ("agent-data.data", _step_inputs(GOOD, head="999"), "head.value"),
+        ("step.max", _step_inputs(GOOD, step="abc"), "step.value"),
+        ("agent-data.data", _step_inputs(GOOD, agent=[1]), "agent.value"),
+        ("episode-data.data", _step_inputs({"rid": GOOD}), "focus.value"),
+        ("episode-data.data", _step_inputs([GOOD]), "focus.value"),
         (
             "timeline-graph.figure",
             {"focus.value": GOOD, "agent.value": 0, "head.value": {"h": 1}, "version.data": None},
@@ -303,10 +311,10 @@ def test_malformed_callback_arguments_get_a_clear_400(root, first, inputs, field
 def test_a_head_the_recording_lacks_falls_back_to_the_mean(root):
     app = A.create_app(root)
     c = app.server.test_client()
-    r = _post(c, _body(app, "role-graph.figure", _step_inputs(GOOD, head="9")))  # the trace has 4 heads
+    r = _post(c, _body(app, "agent-data.data", _step_inputs(GOOD, head="9")))  # the trace has 4 heads
     assert r.status_code == 200
-    bars = r.get_json()["response"]["attn-bars-data"]["data"]  # drawn by the page while on screen
-    assert "mean over 4 heads" in json.dumps(bars["layout"])
+    bars = r.get_json()["response"]["agent-data"]["data"]["bars"]  # drawn by the page while on screen
+    assert "mean over 4 heads" in json.dumps(bars["title"]) and "mean over 4 heads" in json.dumps(bars["template"])
 
 
 # ------------------------------------------------------------------ the process

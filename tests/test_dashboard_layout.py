@@ -223,3 +223,25 @@ def test_map_numbers_enemies_as_the_inspector_names_them(rec):
     for x, y, text in zip(numbers["x"], numbers["y"], numbers["text"]):
         members = [int(n) + view.N for n in text.split(",")]
         assert (x, y) == pytest.approx(tuple(view.pos[0, members].mean(axis=0)))
+
+
+def test_the_browser_draws_the_same_enemy_numbers_as_the_server(rec):
+    """The per-step tables the page draws steps from (step_data.map_tables) carry each step's
+    enemy-number labels: the server figure's "enemy numbers" trace of that step, for living and
+    dead-shown units alike."""
+    from viz_app.dashboard import step_data
+
+    _, _, view = rec
+    for show_dead in (False, True):
+        tables = step_data.map_tables(view, show_dead, layout={})
+        assert len(tables["enemy_numbers"]) == view.T
+        for t in range(view.T):
+            fig = fg.map_figure(view, t, show_dead=show_dead)
+            numbers = next((d for d in fig["data"] if d["name"] == "enemy numbers"), None)
+            got = tables["enemy_numbers"][t]
+            if numbers is None:
+                assert got is None
+                continue
+            assert got["text"] == numbers["text"] and got["textposition"] == numbers["textposition"]
+            assert got["x"] == pytest.approx(numbers["x"]) and got["y"] == pytest.approx(numbers["y"])
+    assert "enemy_numbers" in (A.ASSETS / "step_view.js").read_text()

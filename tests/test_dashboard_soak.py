@@ -42,7 +42,11 @@ def test_server_log_counts_requests_5xx_and_tracebacks():
     reader = _ServerLog(io.StringIO("".join(lines)), keep=3)
     reader.run()
     assert (reader.requests, reader.http_5xx, reader.tracebacks) == (4, 2, 1)
-    assert reader.tail == ["Traceback (most recent call last):", '  File "x.py", line 1, in <module>', "ValueError: boom"]
+    assert reader.tail == [
+        "Traceback (most recent call last):",
+        '  File "x.py", line 1, in <module>',
+        "ValueError: boom",
+    ]
 
 
 def test_a_server_whose_log_is_read_answers_past_a_full_pipe():

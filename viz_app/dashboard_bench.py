@@ -1,4 +1,4 @@
-"""Benchmark the dashboard's server side: step change, first render, t-SNE / UMAP fits.
+"""Benchmark the dashboard's server side: per-step tables, first render, t-SNE / UMAP fits.
 
     mcrr bench dashboard [--steps 150] [--repeats 60] [--points 1500] [--no-tsne] [--no-umap]
     mcrr bench dashboard --browser [--json] [--quick]     # in Chromium: viz_app/dashboard_browser_bench.py
@@ -8,7 +8,10 @@ Input: the synthetic recordings of viz_app/synthetic_traces.py (a 10-agent MMM b
 3 role clusters), written to a temporary folder. Times are measured through Flask's test client
 posting to `/_dash-update-component` exactly what the browser posts, so they include Dash's
 request decoding, the callback and the JSON encoding of the figures; the browser's own drawing
-is not included. Prints a table, then one JSON line per measurement.
+is not included. A step change itself costs the server nothing (the page draws it from the
+episode's per-step tables, viz_app/dashboard/step_data.py); `step_tables_ms` is the server time
+of those tables, sent when the recording, projection, colouring or inspected agent change.
+Prints a table, then one JSON line per measurement.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGETS = {"step_change_ms": 100.0, "first_render_pca_ms": 2000.0, "first_render_tsne_ms": 2000.0}
+TARGETS = {"step_tables_ms": 300.0, "first_render_pca_ms": 2000.0, "first_render_tsne_ms": 2000.0}
 
 
 def _fixtures():
@@ -122,9 +125,11 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
         "agent.value": 0,
         "head.value": "mean",
         "map-opts.value": ["attention"],
+        "version.data": version,
     }
     for first, inputs, state in (
-        ("role-graph.figure", common, None),
+        ("episode-data.data", common, None),
+        ("agent-data.data", common, None),
         (
             "timeline-graph.figure",
             {"focus.value": focus, "agent.value": 0, "head.value": "mean", "version.data": version},
@@ -139,7 +144,11 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
     return t_total, {"focus": focus, "proj": proj, "version": version}
 
 
-def step_change(app, ctx, repeats: int, T: int) -> list[float]:
+def step_tables(app, ctx, repeats: int, T: int) -> list[float]:
+    """Server time of the episode's and the inspected agent's per-step tables, built afresh each
+    time (what a change of recording, projection, colouring or agent costs)."""
+    from viz_app.dashboard import app as dashboard_app
+
     c = _Client(app)
     base = {
         "step.value": 0,
@@ -153,12 +162,13 @@ def step_change(app, ctx, repeats: int, T: int) -> list[float]:
     }
     times = []
     for k in range(repeats):
-        inputs = dict(base, **{"step.value": (7 * k + 3) % T})
-        resp, dt = c.call("role-graph.figure", inputs, changed=["step.value"])
-        if k == 0:  # the answer is the real thing: the role scatter at that step, with the agents
-            fig = _value(resp, "role-graph", "figure")
-            assert fig and fig["data"] and f"step {inputs['step.value']}" in fig["layout"]["title"]["text"], fig
-        times.append(dt)
+        dashboard_app._STEP_TABLES.clear()
+        resp, dt = c.call("episode-data.data", base, changed=["focus.value"])
+        _, dt_agent = c.call("agent-data.data", base, changed=["agent.value"])
+        if k == 0:  # the answer is the real thing: the role plot's coordinates of every step
+            tables = _value(resp, "episode-data", "data")
+            assert tables and len(tables["role"]["xy"]) == T and len(tables["info"]) == T, tables
+        times.append(dt + dt_agent)
     return times
 
 
@@ -178,7 +188,7 @@ def fit_time(method: str, n_points: int, dim: int = 16) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="mcrr bench dashboard", description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=150, help="steps of the synthetic recording (default 150)")
-    ap.add_argument("--repeats", type=int, default=60, help="step changes to time (default 60)")
+    ap.add_argument("--repeats", type=int, default=60, help="per-step table builds to time (default 60)")
     ap.add_argument(
         "--points",
         type=int,
@@ -242,11 +252,11 @@ def main(argv=None) -> int:
                     f"{method}: index + layout + 10 initial callbacks; projection from its cache file",
                 )
             )
-        times = step_change(app, ctx, args.repeats, args.steps)
+        times = step_tables(app, ctx, args.repeats, args.steps)
         ms = sorted(1000 * t for t in times)
         rows.append(
             (
-                "step_change_ms",
+                "step_tables_ms",
                 statistics.median(ms),
                 f"{methods[-1]}: median of {len(ms)} (p95 {ms[int(0.95 * (len(ms) - 1))]:.1f}, max {ms[-1]:.1f})",
             )

@@ -9,7 +9,8 @@ fitted once beforehand, as `mcrr replay --projections pca` leaves it). Each figu
 time in the browser, from the user's action to the page showing its answer:
 
     first_plot_ms        navigation -> the role plot drawn (its title names the step)
-    step_change_p50_ms   right arrow (the slider's thumb focused) -> the role plot's title shows the new step
+    step_change_p50_ms   right arrow (the slider's thumb focused) -> the role plot's and the map's titles
+                         show the new step
     step_change_p95_ms
     agent_change_ms      the next agent picked in the inspector's dropdown -> the entity attention heatmap
                          retitled
@@ -118,11 +119,14 @@ def _role_step(page) -> int | None:
         const m = t && /step (\\d+)/.exec(t.textContent); return m ? Number(m[1]) : null; }""")
 
 
-def _wait_role_step(page, step: int, timeout_ms: float = 30000):
+def _wait_role_step(page, step: int, timeout_ms: float = 30000, map_too: bool = True):
+    """Until the role plot's title names `step` (and, with map_too, the map's: both redrawn)."""
     page.wait_for_function(
-        """(s) => { const t = document.querySelector('#role-graph .gtitle');
-        return t && new RegExp('step ' + s + '$').test(t.textContent); }""",
-        arg=step,
+        """([s, mapToo]) => { const t = document.querySelector('#role-graph .gtitle');
+        const m = document.querySelector('#map-graph .gtitle');
+        return t && new RegExp('step ' + s + '$').test(t.textContent)
+            && (!mapToo || (m && new RegExp('step ' + s + ' ').test(m.textContent))); }""",
+        arg=[step, map_too],
         polling="raf",
         timeout=timeout_ms,
     )
@@ -139,7 +143,7 @@ def measure(url: str, quick: bool, n_steps: int) -> dict:
         # -- first plot
         t0 = time.perf_counter()
         page.goto(url, wait_until="commit")
-        _wait_role_step(page, 0, 60000)
+        _wait_role_step(page, 0, 60000, map_too=False)
         out["first_plot_ms"] = 1000 * (time.perf_counter() - t0)
         page.wait_for_function("() => /PCA ready/.test(document.querySelector('#progress').textContent)", timeout=60000)
         page.wait_for_timeout(500)  # let the initial callbacks settle

@@ -210,8 +210,12 @@ class _Tab:
             return {"t": round(now - t0, 1), "tab": self.k, "error": f"{type(e).__name__}: {e}"[:200]}
         oldest = min(self.open.values(), default=None)
         return {
-            "t": round(now - t0, 1), "tab": self.k, "sent": self.sent, "answered": len(self.times_ms),
-            "in_flight": len(self.open), "oldest_s": round(now - oldest[0], 1) if oldest else 0,
+            "t": round(now - t0, 1),
+            "tab": self.k,
+            "sent": self.sent,
+            "answered": len(self.times_ms),
+            "in_flight": len(self.open),
+            "oldest_s": round(now - oldest[0], 1) if oldest else 0,
             "oldest_output": oldest[1] if oldest else None,
             **{k: m.get(k) for k in ("JSHeapUsedSize", "Nodes", "JSEventListeners", "Documents", "LayoutObjects")},
         }
@@ -402,8 +406,9 @@ def run_soak(
                         action = _act(tab, rng, WARMUP_METHODS[k - 1] if k <= len(WARMUP_METHODS) else None)
                         counts[action] += 1
                         if action == "projection":  # which method, when: a first fit's memory is warm-up
-                            samples.append({"t": round(time.monotonic() - probe.t0, 1), "tab": tab.k,
-                                            "projection": tab.method})
+                            samples.append(
+                                {"t": round(time.monotonic() - probe.t0, 1), "tab": tab.k, "projection": tab.method}
+                            )
                     except Exception as e:  # a control that did not respond within 5 s
                         action_errors.append(f"tab {tab.k}: {type(e).__name__}: {str(e).splitlines()[0][:160]}")
                     tab.page.wait_for_timeout(rng.randint(100, 400))  # (Playwright delivers events meanwhile)

@@ -10,9 +10,10 @@ anything outside the recordings root.
 
 The flow: a 2 s poll lists the traces (headers only) -> the selection's version (ids + mtimes)
 -> focus recording and step range, and the projection request (background fit with progress)
--> the step-dependent views (role scatter, map, attention at the step), which only index arrays
-precomputed once per (path, mtime); the step markers of the time plots move in the browser
-(assets/step_marker.js). Every control starts at its value from the page's URL (url_state);
+-> the episode's per-step tables (step_data.py: role plot, map and step line of every step; the
+inspected agent's attention lines and bars), from which assets/step_view.js draws each step in the
+browser without a server round trip, and moves the step markers of the time plots
+(assets/step_marker.js). The layout itself carries the first step's figures (step_views). Every control starts at its value from the page's URL (url_state);
 assets/page.js writes the URL back as the user acts, and owns the page-wide keys, Play (one step
 per drawn frame, so a slow machine plays slower instead of queueing) and the figure downloads.
 Clicks on an agent in the map, the role plot, the timeline or the attention heatmap select it
@@ -23,11 +24,11 @@ timeline outlines, the page lists and "export CSV" writes (selection.py).
 from __future__ import annotations
 
 import os
+from collections import OrderedDict
 from pathlib import Path
 
 import dash
 import flask
-import numpy as np
 from dash import ALL, ClientsideFunction, Input, Output, State, dcc, html, no_update
 
 from mcrr_core.replay.trace import TraceError
@@ -35,6 +36,7 @@ from mcrr_core.replay.trace import TraceError
 from . import figures as fg
 from . import roles_tab
 from . import server_guard as guard
+from . import step_data as sd
 from . import theme as th
 from .data import RecordingRow, UnsafePath, file_stamp, load_view, resolve_id, scan_recordings
 from .projections import METHODS, ProjectionService
@@ -43,7 +45,7 @@ from .url_state import parse_query
 
 ASSETS = Path(__file__).parent / "assets"
 POLL_MS = 2000
-PLAY_MS = 120  # Play asks for a step this often (8 a second; assets/page.js)
+PLAY_MS = 100  # Play asks for a step this often (10 a second; assets/page.js)
 PROGRESS_MS = 300
 TAB_VALUES = ("episode", "fig3", "compare")
 # downloads of each figure (assets/page.js, Plotly.downloadImage): (width, height) of the layout in
@@ -139,8 +141,6 @@ def _browser() -> html.Div:
 
 
 SELECTABLE = ("role-graph", "compare-graph")  # box / lasso select agent-steps in these
-# step-dependent figures below the fold: drawn only while on screen (half the browser's work per step)
-DEFERRED = ("attn-bars", "mixer-bars")
 
 
 def _graph(gid: str, height: int, cls: str = "") -> html.Div:
@@ -532,11 +532,11 @@ def _page(root: Path, q: dict) -> html.Div:
             dcc.Store(id="selected", data=q["rec"]),
             dcc.Store(id="version"),
             dcc.Store(id="proj"),
-            dcc.Store(id="marker-sink"),
             dcc.Store(id="url-sink"),
             dcc.Store(id="paused", data=True),
             dcc.Store(id="selection", data={"points": []}),
-            *[dcc.Store(id=f"{gid}-data") for gid in DEFERRED],
+            dcc.Store(id="episode-data"),  # per-step tables of the focus recording (step_data.py)
+            dcc.Store(id="agent-data"),  # the inspected agent's, per step
             html.Div(id="play-config", style={"display": "none"}, **{"data-play-ms": str(PLAY_MS)}),
         ],
     )
@@ -825,9 +825,10 @@ def _projected(service, root, proj, focus):
 
 # ================================================================== step-dependent views
 def step_views(service, root, step, proj, focus, colour, trail, agent, head, map_opts):
-    """Everything that changes with the step. Outputs: role figure, map, entity attention bars,
-    mixer bars, step label, step info. (The step markers of the three time plots are moved in
-    the browser by assets/step_marker.js, without a server round trip or a heatmap redraw.)"""
+    """Everything that changes with the step, as the server draws it: role figure, map, entity
+    attention bars, mixer bars, step label, step info. The page's layout carries these for its
+    first step; later steps are drawn in the browser from episode_store / agent_store's tables
+    (assets/step_view.js), to the same figures."""
     step = int(step or 0)
     try:
         view = load_view(resolve_id(root, focus)) if focus else None
@@ -841,12 +842,10 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else view.first_alive_agent(s)
     head = guard.head_choice(head, view.n_heads)
     got = _projected(service, root, proj, focus)
-    plane_q = None
     if isinstance(got, str):
         role = th.message_figure(got, title="Role evolution", error="failed" in got or "refused" in got)
     else:
         _, coords, p, note = got
-        plane_q = roles_tab.step_plane_silhouette(coords, view.cluster, s)
         role = fg.role_figure(
             view,
             coords,
@@ -867,17 +866,82 @@ def step_views(service, root, step, proj, focus, colour, trail, agent, head, map
     bars = fg.attention_bars(view, agent, head or "mean", s)
     mbars = fg.mixer_bars(view, agent, s)
     label = f"step {s} / {view.T - 1}"
-    n_alive = int(view.alive[s, : view.N].sum()), int(view.alive[s, view.N :].sum())
-    q = view.quality[s]
-    to_go = "" if view.return_to_go is None else f" (discounted return to go {view.return_to_go[s]:.2f})"
-    info = [
-        f"{n_alive[0]} vs {n_alive[1]} alive · reward {view.reward[s]:.3f} · Q_tot {view.q_tot[s]:.2f}{to_go} · "
-        f"silhouette {'—' if not np.isfinite(q) else f'{q:.2f}'} in {view.cluster_symbol}"
-        + ("" if plane_q is None else f", {'—' if not np.isfinite(plane_q) else f'{plane_q:.2f}'} in the plane")
-    ]
+    info = [sd.step_info(view, None if isinstance(got, str) else got[1], s)]
     if view.running:
         info.append(html.Span(" · live", className="live-inline"))
     return role, map_fig, bars, mbars, label, info
+
+
+# the per-step tables of the last few (recording, projection, colouring, ...) choices: several
+# tabs, or the page's own load, ask for the same one
+_STEP_TABLES: OrderedDict = OrderedDict()
+_STEP_TABLES_KEPT = 8
+
+
+def _cached(key, build):
+    if key in _STEP_TABLES:
+        _STEP_TABLES.move_to_end(key)
+        return _STEP_TABLES[key]
+    out = build()
+    _STEP_TABLES[key] = out
+    while len(_STEP_TABLES) > _STEP_TABLES_KEPT:
+        _STEP_TABLES.popitem(last=False)
+    return out
+
+
+def episode_store(service, root, proj, focus, colour, trail, map_opts, version=None):
+    """The focus recording's per-step tables of the role plot and the map (step_data.episode_data),
+    from which assets/step_view.js draws every step without a server round trip. None (nothing to
+    draw) for no or an unreadable recording: the page then keeps its message figures."""
+    if not focus:
+        return None
+    try:
+        path = resolve_id(root, focus)
+        view = load_view(path)
+        stamp = file_stamp(path)
+    except (TraceError, UnsafePath, OSError):
+        return None
+    if view.T == 0:
+        return None
+    colour = colour if colour in fg.COLOUR_MODES else "cluster"
+    trail = int(trail or 0)
+    show_dead = "dead" in (map_opts or [])
+    got = _projected(service, root, proj, focus)
+    shown = (proj or {}).get("shown"), (proj or {}).get("method")
+    key = f"{focus}|{stamp}|{shown}|{colour}|{trail}|{int(show_dead)}"
+
+    def build():
+        map_layout = fg.map_figure(view, 0)["layout"]
+        if isinstance(got, str):
+            msg = th.message_figure(got, title="Role evolution", error="failed" in got or "refused" in got)
+            return sd.episode_data(view, None, None, msg, colour, trail, "", show_dead, map_layout, key)
+        _, coords, p, note = got
+        method = METHODS.get(p.method, p.method)
+        role_layout = fg.role_figure(
+            view, coords, 0, colour, 0, extent=p.extent, method=method, note=note, explained=p.explained
+        )["layout"]
+        return sd.episode_data(view, coords, role_layout, None, colour, trail, method, show_dead, map_layout, key)
+
+    return _cached(("episode", key), build)
+
+
+def agent_store(root, focus, agent, head, map_opts, version=None):
+    """The inspected agent's per-step attention lines and bar figures (step_data.agent_data)."""
+    if not focus:
+        return None
+    try:
+        path = resolve_id(root, focus)
+        view = load_view(path)
+        stamp = file_stamp(path)
+    except (TraceError, UnsafePath, OSError):
+        return None
+    if view.T == 0:
+        return None
+    agent = agent if isinstance(agent, int) and 0 <= agent < view.N else view.first_alive_agent(0)
+    head = guard.head_choice(head, view.n_heads)
+    lines = "attention" in (map_opts or [])
+    key = f"{focus}|{stamp}|{agent}|{head}|{int(lines)}"
+    return _cached(("agent", key), lambda: sd.agent_data(view, agent, head, lines, key))
 
 
 def episode_views(root, focus, agent, head, version, selection=None):
@@ -1190,35 +1254,40 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         State("proj", "data"),
         prevent_initial_call=True,
     )(lambda v, m, t, prev: projection_status(service, root, v, m, t, prev))
-    # the bars go through a store: page.js draws them only while they are on screen (DEFERRED)
+    # a step is drawn in the browser (assets/step_view.js) from the episode's per-step tables, which
+    # the server sends when the recording, projection, colouring or inspected agent change (and
+    # right after the page loads: the layout itself carries the first step's figures, so the
+    # first plot does not wait for the tables); the bars below the fold are drawn only while on screen
     cb(
-        Output("role-graph", "figure"),
-        Output("map-graph", "figure"),
-        Output("attn-bars-data", "data"),
-        Output("mixer-bars-data", "data"),
-        Output("step-label", "children"),
-        Output("step-info", "children"),
-        Input("step", "value"),
+        Output("episode-data", "data"),
         Input("proj", "data"),
         Input("focus", "value"),
         Input("colour", "value"),
         Input("trail", "value"),
+        Input("map-opts", "value"),
+        Input("version", "data"),
+    )(lambda *a: episode_store(service, root, *a))
+    cb(
+        Output("agent-data", "data"),
+        Input("focus", "value"),
         Input("agent", "value"),
         Input("head", "value"),
         Input("map-opts", "value"),
-        prevent_initial_call=True,
-    )(lambda *a: step_views(service, root, *a))
-    for gid in DEFERRED:
-        app.clientside_callback(
-            ClientsideFunction(namespace="mcrr", function_name="deferFigure"),
-            Output(gid, "figure"),
-            Input(f"{gid}-data", "data"),
-            State(gid, "id"),
-        )
+        Input("version", "data"),
+    )(lambda *a: agent_store(root, *a))
     app.clientside_callback(
-        ClientsideFunction(namespace="mcrr", function_name="markStep"),
-        Output("marker-sink", "data"),
+        ClientsideFunction(namespace="mcrr", function_name="drawStep"),
+        Output("role-graph", "figure"),
+        Output("map-graph", "figure"),
+        Output("step-label", "children"),
+        Output("step-info", "children"),
+        Output("roles-step", "data"),
         Input("step", "value"),
+        Input("episode-data", "data"),
+        Input("agent-data", "data"),
+        State("tabs", "value"),
+        State("roles-window", "value"),
+        prevent_initial_call=True,
     )
     cb(
         Output("timeline-graph", "figure"),

@@ -88,6 +88,63 @@ def axis_titles(method: str, explained=()) -> tuple[str, str]:
     return f"{method} 1", f"{method} 2"
 
 
+# ------------------------------------------------------------------ trace styles
+# The look of the per-step traces of the role plot and the map: everything but their per-point
+# arrays. The server's figures below and the page's step renderer (assets/step_view.js, fed by
+# step_data.py) both build their traces from these, so a trace looks the same either way.
+def merged(base: dict, extra: dict) -> dict:
+    """`base` with `extra` laid over it, nested dicts (marker, line, textfont) merged key by key."""
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+ROLE_TRACES = {
+    "trail_lines": {
+        "type": "scatter",
+        "mode": "lines",
+        "line": {"color": "rgba(230,237,243,0.18)", "width": 1.2},
+        "hoverinfo": "skip",
+        "showlegend": False,
+        "name": "trail",
+    },
+    "trail_points": {
+        "type": "scatter",
+        "mode": "markers",
+        "marker": {"size": 5},
+        "hoverinfo": "text",
+        "showlegend": False,
+        "name": "trail",
+    },
+    "current": {
+        "type": "scatter",
+        "mode": "markers+text",
+        "textposition": "middle center",
+        "textfont": {"size": 11, "color": "#0d1117"},
+        "marker": {"line": {"width": 1, "color": "#0d1117"}},
+        "hoverinfo": "text",
+    },
+    "selected": {
+        "type": "scatter",
+        "mode": "markers",
+        "hoverinfo": "skip",
+        "showlegend": False,
+        "name": "selected",
+        "marker": {"color": "rgba(0,0,0,0)", "line": {"width": 2, "color": th.ACCENT}},
+    },
+}
+ROLE_TITLE = "Role evolution · {method} of {kind} · step {step}"
+ROLE_TRAIL_OPACITY = (0.75, 0.6)  # a trail point k of K steps back: 0.75 - 0.6 * k / K
+ROLE_DEAD_OPACITY = 0.45
+ROLE_SELECTED_GROW = 10  # the ring around the inspected agent: its marker size + this
+
+
+def role_marker_sizes(view: RecordingView) -> np.ndarray:
+    """[N] marker size of each agent in the role plot (by unit type)."""
+    return np.array([th.UNIT_TYPE_SIZE.get(view.type_names[i], 12) for i in range(view.N)]) + 5
+
+
 # ------------------------------------------------------------------ role evolution
 def role_figure(
     view: RecordingView,
@@ -117,39 +174,27 @@ def role_figure(
         xs = np.full((N, k1 + 1), np.nan)
         ys = np.full((N, k1 + 1), np.nan)
         xs[:, :k1], ys[:, :k1] = seg[:, :, 0].T, seg[:, :, 1].T
-        data.append(
-            {
-                "type": "scatter",
-                "mode": "lines",
-                "x": xs.ravel(),
-                "y": ys.ravel(),
-                "line": {"color": "rgba(230,237,243,0.18)", "width": 1.2},
-                "hoverinfo": "skip",
-                "showlegend": False,
-                "name": "trail",
-            }
-        )
+        data.append(merged(ROLE_TRACES["trail_lines"], {"x": xs.ravel(), "y": ys.ravel()}))
         tt = np.repeat(np.arange(t0, s), N)
         ii = np.tile(agents, s - t0)
         names, colours, _ = categories(view, tt, ii, mode)
         age = (s - tt) / max(1, s - t0)
+        hi, slope = ROLE_TRAIL_OPACITY
         data.append(
-            {
-                "type": "scatter",
-                "mode": "markers",
-                "x": coords[tt, ii, 0],
-                "y": coords[tt, ii, 1],
-                "marker": {"size": 5, "color": [colours[n] for n in names], "opacity": (0.75 - 0.6 * age)},
-                "customdata": np.stack([tt, ii], axis=1),
-                "hovertext": view.hover[tt, ii],
-                "hoverinfo": "text",
-                "showlegend": False,
-                "name": "trail",
-            }
+            merged(
+                ROLE_TRACES["trail_points"],
+                {
+                    "x": coords[tt, ii, 0],
+                    "y": coords[tt, ii, 1],
+                    "marker": {"color": [colours[n] for n in names], "opacity": (hi - slope * age)},
+                    "customdata": np.stack([tt, ii], axis=1),
+                    "hovertext": view.hover[tt, ii],
+                },
+            )
         )
     tt = np.full(N, s)
     names, colours, order = categories(view, tt, agents, mode)
-    sizes = np.array([th.UNIT_TYPE_SIZE.get(view.type_names[i], 12) for i in range(N)]) + 5
+    sizes = role_marker_sizes(view)
     for cat in order:
         m = names == cat
         if not m.any():
@@ -157,42 +202,33 @@ def role_figure(
         idx = agents[m]
         dead = ~view.agent_alive[s, idx]
         data.append(
-            {
-                "type": "scatter",
-                "mode": "markers+text",
-                "name": cat,
-                "x": coords[s, idx, 0],
-                "y": coords[s, idx, 1],
-                "text": [str(k) for k in idx],
-                "customdata": np.stack([np.full(len(idx), s), idx], axis=1),
-                "textposition": "middle center",
-                "textfont": {"size": 11, "color": "#0d1117"},
-                "marker": {
-                    "size": sizes[idx],
-                    "color": colours[cat],
-                    "opacity": np.where(dead, 0.45, 1.0),
-                    "line": {"width": 1, "color": "#0d1117"},
+            merged(
+                ROLE_TRACES["current"],
+                {
+                    "name": cat,
+                    "x": coords[s, idx, 0],
+                    "y": coords[s, idx, 1],
+                    "text": [str(k) for k in idx],
+                    "customdata": np.stack([np.full(len(idx), s), idx], axis=1),
+                    "marker": {
+                        "size": sizes[idx],
+                        "color": colours[cat],
+                        "opacity": np.where(dead, ROLE_DEAD_OPACITY, 1.0),
+                    },
+                    "hovertext": view.hover[s, idx],
                 },
-                "hovertext": view.hover[s, idx],
-                "hoverinfo": "text",
-            }
+            )
         )
     if highlight is not None and 0 <= highlight < N:
         data.append(
-            {
-                "type": "scatter",
-                "mode": "markers",
-                "x": [coords[s, highlight, 0]],
-                "y": [coords[s, highlight, 1]],
-                "hoverinfo": "skip",
-                "showlegend": False,
-                "name": "selected",
-                "marker": {
-                    "size": sizes[highlight] + 10,
-                    "color": "rgba(0,0,0,0)",
-                    "line": {"width": 2, "color": th.ACCENT},
+            merged(
+                ROLE_TRACES["selected"],
+                {
+                    "x": [coords[s, highlight, 0]],
+                    "y": [coords[s, highlight, 1]],
+                    "marker": {"size": sizes[highlight] + ROLE_SELECTED_GROW},
                 },
-            }
+            )
         )
     extent = extent or (
         float(coords[..., 0].min()),
@@ -200,7 +236,7 @@ def role_figure(
         float(coords[..., 1].min()),
         float(coords[..., 1].max()),
     )
-    title = f"Role evolution · {method} of {view.points_kind} · step {s}"
+    title = ROLE_TITLE.format(method=method, kind=view.points_kind, step=s)
     xt, yt = axis_titles(method, explained)
     lay = th.layout(
         title,
@@ -463,6 +499,164 @@ def figure3(
     return {"data": data, "layout": lay}
 
 
+MAP_TITLE = "Map · step {step} · {allies} vs {enemies} alive"
+MAP_TRACES = {
+    "ally": {
+        "type": "scatter",
+        "mode": "lines",
+        "hoverinfo": "skip",
+        "name": "ally attacks",
+        "line": {"color": "rgba(76,201,240,0.45)", "width": 1.3, "dash": "solid"},
+    },
+    "enemy": {
+        "type": "scatter",
+        "mode": "lines",
+        "hoverinfo": "skip",
+        "name": "enemy attacks",
+        "line": {"color": "rgba(255,107,107,0.45)", "width": 1.3, "dash": "solid"},
+    },
+    "heal": {
+        "type": "scatter",
+        "mode": "lines",
+        "hoverinfo": "skip",
+        "name": "heals",
+        "line": {"color": "rgba(63,185,80,0.7)", "width": 1.3, "dash": "dot"},
+    },
+    "attention": {
+        "type": "scatter",
+        "mode": "lines",
+        "hoverinfo": "skip",
+        "showlegend": False,
+        "name": "attention",
+        "line": {"color": "rgba(240,180,41,0.75)"},
+    },
+    "attention_marks": {
+        "type": "scatter",
+        "mode": "markers",
+        "hoverinfo": "text",
+        "marker": {"size": 6, "color": th.ACCENT, "symbol": "circle"},
+    },
+    "hp_bg": {
+        "type": "scatter",
+        "mode": "lines",
+        "hoverinfo": "skip",
+        "showlegend": False,
+        "name": "hp",
+        "line": {"color": th.HP_BG, "width": 3},
+    },
+    "hp": {
+        "type": "scatter",
+        "mode": "lines",
+        "hoverinfo": "skip",
+        "showlegend": False,
+        "name": "hp",
+        "line": {"color": th.HP_OK, "width": 3},
+    },
+    "agents": {
+        "type": "scatter",
+        "mode": "markers+text",
+        "name": "agents",
+        "textfont": {"size": 11, "color": "#0d1117"},
+        "textposition": "middle center",
+        "showlegend": False,
+        "hoverinfo": "text",
+    },
+    "enemies": {
+        "type": "scatter",
+        "mode": "markers",
+        "name": "enemies",
+        "hoverinfo": "text",
+        "showlegend": False,
+        "marker": {"color": th.ENEMY, "line": {"width": 1.5, "color": th.ENEMY_EDGE}},
+    },
+    "enemy_numbers": {
+        "type": "scatter",
+        "mode": "markers+text",
+        "name": "enemy numbers",
+        "hoverinfo": "skip",
+        "showlegend": False,
+        "textfont": {"size": 9, "color": "#ffb4a8"},
+        "marker": {"size": 14, "opacity": 0},
+    },
+}
+MAP_ATTENTION_WIDTH = (1.0, 14.0)  # an attention line's width: 1 + 14 * weight
+MAP_ATTENTION_MIN = 0.02  # weaker attention is not drawn
+MAP_ATTENTION_TOP_K = 8  # at most this many attention lines
+MAP_HP_BAR = (0.8, 1.0)  # a health bar: this far above the unit, this long at full health
+MAP_AGENT_LINE = {"inspected": (2.5, th.ACCENT), "other": (1.0, "#0d1117")}  # outline (width, colour)
+MAP_OPACITY = {"agent": (1.0, 0.35), "enemy": (0.9, 0.3)}  # (alive, dead)
+
+
+def map_unit_style(view: RecordingView) -> tuple[list, list]:
+    """[U] marker size and symbol of each unit on the map (by unit type)."""
+    U = len(view.type_names)
+    sizes = [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in range(U)]
+    symbols = [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in range(U)]
+    return sizes, symbols
+
+
+def map_agent_colour(view: RecordingView, tc: int, u: int) -> str:
+    """An agent's colour on the map at step tc: its role cluster's, grey when dead or unclustered."""
+    return th.CLUSTER[int(view.cluster[tc, u]) % len(th.CLUSTER)] if view.cluster[tc, u] >= 0 else th.DEAD
+
+
+def map_hover(view: RecordingView, t: int, u: int) -> str:
+    """The hover text of unit u on the map at step t."""
+    tc = min(t, view.T - 1)
+    alive, tgt, U, N = view.alive[t], view.target[t], view.alive.shape[1], view.N
+    tgt_u = int(tgt[u])
+    line = f"<br>→ {view.unit_labels[tgt_u]}" if alive[u] and 0 <= tgt_u < U else ""
+    c = f"<br>{view.role_text(int(view.cluster[tc, u]))}" if u < N and view.cluster[tc, u] >= 0 else ""
+    if u < N and alive[u] and t < view.T:  # an agent's action this step, its target and its Q
+        line = f"<br>{view.action_text[t, u]}"
+    state = f"hp {view.hp[t, u]:.0f}/{view.hp_max[u]:.0f}" if alive[u] else "dead"
+    return f"<b>{view.unit_labels[u]}</b><br>{state}{c}{line}"
+
+
+def map_enemy_numbers(view: RecordingView, pos: np.ndarray, enemy, ally) -> dict:
+    """The inspector's "enemy 2 (marine)" number of each shown enemy, small, beside its marker;
+    enemies on one spot share a label ("2,5"), clear of the other units (figure3_labels.place_labels).
+    pos: [U, 2] positions at the step; enemy, ally: the shown units' indices. Returns the trace's
+    x, y, text and textposition (the style is MAP_TRACES["enemy_numbers"])."""
+    N = view.N
+    x0, x1, y0, y1 = view.map_extent
+    origin, scale = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
+    px = scale * min(560 / scale[0], 410 / scale[1])  # the axes keep x : y = 1 : 1 in a ~560 x 410 px plot
+    enemy, ally = np.asarray(enemy, dtype=int), np.asarray(ally, dtype=int)
+    tags = F3.place_labels(
+        (pos[enemy] - origin) / scale,
+        [str(u - N) for u in enemy],
+        9,
+        14,
+        merge=0.02,
+        panel_px=px,
+        others=(pos[ally] - origin) / scale,
+        positions=F3.BESIDE_FIRST,
+    )
+    return {
+        "x": [float(pos[enemy[g], 0].mean()) for g, _, _, _ in tags],
+        "y": [float(pos[enemy[g], 1].mean()) for g, _, _, _ in tags],
+        "text": [t for _, t, _, _ in tags],
+        "textposition": [p for _, _, p, _ in tags],
+    }
+
+
+def map_attention(
+    view: RecordingView, agent: int, t: int, attention: np.ndarray, top_k: int = MAP_ATTENTION_TOP_K
+) -> list:
+    """The entities `agent` attends to most at step t, drawn as lines: [(unit, weight, hover), ...]."""
+    w = np.asarray(attention, dtype=float)
+    order = [e for e in np.argsort(-w)[:top_k] if w[e] >= MAP_ATTENTION_MIN]
+    return [
+        (
+            int(view.ent_unit[agent, e]),
+            float(w[e]),
+            f"{view.agent_label(agent)} → {view.entity_names[agent][e]}<br>attention {w[e]:.3f}",
+        )
+        for e in order
+    ]
+
+
 # ------------------------------------------------------------------ map
 def map_figure(
     view: RecordingView,
@@ -471,7 +665,7 @@ def map_figure(
     agent: int | None = None,
     show_dead: bool = False,
     height: int = 470,
-    top_k: int = 8,
+    top_k: int = MAP_ATTENTION_TOP_K,
 ) -> dict:
     """Units at `step` (the state before the step's actions): role colours, type sizes, hp bars,
     attack/heal lines from unit_target, and optionally `agent`'s attention drawn as lines."""
@@ -491,194 +685,96 @@ def map_figure(
         xs, ys = segs[kind]
         xs += [pos[u, 0], pos[v, 0], None]
         ys += [pos[u, 1], pos[v, 1], None]
-    for kind, colour, dash_ in (
-        ("ally", "rgba(76,201,240,0.45)", "solid"),
-        ("enemy", "rgba(255,107,107,0.45)", "solid"),
-        ("heal", "rgba(63,185,80,0.7)", "dot"),
-    ):
+    for kind in ("ally", "enemy", "heal"):
         xs, ys = segs[kind]
         if xs:
-            data.append(
-                {
-                    "type": "scatter",
-                    "mode": "lines",
-                    "x": xs,
-                    "y": ys,
-                    "hoverinfo": "skip",
-                    "name": {"ally": "ally attacks", "enemy": "enemy attacks", "heal": "heals"}[kind],
-                    "line": {"color": colour, "width": 1.3, "dash": dash_},
-                }
-            )
+            data.append(merged(MAP_TRACES[kind], {"x": xs, "y": ys}))
     # the selected agent's attention, one line per strongly attended entity
     if attention is not None and agent is not None and 0 <= agent < N and alive[agent]:
-        w = np.asarray(attention, dtype=float)
-        order = [e for e in np.argsort(-w)[:top_k] if w[e] >= 0.02]
         mx, my, mt = [], [], []
-        for e in order:
-            v = int(view.ent_unit[agent, e])
+        w0, w1 = MAP_ATTENTION_WIDTH
+        for v, w, text in map_attention(view, agent, t, attention, top_k):
             data.append(
-                {
-                    "type": "scatter",
-                    "mode": "lines",
-                    "x": [pos[agent, 0], pos[v, 0]],
-                    "y": [pos[agent, 1], pos[v, 1]],
-                    "hoverinfo": "skip",
-                    "showlegend": False,
-                    "name": "attention",
-                    "line": {"color": "rgba(240,180,41,0.75)", "width": 1 + 14 * float(w[e])},
-                }
+                merged(
+                    MAP_TRACES["attention"],
+                    {"x": [pos[agent, 0], pos[v, 0]], "y": [pos[agent, 1], pos[v, 1]], "line": {"width": w0 + w1 * w}},
+                )
             )
             mx.append((pos[agent, 0] + pos[v, 0]) / 2)
             my.append((pos[agent, 1] + pos[v, 1]) / 2)
-            mt.append(f"{view.agent_label(agent)} → {view.entity_names[agent][e]}<br>attention {w[e]:.3f}")
+            mt.append(text)
         if mx:
             data.append(
-                {
-                    "type": "scatter",
-                    "mode": "markers",
-                    "x": mx,
-                    "y": my,
-                    "hovertext": mt,
-                    "hoverinfo": "text",
-                    "name": f"attention of {view.agent_label(agent)}",
-                    "marker": {"size": 6, "color": th.ACCENT, "symbol": "circle"},
-                }
+                merged(
+                    MAP_TRACES["attention_marks"],
+                    {"x": mx, "y": my, "hovertext": mt, "name": f"attention of {view.agent_label(agent)}"},
+                )
             )
     # health bars
     idx = np.nonzero(show)[0]
     bx, by, fx, fy = [], [], [], []
+    above, length = MAP_HP_BAR
     for u in idx:
         if not alive[u]:
             continue
-        x, y = float(pos[u, 0]), float(pos[u, 1]) + 0.8
-        bx += [x - 0.5, x + 0.5, None]
+        x, y = float(pos[u, 0]), float(pos[u, 1]) + above
+        bx += [x - length / 2, x + length / 2, None]
         by += [y, y, None]
-        fx += [x - 0.5, x - 0.5 + float(view.hp_frac[t, u]), None]
+        fx += [x - length / 2, x - length / 2 + length * float(view.hp_frac[t, u]), None]
         fy += [y, y, None]
     if bx:
-        data.append(
-            {
-                "type": "scatter",
-                "mode": "lines",
-                "x": bx,
-                "y": by,
-                "hoverinfo": "skip",
-                "showlegend": False,
-                "name": "hp",
-                "line": {"color": th.HP_BG, "width": 3},
-            }
-        )
-        data.append(
-            {
-                "type": "scatter",
-                "mode": "lines",
-                "x": fx,
-                "y": fy,
-                "hoverinfo": "skip",
-                "showlegend": False,
-                "name": "hp",
-                "line": {"color": th.HP_OK, "width": 3},
-            }
-        )
+        data.append(merged(MAP_TRACES["hp_bg"], {"x": bx, "y": by}))
+        data.append(merged(MAP_TRACES["hp"], {"x": fx, "y": fy}))
 
     # units
-    def hover(u):
-        tgt_u = int(tgt[u])
-        line = f"<br>→ {view.unit_labels[tgt_u]}" if alive[u] and 0 <= tgt_u < U else ""
-        c = f"<br>{view.role_text(int(view.cluster[tc, u]))}" if u < N and view.cluster[tc, u] >= 0 else ""
-        if u < N and alive[u] and t < view.T:  # an agent's action this step, its target and its Q
-            line = f"<br>{view.action_text[t, u]}"
-        state = f"hp {view.hp[t, u]:.0f}/{view.hp_max[u]:.0f}" if alive[u] else "dead"
-        return f"<b>{view.unit_labels[u]}</b><br>{state}{c}{line}"
-
+    sizes, symbols = map_unit_style(view)
     ally = idx[idx < N]
     if len(ally):
-        colours = [
-            th.CLUSTER[int(view.cluster[tc, u]) % len(th.CLUSTER)] if alive[u] and view.cluster[tc, u] >= 0 else th.DEAD
-            for u in ally
-        ]
+        lw = {k: MAP_AGENT_LINE["inspected" if k == agent else "other"] for k in ally}
+        op = MAP_OPACITY["agent"]
         data.append(
-            {
-                "type": "scatter",
-                "mode": "markers+text",
-                "name": "agents",
-                "x": pos[ally, 0],
-                "y": pos[ally, 1],
-                "text": [str(u) for u in ally],
-                "textfont": {"size": 11, "color": "#0d1117"},
-                "textposition": "middle center",
-                "customdata": ally,
-                "showlegend": False,
-                "hovertext": [hover(u) for u in ally],
-                "hoverinfo": "text",
-                "marker": {
-                    "size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in ally],
-                    "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in ally],
-                    "color": colours,
-                    "opacity": [1.0 if alive[u] else 0.35 for u in ally],
-                    "line": {
-                        "width": [2.5 if u == agent else 1 for u in ally],
-                        "color": [th.ACCENT if u == agent else "#0d1117" for u in ally],
+            merged(
+                MAP_TRACES["agents"],
+                {
+                    "x": pos[ally, 0],
+                    "y": pos[ally, 1],
+                    "text": [str(u) for u in ally],
+                    "customdata": ally,
+                    "hovertext": [map_hover(view, t, u) for u in ally],
+                    "marker": {
+                        "size": [sizes[u] for u in ally],
+                        "symbol": [symbols[u] for u in ally],
+                        "color": [map_agent_colour(view, tc, u) if alive[u] else th.DEAD for u in ally],
+                        "opacity": [op[0] if alive[u] else op[1] for u in ally],
+                        "line": {"width": [lw[u][0] for u in ally], "color": [lw[u][1] for u in ally]},
                     },
                 },
-            }
+            )
         )
     enemy = idx[idx >= N]
     if len(enemy):
+        op = MAP_OPACITY["enemy"]
         data.append(
-            {
-                "type": "scatter",
-                "mode": "markers",
-                "name": "enemies",
-                "x": pos[enemy, 0],
-                "y": pos[enemy, 1],
-                "hovertext": [hover(u) for u in enemy],
-                "hoverinfo": "text",
-                "showlegend": False,
-                "customdata": enemy,
-                "marker": {
-                    "size": [th.UNIT_TYPE_SIZE.get(view.type_names[u], 12) + 6 for u in enemy],
-                    "symbol": [th.UNIT_TYPE_SYMBOL.get(view.type_names[u], "circle") for u in enemy],
-                    "color": th.ENEMY,
-                    "opacity": [0.9 if alive[u] else 0.3 for u in enemy],
-                    "line": {"width": 1.5, "color": th.ENEMY_EDGE},
+            merged(
+                MAP_TRACES["enemies"],
+                {
+                    "x": pos[enemy, 0],
+                    "y": pos[enemy, 1],
+                    "hovertext": [map_hover(view, t, u) for u in enemy],
+                    "customdata": enemy,
+                    "marker": {
+                        "size": [sizes[u] for u in enemy],
+                        "symbol": [symbols[u] for u in enemy],
+                        "opacity": [op[0] if alive[u] else op[1] for u in enemy],
+                    },
                 },
-            }
+            )
         )
-        # the inspector's "enemy 2 (marine)" number, small, beside its marker, enemies on one spot
-        # sharing a label ("2,5"), clear of the other units (figure3_labels.place_labels)
-        x0, x1, y0, y1 = view.map_extent
-        origin, scale = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
-        px = scale * min(560 / scale[0], 410 / scale[1])  # the axes keep x : y = 1 : 1 in a ~560 x 410 px plot
-        tags = F3.place_labels(
-            (pos[enemy] - origin) / scale,
-            [str(u - N) for u in enemy],
-            9,
-            14,
-            merge=0.02,
-            panel_px=px,
-            others=(pos[ally] - origin) / scale,
-            positions=F3.BESIDE_FIRST,
-        )
-        data.append(
-            {
-                "type": "scatter",
-                "mode": "markers+text",
-                "name": "enemy numbers",
-                "x": [float(pos[enemy[g], 0].mean()) for g, _, _, _ in tags],
-                "y": [float(pos[enemy[g], 1].mean()) for g, _, _, _ in tags],
-                "text": [t for _, t, _, _ in tags],
-                "textposition": [p for _, _, p, _ in tags],
-                "textfont": {"size": 9, "color": "#ffb4a8"},
-                "marker": {"size": 14, "opacity": 0},
-                "hoverinfo": "skip",
-                "showlegend": False,
-            }
-        )
+        data.append(merged(MAP_TRACES["enemy_numbers"], map_enemy_numbers(view, pos, enemy, ally)))
     ex = view.map_extent
     n_alive = int(alive[:N].sum()), int(alive[N:].sum())
     lay = th.layout(
-        f"Map · step {t} · {n_alive[0]} vs {n_alive[1]} alive",
+        MAP_TITLE.format(step=t, allies=n_alive[0], enemies=n_alive[1]),
         height=height,
         uirevision=f"map-{view.path}",
         xaxis=th.axis(range=[ex[0], ex[1]], showticklabels=False, showgrid=False, zeroline=False),
@@ -1003,10 +1099,13 @@ def _time_heatmap(
     return {"data": data, "layout": lay}
 
 
+BAR_DEAD_OPACITY = 0.3  # the bar of a dead entity / token
+
+
 def _bars(names, series, title, height, alive_mask=None, xmax=None):
     data = []
     for label, w, colour in series:
-        op = np.where(alive_mask, 1.0, 0.3) if alive_mask is not None else 1.0
+        op = np.where(alive_mask, 1.0, BAR_DEAD_OPACITY) if alive_mask is not None else 1.0
         data.append(
             {
                 "type": "bar",
@@ -1051,40 +1150,44 @@ def _dead_note(view: RecordingView, agent: int, s: int, title: str, height: int)
 
 def attention_bars(view: RecordingView, agent: int, head="mean", step: int = 0, height: int = 380) -> dict:
     s = int(min(max(step, 0), view.T - 1))
-    dead = _dead_note(view, agent, s, f"At step {s} · {view.agent_label(agent)}", height)
+    dead = _dead_note(view, agent, s, f"At step {s} · {view.agent_label(agent)}", height)  # title without heads
     if dead:
         return dead
     names = view.entity_names[agent]
     alive = view.alive[min(s, view.alive.shape[0] - 1), view.ent_unit[agent]]
     if head == "all":
         series = [(f"head {h}", view.ent_att[s, agent, h], th.AGENTS[h % len(th.AGENTS)]) for h in range(view.n_heads)]
-        xmax = float(view.ent_att[s, agent].max()) * 1.1
+        xmax = float(attention_bars_xmax(view, agent, s))
     else:
         w = head_weights(view.ent_att[s, agent], view.ent_att_mean[s, agent], head)
         series = [(_head_label(view, head), w, th.ACCENT)]
         xmax = None
-    return _bars(
-        names,
-        series,
-        f"At step {s} · {view.agent_label(agent)} · {_head_label(view, head)}"
-        if head != "all"
-        else f"At step {s} · {view.agent_label(agent)} · all heads",
-        height,
-        alive_mask=alive,
-        xmax=xmax,
-    )
+    return _bars(names, series, attention_bars_title(view, agent, head, s), height, alive_mask=alive, xmax=xmax)
+
+
+def attention_bars_title(view: RecordingView, agent: int, head, s: int) -> str:
+    return f"At step {s} · {view.agent_label(agent)} · " + (_head_label(view, head) if head != "all" else "all heads")
+
+
+def attention_bars_xmax(view: RecordingView, agent: int, s) -> np.ndarray:
+    """The x range of the all-heads bars at step(s) s: the largest weight of any head, padded."""
+    return view.ent_att[s, agent].max(axis=(-2, -1)) * 1.1
+
+
+def mixer_bars_title(view: RecordingView, agent: int, s: int) -> str:
+    return f"Mixer at step {s} · query {view.agent_label(agent)}"
 
 
 def mixer_bars(view: RecordingView, agent: int, step: int = 0, height: int = 380) -> dict:
     s = int(min(max(step, 0), view.T - 1))
-    dead = _dead_note(view, agent, s, f"Mixer at step {s} · query {view.agent_label(agent)}", height)
+    dead = _dead_note(view, agent, s, mixer_bars_title(view, agent, s), height)
     if dead:
         return dead
     alive = np.concatenate([[True], view.alive[s]])
     return _bars(
         view.mixer_names,
         [("mixer attention", view.mixer_att[s, agent], "#4cc9f0")],
-        f"Mixer at step {s} · query {view.agent_label(agent)}",
+        mixer_bars_title(view, agent, s),
         height,
         alive_mask=alive,
     )

@@ -48,7 +48,9 @@ from .server_guard import LIMITS, prune_projection_cache
 METHODS = {"pca": "PCA", "tsne": "t-SNE", "umap": "UMAP"}
 PARAMS = {
     "pca": {},
-    "tsne": {"perplexity": 30.0, "max_iter": 1000, "init": "pca", "random_state": 0},
+    # 500 iterations (250 of them early exaggeration): the trustworthiness of 1,000 in half the
+    # time (docs/dashboard.md)
+    "tsne": {"perplexity": 30.0, "max_iter": 500, "init": "pca", "random_state": 0},
     "umap": {"n_neighbors": 15, "min_dist": 0.1, "random_state": 0},
 }
 CACHE_VERSION = 2

@@ -22,7 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from dash import Input, Output, dcc, html, no_update
+from dash import Input, Output, State, dcc, html, no_update
 
 from mcrr_core.replay.trace import TraceError, load_trace
 from mcrr_core.roles import match_recordings, profile_recording, transfer_weights
@@ -150,6 +150,7 @@ def roles_layout() -> html.Div:
                     html.Div(className="card-title", children=[html.Span("Roles of the focus recording"), controls]),
                     html.Div(id="roles-caption", className="muted note roles-caption"),
                     html.Div(id="roles-cards", className="role-cards"),
+                    dcc.Store(id="roles-step"),  # the step, while this tab shows a window around it
                 ],
             ),
             html.Div(
@@ -439,7 +440,7 @@ def register(app, root: Path, service) -> None:
         import dash
 
         trig = dash.ctx.triggered_id
-        if tab != "roles" or (trig == "step" and window != "step"):
+        if tab != "roles" or (trig == "roles-step" and window != "step"):
             return no_update, no_update, no_update, no_update
         return roles_view(root, focus, window, width, step, space, proj, service)
 
@@ -451,12 +452,15 @@ def register(app, root: Path, service) -> None:
         Input("focus", "value"),
         Input("roles-window", "value"),
         Input("roles-width", "value"),
-        Input("step", "value"),
+        Input("roles-step", "data"),
         Input("roles-space", "value"),
         Input("tabs", "value"),
         Input("version", "data"),
         Input("proj", "data"),
-    )(update)
+        State("step", "value"),
+    )(lambda f, w, wd, _gated, sp, tab, v, p, step: update(f, w, wd, step, sp, tab, v, p))
+    # "roles-step": the step, which the page's step view (app.py, assets/step_view.js) passes on
+    # only while this tab shows a window around it; elsewhere steps are drawn in the browser alone
 
 
 # ------------------------------------------------------------------ matched roles for the cross-task view

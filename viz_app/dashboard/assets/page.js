@@ -2,21 +2,21 @@
 
    - keys: left / right step, space play / pause, [ and ] previous / next recording; never while
      a text field (or a dropdown's search box) has focus;
-   - key presses are coalesced: at most one step request is in flight; a held key moves a target
-     and the newest target is asked for as soon as the previous answer is drawn, so answers
-     always arrive in order and the page ends on the step the user asked for;
-   - Play asks for the next step every PLAY_MS (8 a second) without waiting for the draws, so a
-     slow machine skips frames instead of queueing them;
+   - key presses are coalesced: at most one step is being drawn; a held key moves a target and
+     the newest target is asked for as soon as the previous step is drawn (step_view.js signals
+     "mcrr-step-drawn"), so the page ends on the step the user asked for;
+   - Play keeps time: every PLAY_MS (10 steps a second) it asks for the step the clock has reached
+     since Play was pressed, once the previous one is drawn, so a slow machine skips frames
+     instead of queueing them or falling behind the clock;
    - the URL follows the view (history.replaceState: no reload, no history entry per step);
    - SVG / PNG downloads of each figure at a fixed size (the .dl-btn buttons).
 
-   The step shown is read from #step-label ("step 12 / 149"), which the server's step callback
-   writes together with the role plot and the map; the step asked for last is the base of the
-   next key press or Play tick. */
+   The step shown is read from #step-label ("step 12 / 149"), which the step view (step_view.js)
+   writes as it draws the role plot and the map in the browser; the step asked for last is the
+   base of the next key press or Play tick. */
 (function () {
   var state = { step: 0, max: 0, target: null, inFlight: null, sentAt: 0, asked: null, askedAt: 0,
-                playing: false, timer: null };
-  var SETTLE_MS = 1500;          // Play: after this, the step shown (not the one asked for) is the base again
+                playing: false, timer: null, playFrom: 0, playT0: 0, every: 100 };
   var FLIGHT_TIMEOUT_MS = 3000;  // a lost answer (e.g. a server error) must not block the keys forever
 
   function setProps(id, props) {
@@ -47,9 +47,8 @@
     setProps("step", { value: step });
   }
 
-  function base() {   // Play: the step asked for last while it is fresh, else the step shown
-    var fresh = state.asked !== null && performance.now() - state.askedAt < SETTLE_MS;
-    return fresh ? state.asked : state.step;
+  function drawing() {   // the step view is still drawing a step (step_view.js)
+    return window.mcrrStepIdle ? !window.mcrrStepIdle() : false;
   }
 
   function sendKey(step) {
@@ -67,7 +66,7 @@
 
   function onDrawn() {
     var d = drawnStep();
-    if (!d) return;
+    if (!d || drawing()) return;   // called again with "mcrr-step-drawn"
     state.step = d.step;
     state.max = d.max;
     if (state.inFlight !== null && d.step === state.inFlight) state.inFlight = null;
@@ -79,9 +78,13 @@
   }
 
   function playTick() {
-    if (!state.playing) return;
-    var b = base();
-    send(b >= state.max ? 0 : b + 1);
+    if (!state.playing || drawing()) return;
+    var d = drawnStep();
+    var answered = !d || state.asked === null || d.step === state.asked ||
+                   performance.now() - state.askedAt > FLIGHT_TIMEOUT_MS;
+    if (!answered) return;
+    var due = (state.playFrom + Math.floor((performance.now() - state.playT0) / state.every)) % (state.max + 1);
+    if (!d || due !== d.step) send(due);
   }
 
   function watchPlayButton() {
@@ -92,8 +95,11 @@
       var playing = btn.classList.contains("playing");
       if (playing && !state.timer) {
         var cfg = document.getElementById("play-config");
-        var every = cfg ? Number(cfg.getAttribute("data-play-ms")) || 100 : 100;
-        state.timer = setInterval(playTick, every);
+        state.every = cfg ? Number(cfg.getAttribute("data-play-ms")) || 100 : 100;
+        var d = drawnStep();
+        state.playFrom = d ? d.step : state.step;
+        state.playT0 = performance.now();
+        state.timer = setInterval(playTick, Math.max(10, state.every / 4));
       } else if (!playing && state.timer) {
         clearInterval(state.timer);
         state.timer = null;
@@ -107,6 +113,7 @@
     if (!el || el._mcrrWatched) return;
     el._mcrrWatched = true;
     new MutationObserver(onDrawn).observe(el, { childList: true, characterData: true, subtree: true });
+    document.addEventListener("mcrr-step-drawn", onDrawn);
     onDrawn();
   }
 
@@ -219,42 +226,7 @@
     return window.dash_clientside.no_update;
   }
 
-  /* Figures below the fold (the attention bars) change with every step, but drawing them costs
-     as much as the role plot and the map together. They are drawn while on screen; off screen the
-     newest figure waits and is drawn when the plot scrolls into view. */
-  var pending = {}, visible = {}, observer = null;
-
-  function observe(id) {
-    var el = document.getElementById(id);
-    if (!el || el._mcrrObserved || !window.IntersectionObserver) return !!el;
-    if (!observer) {
-      observer = new IntersectionObserver(function (entries) {
-        entries.forEach(function (en) {
-          var gid = en.target.id;
-          visible[gid] = en.isIntersecting;
-          if (en.isIntersecting && pending[gid]) {
-            var fig = pending[gid];
-            delete pending[gid];
-            setProps(gid, { figure: fig });
-          }
-        });
-      });
-    }
-    el._mcrrObserved = true;
-    observer.observe(el);
-    return true;
-  }
-
-  function deferFigure(fig, id) {
-    var nu = window.dash_clientside.no_update;
-    if (!fig) return nu;
-    var known = observe(id);
-    if (!known || visible[id] === undefined || visible[id]) { delete pending[id]; return fig; }
-    pending[id] = fig;
-    return nu;
-  }
-
   window.dash_clientside = Object.assign({}, window.dash_clientside);
   window.dash_clientside.mcrr = Object.assign({}, window.dash_clientside.mcrr,
-                                              { syncUrl: syncUrl, deferFigure: deferFigure });
+                                              { syncUrl: syncUrl });
 })();

@@ -43,12 +43,9 @@
     });
   }
 
-  window.dash_clientside = Object.assign({}, window.dash_clientside);
-  window.dash_clientside.mcrr = Object.assign({}, window.dash_clientside.mcrr, {
-    markStep: function (step) {
-      current = Number(step) || 0;
-      markAll();
-      return window.dash_clientside.no_update;
-    }
-  });
+  // called by step_view.js with every step drawn
+  window.mcrrMarkStep = function (step) {
+    current = Number(step) || 0;
+    markAll();
+  };
 })();
