@@ -5,6 +5,7 @@ projection and its cache file, the step views, Figure 3, the cluster timeline, a
 (mean over heads), the map, cross-task projection, live growth, damaged files and path safety.
 """
 
+import json
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -568,6 +569,12 @@ def test_slider_marks_never_touch():
     assert 60 not in A.slider_marks(61) and 61 in A.slider_marks(61)
 
 
+def as_json(figure) -> str:
+    import plotly.utils
+
+    return json.dumps(figure, cls=plotly.utils.PlotlyJSONEncoder, sort_keys=True)
+
+
 def test_clicks_select_the_agent_everywhere(root, service):
     root_dir, ids = root
     focus = ids["source"]
@@ -598,7 +605,20 @@ def test_clicks_select_the_agent_everywhere(root, service):
     assert A.select_agent(root_dir, focus, None, None, None, {"points": [{"y": row}]}, 0, "attn-heat")[0] == 3
     # the inspected agent's row is marked in the timeline
     tl = A.episode_views(root_dir, focus, 7, "mean", None)[0]
-    assert tl["data"][0]["y"][7].startswith("▶ ") and sum(y.startswith("▶") for y in tl["data"][0]["y"]) == 1
+    rows = tl["layout"]["yaxis"]["ticktext"]
+    assert rows[7].startswith("▶ ") and sum(y.startswith("▶") for y in rows) == 1
+    assert list(tl["layout"]["yaxis"]["tickvals"]) == list(tl["data"][0]["y"]) == list(range(view.N))
+    # an agent change alone sends the timeline's row names only (a patch), the heatmaps whole
+    patch, heat, mixer = A.episode_views(root_dir, focus, 2, "mean", None, trigger="agent")
+    ops = patch.to_plotly_json()["operations"]
+    assert [op["location"] for op in ops] == [["layout", "yaxis", "ticktext"]]
+    assert ops[0]["params"]["value"] == fg.timeline_row_names(view, 2) and ops[0]["params"]["value"][2].startswith("▶ ")
+    whole = A.episode_views(root_dir, focus, 2, "mean", None)
+    assert as_json(heat) == as_json(whole[1]) and as_json(mixer) == as_json(whole[2])
+    # a heads change redraws the entity heatmap only; a selection change the timeline only
+    _, heat_all, same = A.episode_views(root_dir, focus, 2, "all", None, trigger="head")
+    assert same is A.no_update and as_json(heat_all) == as_json(A.episode_views(root_dir, focus, 2, "all", None)[1])
+    assert A.episode_views(root_dir, focus, 2, "mean", None, trigger="selection")[1:] == (A.no_update, A.no_update)
 
 
 def test_box_selection_is_outlined_listed_and_exported_as_csv(root, service):
@@ -619,7 +639,7 @@ def test_box_selection_is_outlined_listed_and_exported_as_csv(root, service):
     tl = A.episode_views(root_dir, focus, 0, "mean", None, sel)[0]
     outline = _trace("selected", tl)[0]
     view = D.load_view(root_dir / focus)
-    assert outline["x"] == [40, 41, 42, 50] and outline["y"][0] == view.agent_label(2)
+    assert outline["x"] == [40, 41, 42, 50] and outline["y"][0] == 2  # the row of agent 2
     listing = str(A.selection_summary(root_dir, sel))
     assert "4 agent-steps selected" in listing and "ally 2 (marine): steps 40–42" in listing
     got = A.export_csv(service, root_dir, 1, sel, store, focus)

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import dash
 import flask
-from dash import ALL, ClientsideFunction, Input, Output, State, dcc, html, no_update
+from dash import ALL, ClientsideFunction, Input, Output, Patch, State, dcc, html, no_update
 
 from mcrr_core.replay.trace import TraceError
 
@@ -944,9 +944,13 @@ def agent_store(root, focus, agent, head, map_opts, version=None):
     return _cached(("agent", key), lambda: sd.agent_data(view, agent, head, lines, key))
 
 
-def episode_views(root, focus, agent, head, version, selection=None):
+def episode_views(root, focus, agent, head, version, selection=None, trigger=None):
     """The whole-episode time plots of the focus recording: cluster timeline (with the selected
-    agent-steps outlined), entity and mixer attention heatmaps of the inspected agent."""
+    agent-steps outlined), entity and mixer attention heatmaps of the inspected agent.
+
+    trigger: the input that changed, when only one did. Then only what it alters is sent: an
+    agent change patches the timeline's row names (the timeline is the largest of the three),
+    a heads change leaves the timeline and the mixer heatmap, a selection change the heatmaps."""
     if not focus:
         msg = th.message_figure("select a recording")
         return msg, msg, msg
@@ -960,12 +964,17 @@ def episode_views(root, focus, agent, head, version, selection=None):
         return msg, msg, msg
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else view.first_alive_agent(0)
     head = guard.head_choice(head, view.n_heads)
+    if trigger == "agent":
+        rows = Patch()
+        rows["layout"]["yaxis"]["ticktext"] = fg.timeline_row_names(view, agent)
+        return rows, fg.attention_heatmap(view, agent, head or "mean"), fg.mixer_heatmap(view, agent)
+    if trigger == "head":
+        return no_update, fg.attention_heatmap(view, agent, head or "mean"), no_update
     picked = [(t, i) for rid, t, i in parse_selected_points(selection) if rid == focus]
-    return (
-        fg.timeline_figure(view, selected=picked, agent=agent),
-        fg.attention_heatmap(view, agent, head or "mean"),
-        fg.mixer_heatmap(view, agent),
-    )
+    timeline = fg.timeline_figure(view, selected=picked, agent=agent)
+    if trigger == "selection":
+        return timeline, no_update, no_update
+    return timeline, fg.attention_heatmap(view, agent, head or "mean"), fg.mixer_heatmap(view, agent)
 
 
 def map_legend(root, focus):
@@ -1129,6 +1138,13 @@ def export_csv(service, root, n_clicks, selection, proj, focus):
 
 
 # ================================================================== app
+def _single_trigger() -> str | None:
+    """The id of the callback's one changed input, None when several changed (or on a first call)."""
+    props = dash.ctx.triggered_prop_ids
+    ids = {key.split(".")[0] for key in props}
+    return ids.pop() if len(ids) == 1 else None
+
+
 def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -> None:
     def cb(*deps, **kw):
         return app.callback(*deps, **kw)
@@ -1299,7 +1315,7 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         Input("version", "data"),
         Input("selection", "data"),
         prevent_initial_call=True,
-    )(lambda *a: episode_views(root, *a))
+    )(lambda *a: episode_views(root, *a, trigger=_single_trigger()))
     cb(Output("map-legend", "children"), Input("focus", "value"), prevent_initial_call=True)(
         lambda f: map_legend(root, f)
     )

@@ -811,6 +811,12 @@ def map_legend_items(view: RecordingView) -> list[tuple[str, str, str]]:
 
 
 # ------------------------------------------------------------------ cluster timeline
+def timeline_row_names(view: RecordingView, agent: int | None) -> list[str]:
+    """[N] the timeline's row names, the inspected agent's marked: all that an agent change
+    alters in the timeline (the page patches these alone)."""
+    return [("▶ " if i == agent else "") + view.agent_label(i) for i in range(view.N)]
+
+
 def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: int | None = None) -> dict:
     """Agents x steps heatmap of the per-step role cluster, and the cluster quality per step.
 
@@ -823,11 +829,10 @@ def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: 
     for v in range(n):
         colour = th.DEAD if v == 0 else th.CLUSTER[(v - 1) % len(th.CLUSTER)]
         scale += [[v / n, colour], [(v + 1) / n, colour]]
-    labels = [("▶ " if i == agent else "") + view.agent_label(i) for i in range(view.N)]
     hover = np.array(
         [
             [
-                f"{labels[i]}<br>step {t}<br>"
+                f"{view.agent_label(i)}<br>step {t}<br>"
                 + (
                     f"{view.role_text(int(view.cluster[t, i]))}<br>{view.action_text[t, i]}"
                     if view.cluster[t, i] >= 0
@@ -847,7 +852,7 @@ def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: 
             "type": "heatmap",
             "z": z,
             "x": np.arange(view.T),
-            "y": labels,
+            "y": np.arange(view.N),  # rows by agent index; their names are the y axis's tick texts
             "colorscale": scale,
             "zmin": 0,
             "zmax": n,
@@ -887,7 +892,7 @@ def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: 
                 "type": "scatter",
                 "mode": "markers",
                 "x": [t for t, _ in sel],
-                "y": [labels[i] for _, i in sel],
+                "y": [i for _, i in sel],
                 "name": "selected",
                 "hoverinfo": "skip",
                 "marker": {"symbol": "square-open", "size": 7, "color": "#ffffff", "line": {"width": 1.5}},
@@ -901,7 +906,13 @@ def timeline_figure(view: RecordingView, height: int = 330, selected=(), agent: 
         showlegend=False,
         xaxis=th.axis(range=[-0.5, view.T - 0.5], title={"text": "step"}, showgrid=False, anchor="y2"),
         yaxis=th.axis(
-            domain=[0.34, 1.0], autorange="reversed", showgrid=False, tickfont={"size": 10, "color": th.MUTED}
+            domain=[0.34, 1.0],
+            autorange="reversed",
+            showgrid=False,
+            tickfont={"size": 10, "color": th.MUTED},
+            tickmode="array",
+            tickvals=list(range(view.N)),
+            ticktext=timeline_row_names(view, agent),
         ),
         yaxis2=th.axis(domain=[0.0, 0.26], anchor="x", nticks=3, title={"text": ""}, range=[qlo, 1.0]),
         annotations=[
