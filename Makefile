@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml
 	# CPU wheel that pip finds on this machine; never the multi-GB CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -e .
+	# plotly.js's 1.5 MB cartesian bundle for the dashboard (optional: Dash's 4.8 MB one otherwise)
+	$(BIN)/python -m viz_app.plotly_bundle fetch
 	touch $(STAMP)
 
 $(TEST_STAMP): $(STAMP)

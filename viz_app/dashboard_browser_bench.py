@@ -233,7 +233,10 @@ def run(quick: bool = False, plotly_js: str | None = None, as_json: bool = False
             res = measure(f"http://127.0.0.1:{port}/", quick, n_steps)
         finally:
             stop_server(proc)
-    bundle = "partial (" + Path(plotly_js).name + ")" if plotly_js else "full plotly.js (Dash's)"
+    from viz_app.dashboard.app import plotly_bundle_path
+
+    served = plotly_bundle_path(plotly_js)  # the server's choice: the argument, else the fetched bundle
+    bundle = f"partial ({served.name})" if served else "full plotly.js (Dash's)"
     print(
         f"mcrr bench dashboard --browser · headless {CHROMIUM} · {n_steps}-step 10-agent recording · "
         f"plotly: {bundle} · load average {os.getloadavg()[0]:.1f}" + (f" · app from {repo}" if repo else "")

@@ -52,8 +52,9 @@ def _add_dashboard_arguments(p) -> None:
     add_server_arguments(p)
     p.add_argument(
         "--plotly-js",
-        help="serve this plotly.js bundle instead of Dash's full one (e.g. the 1.5 MB "
-        "cartesian partial bundle; also $MCRR_PLOTLY_JS; docs/dashboard.md)",
+        help="the plotly.js bundle to serve: a .js file, or 'dash' for Dash's full one (also "
+        "$MCRR_PLOTLY_JS; default: the cartesian partial bundle that `make` fetched into .venv, "
+        "else Dash's; docs/dashboard.md)",
     )
 
 

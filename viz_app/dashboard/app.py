@@ -1359,10 +1359,16 @@ def _use_plotly_bundle(app: dash.Dash, path: Path) -> None:
 
 
 def plotly_bundle_path(plotly_js=None) -> Path | None:
-    """The plotly.js bundle to serve: the argument, else $MCRR_PLOTLY_JS, else None (Dash's)."""
+    """The plotly.js bundle to serve: the argument, else $MCRR_PLOTLY_JS, else the partial bundle
+    fetched into the virtualenv (viz_app.plotly_bundle) when it is there; "dash" (or none
+    fetched) is Dash's full bundle (None)."""
     value = plotly_js or os.environ.get("MCRR_PLOTLY_JS")
-    if not value:
+    if value == "dash":
         return None
+    if not value:
+        from ..plotly_bundle import installed_bundle
+
+        return installed_bundle()
     path = Path(value).expanduser()
     if not path.is_file():
         raise SystemExit(
