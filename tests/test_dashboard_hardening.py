@@ -469,3 +469,19 @@ def test_a_killed_rrd_replay_leaves_no_part_folder_after_the_next_write(tmp_path
     r = subprocess.run(cmd + ["--episodes", "1"], env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert list(out.glob(".replay.rrd.*")) == [] and (out / "replay.rrd").stat().st_size > 0
+
+
+def test_an_empty_host_is_refused_not_bound_to_every_interface(tmp_path):
+    """`--host ""` would make the server listen on every interface; it is an error instead, both
+    on the command line and through run_dashboard; the default stays 127.0.0.1."""
+    import argparse
+
+    from viz_app.plugin import add_server_arguments
+
+    p = argparse.ArgumentParser()
+    add_server_arguments(p)
+    assert p.parse_args([]).host == "127.0.0.1"
+    with pytest.raises(argparse.ArgumentTypeError, match="empty --host would bind every interface"):
+        G.bind_address("  ")
+    with pytest.raises(SystemExit, match="host '': expected an address to bind"):
+        A.run_dashboard(str(tmp_path), host="")

@@ -31,10 +31,13 @@ def _run_replay_bench(args) -> list[dict]:
 
 def add_server_arguments(p) -> None:
     """--host, --port, --allow-host of a command that serves the dashboard."""
-    from .dashboard.server_guard import port_number
+    from .dashboard.server_guard import bind_address, port_number
 
     p.add_argument(
-        "--host", default="127.0.0.1", help="address to bind (default loopback only; any other prints a warning)"
+        "--host",
+        type=bind_address,
+        default="127.0.0.1",
+        help="address to bind (default loopback only; any other prints a warning)",
     )
     p.add_argument("--port", type=port_number, default=8050, help="TCP port, 1-65535 (default 8050)")
     p.add_argument(

@@ -23,6 +23,7 @@ timeline outlines, the page lists and "export CSV" writes (selection.py).
 
 from __future__ import annotations
 
+import argparse
 import os
 from collections import OrderedDict
 from pathlib import Path
@@ -1418,6 +1419,10 @@ def run_dashboard(
         )
     if not isinstance(port, int) or not 1 <= port <= 65535:
         raise SystemExit(f"mcrr dashboard: port {port!r} is not a TCP port (1-65535)")
+    try:
+        host = guard.bind_address(host)
+    except argparse.ArgumentTypeError as e:
+        raise SystemExit(f"mcrr dashboard: host {host!r}: {e}") from None
     guard.warn_if_exposed(host, root.resolve())
     app = create_app(root, host=host, allow_hosts=allow_hosts, plotly_js=plotly_js)
     guard.install_stop_handlers("mcrr dashboard")

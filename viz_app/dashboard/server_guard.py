@@ -422,13 +422,17 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+WILDCARD_BINDS = ("0.0.0.0", "::")  # addresses that bind every interface
+
+
 def allowed_host_names(bind_host: str, extra=()) -> frozenset:
     """Names a Host header may carry for a server bound to bind_host: the loopback names, the
     bound address itself, for a wildcard bind this machine's name and addresses, and extra."""
     names = set(LOOPBACK_NAMES) | {bind_host.strip("[]").lower()} | {e.lower() for e in extra}
     # The server binds 127.0.0.1 unless the user passes --host; only an explicit wildcard --host
-    # (which warn_if_exposed warns about) reaches this branch.
-    if bind_host in ("0.0.0.0", "::", ""):
+    # (which warn_if_exposed warns about) reaches this branch; an empty host is refused earlier
+    # (bind_address), so it never binds every interface by accident.
+    if bind_host in WILDCARD_BINDS:
         for name in {socket.gethostname(), socket.getfqdn()}:
             names.add(name.lower())
             try:
@@ -532,6 +536,18 @@ def prune_projection_cache(root, max_bytes: int | None = None) -> list[Path]:
 
 
 # ------------------------------------------------------------------ command line
+def bind_address(text: str) -> str:
+    """argparse type (and run_dashboard's check): an address to bind. An empty one would bind
+    every interface, so it is refused; a wildcard must be named (0.0.0.0 or ::)."""
+    import argparse
+
+    if not isinstance(text, str) or not text.strip():
+        raise argparse.ArgumentTypeError(
+            "expected an address to bind, e.g. 127.0.0.1 (an empty --host would bind every interface)"
+        )
+    return text.strip()
+
+
 def port_number(text: str) -> int:
     """argparse type: a TCP port 1-65535."""
     import argparse
