@@ -144,6 +144,10 @@ def _browser() -> html.Div:
 SELECTABLE = ("role-graph", "compare-graph")  # box / lasso select agent-steps in these
 
 
+def _tab(label: str, value: str, children) -> dcc.Tab:
+    return dcc.Tab(label=label, value=value, className="tab", selected_className="tab--selected", children=children)
+
+
 def _graph(gid: str, height: int, cls: str = "") -> html.Div:
     """A graph with its SVG / PNG download buttons (fixed size, EXPORT_SIZE)."""
     config = dict(th.GRAPH_CONFIG)
@@ -497,34 +501,10 @@ def _page(root: Path, q: dict) -> html.Div:
                 className="tabs",
                 parent_className="tabs-parent",
                 children=[
-                    dcc.Tab(
-                        label="Episode",
-                        value="episode",
-                        className="tab",
-                        selected_className="tab--selected",
-                        children=episode,
-                    ),
-                    dcc.Tab(
-                        label="Figure 3 · early / middle / late",
-                        value="fig3",
-                        className="tab",
-                        selected_className="tab--selected",
-                        children=fig3,
-                    ),
-                    dcc.Tab(
-                        label="Cross-task comparison",
-                        value="compare",
-                        className="tab",
-                        selected_className="tab--selected",
-                        children=compare,
-                    ),
-                    dcc.Tab(
-                        label="Roles",
-                        value="roles",
-                        className="tab",
-                        selected_className="tab--selected",
-                        children=roles_tab.roles_layout(),
-                    ),
+                    _tab("Episode", "episode", episode),
+                    _tab("Figure 3 · early / middle / late", "fig3", fig3),
+                    _tab("Cross-task comparison", "compare", compare),
+                    _tab("Roles", "roles", roles_tab.roles_layout()),
                 ],
             ),
             dcc.Interval(id="poll", interval=POLL_MS, n_intervals=0),
