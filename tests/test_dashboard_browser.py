@@ -447,6 +447,27 @@ def test_page_wide_keys(browser, server):
     pg.context.close()
 
 
+def test_a_step_typed_after_arrow_keys_stays(browser, server):
+    """The arrow keys' target is void once the step moves by other means: an ArrowLeft at step 0
+    (nothing to do) and then a typed step must leave the typed step on screen."""
+    url, root = server
+    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=1", width=1280, height=800)
+    expect_text(pg, "#step-label", "step 1 / 59")
+    pg.locator("#export-csv").focus()
+    pg.keyboard.press("ArrowLeft")
+    expect_text(pg, "#step-label", "step 0 / 59")
+    pg.keyboard.press("ArrowLeft")  # already at 0
+    pg.wait_for_timeout(300)
+    box = pg.locator("#step input[type=number]")
+    box.fill("7")
+    box.press("Enter")
+    expect_text(pg, "#step-label", "step 7 / 59")
+    pg.wait_for_timeout(1500)
+    assert pg.locator("#step-label").inner_text() == "step 7 / 59"
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
 def test_browser_benchmark_short_mode_prints_its_figures():
     import json
     import subprocess

@@ -294,8 +294,8 @@ def test_a_non_loopback_host_prints_a_warning(capsys, tmp_path):
         ("version.data", {"selected.data": {"a": GOOD}, "listing-sig.data": None}, "selected.data"),
         ("version.data", {"selected.data": [[GOOD]], "listing-sig.data": None}, "selected.data"),
         (
-            "proj.data",
-            {"version.data": {"ids": [{"x": 1}]}, "method.value": "pca", "progress-tick.n_intervals": 0},
+            "progress.children",
+            {"version.data": {"ids": [{"x": 1}]}, "method.value": "pca", "progress-tick-ask.data": 0},
             "version.data",
         ),
     ],

@@ -77,7 +77,9 @@ class _Client:
             return {}, dt
         if r.status_code != 200:
             raise RuntimeError(f"{first_output}: HTTP {r.status_code}: {r.get_data(as_text=True)[:300]}")
-        return r.get_json()["response"], dt
+        answer = r.get_json()
+        # props a callback sets with dash.set_props come back beside its outputs
+        return {**answer.get("response", {}), **answer.get("sideUpdate", {})}, dt
 
 
 def _value(resp: dict, cid: str, prop: str):
@@ -94,7 +96,7 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
         r = c.http.get(url)
         t_total += time.perf_counter() - t0
         assert r.status_code == 200, url
-    resp, dt = c.call("rec-list.children", {"poll.n_intervals": 0}, {"selected.data": [], "listing-sig.data": None})
+    resp, dt = c.call("rec-list.children", {"poll-ask.data": 0}, {"selected.data": [], "listing-sig.data": None})
     t_total += dt
     sel, sig = _value(resp, "selected", "data"), _value(resp, "listing-sig", "data")
     resp, dt = c.call("version.data", {"selected.data": sel, "listing-sig.data": sig})
@@ -104,8 +106,8 @@ def first_render(app, root, method: str = "pca") -> tuple[float, dict]:
     t_total += dt
     focus = _value(resp, "focus", "value")
     resp, dt = c.call(
-        "proj.data",
-        {"version.data": version, "method.value": method, "progress-tick.n_intervals": None},
+        "progress.children",
+        {"version.data": version, "method.value": method, "progress-tick-ask.data": None},
         {"proj.data": None},
     )
     t_total += dt

@@ -509,6 +509,11 @@ def _page(root: Path, q: dict) -> html.Div:
             ),
             dcc.Interval(id="poll", interval=POLL_MS, n_intervals=0),
             dcc.Interval(id="progress-tick", interval=PROGRESS_MS, disabled=True),
+            # each interval's ticks go to the server one at a time (assets/paced_poll.js)
+            dcc.Store(id="poll-ask"),
+            dcc.Store(id="poll-answered"),
+            dcc.Store(id="progress-tick-ask"),
+            dcc.Store(id="progress-tick-answered"),
             dcc.Store(id="listing-sig"),
             dcc.Store(id="selected", data=q["rec"]),
             dcc.Store(id="version"),
@@ -518,6 +523,9 @@ def _page(root: Path, q: dict) -> html.Div:
             dcc.Store(id="selection", data={"points": []}),
             dcc.Store(id="episode-data"),  # per-step tables of the focus recording (step_data.py)
             dcc.Store(id="agent-data"),  # the inspected agent's, per step
+            # bumped (dash_clientside.set_props) when either table arrives: the step view redraws
+            dcc.Store(id="tables-rev"),
+            dcc.Store(id="tables-sink"),
             html.Div(id="play-config", style={"display": "none"}, **{"data-play-ms": str(PLAY_MS)}),
         ],
     )
@@ -1130,6 +1138,15 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
     def cb(*deps, **kw):
         return app.callback(*deps, **kw)
 
+    for interval in ("poll", "progress-tick"):
+        app.clientside_callback(
+            ClientsideFunction(namespace="mcrr", function_name="paceTick"),
+            Output(f"{interval}-ask", "data"),
+            Input(interval, "n_intervals"),
+            State(f"{interval}-answered", "data"),
+            State(interval, "id"),
+            prevent_initial_call=True,
+        )
     cb(
         Output("rec-list", "children"),
         Output("listing-sig", "data"),
@@ -1137,10 +1154,11 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         Output("rec-summary", "children"),
         Output("live-badge", "children"),
         Output("selected", "data"),
-        Input("poll", "n_intervals"),
+        Output("poll-answered", "data"),
+        Input("poll-ask", "data"),
         State("selected", "data"),
         State("listing-sig", "data"),
-    )(lambda n, sel, sig: refresh_recordings(root, n, sel, sig))
+    )(lambda n, sel, sig: (*refresh_recordings(root, n, sel, sig), n))
 
     def on_row_click(n_clicks, selected):
         trig = dash.ctx.triggered_id
@@ -1176,10 +1194,20 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         State("focus", "value"),
         prevent_initial_call=True,
     )(lambda v, f: focus_options(root, v, f))
+
+    def on_focus_meta(focus, version, step, follow, agent, head):
+        # the step is set only when it has to move (clamped to a shorter recording, or following a
+        # live one), and not as a declared output: Dash holds every callback whose input a pending
+        # callback may change, and the step view (drawStep) must not wait for a live trace's
+        # re-read to draw a step the user asked for
+        last, marks, new_step, *rest = focus_meta(root, focus, version, step, follow, agent, head)
+        if new_step != step:
+            dash.set_props("step", {"value": new_step})
+        return (last, marks, *rest)
+
     cb(
         Output("step", "max"),
         Output("step", "marks"),
-        Output("step", "value", allow_duplicate=True),
         Output("agent", "options"),
         Output("agent", "value"),
         Output("head", "options"),
@@ -1192,7 +1220,7 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         State("agent", "value"),
         State("head", "value"),
         prevent_initial_call=True,
-    )(lambda f, v, s, fo, a, h: focus_meta(root, f, v, s, fo, a, h))
+    )(on_focus_meta)
     # linked views: a click on an agent anywhere selects it; box / lasso selects agent-steps
     cb(
         Output("agent", "value", allow_duplicate=True),
@@ -1241,16 +1269,25 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         Input("trail", "value"),
         Input("compare-colour", "value"),
     )
+
+    def on_projection(version, method, tick, prev):
+        # the projection store is set, not declared as an output, for the same reason as the step
+        # in on_focus_meta: a progress poll in flight must not hold the views fed by the store
+        store, progress, tick_off = projection_status(service, root, version, method, tick, prev)
+        if store is not no_update:
+            dash.set_props("proj", {"data": store})
+        return progress, tick_off, tick
+
     cb(
-        Output("proj", "data"),
         Output("progress", "children"),
         Output("progress-tick", "disabled"),
+        Output("progress-tick-answered", "data"),
         Input("version", "data"),
         Input("method", "value"),
-        Input("progress-tick", "n_intervals"),
+        Input("progress-tick-ask", "data"),
         State("proj", "data"),
         prevent_initial_call=True,
-    )(lambda v, m, t, prev: projection_status(service, root, v, m, t, prev))
+    )(on_projection)
     # a step is drawn in the browser (assets/step_view.js) from the episode's per-step tables, which
     # the server sends when the recording, projection, colouring or inspected agent change (and
     # right after the page loads: the layout itself carries the first step's figures, so the
@@ -1272,6 +1309,16 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         Input("map-opts", "value"),
         Input("version", "data"),
     )(lambda *a: agent_store(root, *a))
+    # the tables reach the step view through State, with a set_props'd revision as the trigger:
+    # as Inputs, a table being re-read (a live trace grows every few seconds) would hold every
+    # step change until it arrived
+    app.clientside_callback(
+        ClientsideFunction(namespace="mcrr", function_name="tablesArrived"),
+        Output("tables-sink", "data"),
+        Input("episode-data", "data"),
+        Input("agent-data", "data"),
+        prevent_initial_call=True,
+    )
     app.clientside_callback(
         ClientsideFunction(namespace="mcrr", function_name="drawStep"),
         Output("role-graph", "figure"),
@@ -1280,8 +1327,9 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         Output("step-info", "children"),
         Output("roles-step", "data"),
         Input("step", "value"),
-        Input("episode-data", "data"),
-        Input("agent-data", "data"),
+        Input("tables-rev", "data"),
+        State("episode-data", "data"),
+        State("agent-data", "data"),
         State("tabs", "value"),
         State("roles-window", "value"),
         prevent_initial_call=True,

@@ -275,6 +275,8 @@ ARGUMENT_RULES = {
     ("compare-alive", "value"): _options_rule,
     ("poll", "n_intervals"): _COUNT,
     ("progress-tick", "n_intervals"): _COUNT,
+    ("poll-ask", "data"): _COUNT,  # the paced ticks (assets/paced_poll.js)
+    ("progress-tick-ask", "data"): _COUNT,
     ("play-tick", "n_intervals"): _COUNT,
     ("play", "n_clicks"): _COUNT,
     ("play-tick", "disabled"): lambda v: (

@@ -59,9 +59,10 @@
 
   function requestStep(step) {
     step = Math.max(0, Math.min(state.max, step));
-    state.target = step;
     var busy = state.inFlight !== null && performance.now() - state.sentAt < FLIGHT_TIMEOUT_MS;
-    if (!busy && step !== state.step) sendKey(step);
+    if (!busy && step === state.step) { state.target = null; return; }   // nothing to do (an end)
+    state.target = step;
+    if (!busy) sendKey(step);
   }
 
   function onDrawn() {
@@ -70,6 +71,8 @@
     state.step = d.step;
     state.max = d.max;
     if (state.inFlight !== null && d.step === state.inFlight) state.inFlight = null;
+    else if (state.inFlight === null) state.target = null;   // moved by other means (typed, slider,
+    // Play, a click, a live trace followed): the keys' target is void and must not pull the step back
     if (state.inFlight === null && state.target !== null && state.target !== d.step) {
       sendKey(Math.min(state.target, state.max));
     } else if (state.target === d.step) {

@@ -225,7 +225,16 @@
   /* One step of the focus recording: draws the role plot, the map and the bars, moves the time
      plots' step markers (step_marker.js), and returns the step readout and, while the Roles tab
      shows a window around the step, the step for that tab (roles_tab.py). */
-  function drawStep(step, ep, ag, tab, rolesWindow) {
+  /* A per-step table arrived (episode-data or agent-data): bump the revision that triggers
+     drawStep, which reads the tables as State (see app.py). */
+  var tablesRev = 0;
+  function tablesArrived() {
+    tablesRev += 1;
+    window.dash_clientside.set_props("tables-rev", { data: tablesRev });
+    return tablesRev;
+  }
+
+  function drawStep(step, rev, ep, ag, tab, rolesWindow) {
     var nu = window.dash_clientside.no_update;
     var rolesStep = tab === "roles" && rolesWindow === "step" ? step : nu;
     if (window.mcrrMarkStep) window.mcrrMarkStep(step);
@@ -243,5 +252,5 @@
   }
 
   window.dash_clientside = Object.assign({}, window.dash_clientside);
-  window.dash_clientside.mcrr = Object.assign({}, window.dash_clientside.mcrr, { drawStep: drawStep });
+  window.dash_clientside.mcrr = Object.assign({}, window.dash_clientside.mcrr, { drawStep: drawStep, tablesArrived: tablesArrived });
 })();
