@@ -468,6 +468,27 @@ def test_a_step_typed_after_arrow_keys_stays(browser, server):
     pg.context.close()
 
 
+def test_an_open_dropdown_keeps_its_keys(browser, server):
+    url, root = server
+    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=5", width=1280, height=800)
+    expect_text(pg, "#step-label", "step 5 / 59")
+    for dropdown in ("#focus", "#agent"):
+        pg.locator(dropdown).click()
+        sync_api.expect(pg.locator(".dash-dropdown-content")).to_have_count(1, timeout=UI_TIMEOUT)
+        for key in ("ArrowRight", "ArrowLeft", "ArrowRight", "]"):
+            pg.keyboard.press(key)
+        pg.wait_for_timeout(800)
+        assert pg.locator("#step-label").inner_text() == "step 5 / 59", dropdown
+        assert pg.locator("#rec-list .rec-btn.selected").count() == 1
+        sync_api.expect(pg.locator("#play")).to_have_class("play-btn")
+        pg.keyboard.press("Escape")
+    pg.locator("body").click(position={"x": 3, "y": 3})
+    pg.keyboard.press("ArrowRight")  # closed again: the page's keys step
+    expect_text(pg, "#step-label", "step 6 / 59")
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
 def test_browser_benchmark_short_mode_prints_its_figures():
     import json
     import subprocess

@@ -131,10 +131,16 @@
     setProps("selected", { data: [ids[next]] });
   }
 
+  // a dropdown's keys are its own while its list is open (dcc.Dropdown draws the list in a
+  // popover outside the component, present only while open)
+  function inDropdown(el) {
+    if (document.querySelector(".dash-dropdown-content")) return true;
+    return !!(el && el.closest && el.closest("[role=listbox], [role=option]"));
+  }
+
   document.addEventListener("keydown", function (e) {
-    if (e.ctrlKey || e.metaKey || e.altKey || isTextField(e.target)) return;
+    if (e.ctrlKey || e.metaKey || e.altKey || isTextField(e.target) || inDropdown(e.target)) return;
     if (e.key === "ArrowRight" || e.key === "ArrowLeft") {
-      if (e.target && e.target.closest && e.target.closest(".dropdown")) return;   // an open dropdown's list
       e.preventDefault();
       e.stopPropagation();   // the slider's own handler would step again, uncoalesced
       var from = state.target !== null ? state.target : state.step;
