@@ -399,6 +399,13 @@ def test_matched_roles_and_hovers_in_the_views(planted_root):
     vb = load_view(planted_root / "b" / "episode_000.trace.safetensors")
     (ma, mb), note = with_matched_roles([va, vb])
     np.testing.assert_array_equal(mb.cluster, ma.cluster)  # b's permuted labels renumbered to a's roles
+    # b's hovers name the matched role, not b's own cluster number
+    from viz_app.dashboard.role_labels import role_text
+
+    assert (vb.cluster != mb.cluster).any()
+    for t, i in [(0, 0), (1, 3), (2, 5)]:
+        assert mb.hover[t, i].split("<br>")[2] == role_text(mb.role_names, int(mb.cluster[t, i]))
+        assert mb.hover[t, i].split("<br>")[3] == vb.hover[t, i].split("<br>")[3]  # the action line kept
     assert "centroid distance in z" in note and note.endswith("position: PCA of z")
     # every point's hover says the action taken, its target and its Q
     assert "attack → enemy 0 (marine) · Q 6.00" in va.hover[1, 0]

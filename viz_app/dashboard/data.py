@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -271,10 +271,8 @@ def _build_view(path: Path, stamp) -> RecordingView:
     hover = np.empty((T, N), dtype=object)
     for i in range(N):
         for t in range(T):
-            c = int(cluster[t, i])
-            hover[t, i] = f"<b>{labels[i]}</b><br>step {t}<br>{role_labels.role_text(names, c)}<br>" + (
-                acts[t, i] if agent_alive[t, i] else "dead"
-            )
+            lines = [f"<b>{labels[i]}</b>", f"step {t}", role_labels.role_text(names, int(cluster[t, i]))]
+            hover[t, i] = "<br>".join(lines + [acts[t, i] if agent_alive[t, i] else "dead"])
     ent_unit = np.array(
         [[k for k in range(N) if k != i] + list(range(N, U)) for i in range(N)], dtype=np.int64
     ).reshape(N, N - 1 + M)
@@ -334,6 +332,20 @@ ACTION_WORDS = {
     "attack": "attack",
     "heal": "heal",
 }
+
+
+HOVER_ROLE_LINE = 2  # the line of a point's hover text that names its role (see _build_view)
+
+
+def relabelled(view: RecordingView, cluster: np.ndarray, n_clusters: int, names: list) -> RecordingView:
+    """A copy of `view` with its clusters renumbered (cluster [T, N], e.g. roles matched across
+    recordings): cluster ids, role names and the role line of every hover text."""
+    hover = view.hover.copy()
+    for (t, i), text in np.ndenumerate(view.hover):
+        lines = text.split("<br>")
+        lines[HOVER_ROLE_LINE] = role_labels.role_text(names, int(cluster[t, i]))
+        hover[t, i] = "<br>".join(lines)
+    return replace(view, cluster=cluster, n_clusters=n_clusters, role_names=names, hover=hover)
 
 
 def action_texts(header: dict, arrays: dict, unit_labels: list) -> np.ndarray:

@@ -245,15 +245,18 @@ def role_figure(
         dragmode="select",
         xaxis=th.axis(range=_axis_range(extent, "x"), showticklabels=False, title={"text": xt}),
         yaxis=th.axis(range=_axis_range(extent, "y"), showticklabels=False, title={"text": yt}),
+        # the legend sits on the figure's bottom edge (container coordinates), below the x axis's
+        # title in the bottom margin, however many categories it lists
         legend={
             "orientation": "h",
-            "y": -0.09,
+            "yref": "container",
+            "y": 0.0,
             "x": 0,
-            "yanchor": "top",
+            "yanchor": "bottom",
             "font": {"color": th.MUTED, "size": 11},
             "bgcolor": "rgba(0,0,0,0)",
         },
-        margin={"l": 30, "r": 16, "t": 40, "b": 70},
+        margin={"l": 30, "r": 16, "t": 40, "b": 74},
     )
     add_caption(lay, _caption(view, method, mode))
     if note:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +29,7 @@ from mcrr_core.roles.space import SPACE_SYMBOL, caption, cluster_on_of, mean_sil
 from mcrr_core.roles.table import ACTION_SHORT
 
 from . import theme as th
-from .data import UnsafePath, file_stamp, resolve_id
+from .data import UnsafePath, file_stamp, relabelled, resolve_id
 
 WINDOW_OPTIONS = {
     "all": "whole episode",
@@ -484,7 +483,7 @@ def with_matched_roles(views: list, projection: str = "PCA") -> tuple[list, str]
         for c, g in enumerate(local):
             if 0 <= g < k:
                 names[g] = v.role_names[c]
-        out.append(replace(v, cluster=glob, n_clusters=k, role_names=names))
+        out.append(relabelled(v, glob, k, names))
     how = {
         "centroid": f"centroid distance in {SPACE_SYMBOL.get(m.roles[0].cluster_on, m.roles[0].cluster_on)}",
         "profile": "standardised behaviour profiles (different checkpoints)",
