@@ -7,6 +7,7 @@ projection and its cache file, the step views, Figure 3, the cluster timeline, a
 
 import json
 import os
+from types import SimpleNamespace
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -138,6 +139,38 @@ def test_tsne_runs_in_the_background_with_progress(tmp_path, service):
     assert store["state"] == "ready" and disabled and "t-SNE ready" in str(progress)
     assert service.get(store["shown"]).for_id(rid).shape == (24, 10, 2)
     assert cache_path(tmp_path / rid, "tsne", store["key"]).is_file()
+
+
+def test_time_left_is_timed_from_the_first_iteration(service, monkeypatch):
+    """The neighbour search before t-SNE's first iteration does not inflate the time left: the
+    rate is iterations per second since the first progress report."""
+    from viz_app.dashboard import projections as P
+
+    clock = [100.0]
+    monkeypatch.setattr(P, "time", SimpleNamespace(monotonic=lambda: clock[0]))  # this module's clock only
+    job = P._Job(key="k", family=("tsne", ()))
+    job.state, job.fit_started = "running", 100.0
+    job.first_report, job.iterations = (130.0, 10), (10, 500)  # 30 s of neighbour search
+    clock[0] = 140.0
+    job.iterations = (110, 500)  # 100 iterations in 10 s -> 390 left take 39 s
+    with service._lock:
+        st = service._job_status(job, "tsne", ())
+    assert st.eta == pytest.approx(39.0)
+
+
+def test_umap_compilation_is_announced_only_before_numba_has_compiled_it(tmp_path, monkeypatch):
+    import hashlib
+    import importlib.util
+
+    from viz_app.dashboard.projections import umap_compiled
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert not umap_compiled()
+    folder = os.path.dirname(os.path.abspath(importlib.util.find_spec("umap").origin))
+    sub = tmp_path / f"{os.path.basename(folder)}_{hashlib.sha1(folder.encode()).hexdigest()}"
+    sub.mkdir()
+    (sub / "umap_.fuzzy_simplicial_set-1.py311.nbi").write_bytes(b"")
+    assert umap_compiled()
 
 
 def test_step_change_updates_role_scatter_map_and_labels(root, service):

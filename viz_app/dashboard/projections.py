@@ -173,6 +173,20 @@ def numba_cache_dir() -> str:
     return d
 
 
+def umap_compiled() -> bool:
+    """Whether numba's cache already holds compiled functions (index files *.nbi) of this
+    install of umap-learn: numba files them under "<package folder>_<sha1 of its path>"."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("umap")
+    if spec is None or not spec.origin:
+        return False
+    folder = os.path.dirname(os.path.abspath(spec.origin))
+    sub = f"{os.path.basename(folder)}_{hashlib.sha1(folder.encode()).hexdigest()}"
+    return any((Path(numba_cache_dir()) / sub).glob("*.nbi"))
+
+
 def _umap(x: np.ndarray, rest: np.ndarray):
     import warnings
 
@@ -347,6 +361,7 @@ class _Job:
     wanted: float = field(default_factory=time.monotonic)  # last time the page asked for it
     iterations: tuple[int, int] | None = None
     fit_started: float | None = None
+    first_report: tuple[float, int] | None = None  # (time, iterations done) of the first progress report
 
 
 class ProjectionService:
@@ -454,9 +469,11 @@ class ProjectionService:
         now = job.finished or time.monotonic()
         elapsed = now - job.started
         eta = None
-        if job.iterations and job.fit_started is not None and job.iterations[0] > 0:
+        if job.iterations and job.first_report is not None:
             done, total = job.iterations
-            eta = (now - job.fit_started) / done * max(total - done, 0)
+            t_first, done_first = job.first_report
+            if done > done_first:
+                eta = (now - t_first) / (done - done_first) * max(total - done, 0)
         return Status(
             state="stale" if stale is not None else job.state,
             key=job.key,
@@ -504,10 +521,17 @@ class ProjectionService:
             if len(x) > MAX_FIT_POINTS and method != "pca":
                 job.phase += f" (of {len(x):,}; the rest placed by transform)"
             if method == "umap":
-                job.phase += f" (compiled once per machine into {numba_cache_dir()})"
+                job.phase += (
+                    f" · numba compiles UMAP on its first use on this machine (minutes), into {numba_cache_dir()}; "
+                    "later fits take seconds"
+                    if not umap_compiled()
+                    else " (compiled functions from numba's cache)"
+                )
             job.fit_started = time.monotonic()
 
             def progress(done, total):
+                if job.first_report is None:  # the rate is timed from here: the neighbour search before
+                    job.first_report = (time.monotonic(), int(done))  # the first iteration is not one
                 job.iterations, job.fraction = (int(done), int(total)), 0.1 + 0.9 * done / max(total, 1)
                 job.phase = f"iteration {done:,} / {total:,}"
 
