@@ -537,6 +537,29 @@ def test_a_queued_fit_nobody_waits_for_is_skipped(tmp_path):
     assert "k" not in svc._jobs and svc.get("k") is None
 
 
+def test_a_running_tsne_nobody_asks_about_stops(tmp_path):
+    """A t-SNE the page no longer asks about (the user switched projection or recording) stops at
+    its next progress report, so the fits that are asked for get the core."""
+    import time
+
+    from viz_app.dashboard import projections as P
+
+    rid = write_recording(tmp_path, n_steps=150, seed=4).relative_to(tmp_path).as_posix()
+    svc = ProjectionService()
+    st = svc.request(tmp_path, [rid], "tsne")
+    assert st.state in ("queued", "running")
+    with svc._lock:
+        job = svc._jobs[st.key]
+    deadline = time.monotonic() + 120
+    while job.state == "queued" and time.monotonic() < deadline:
+        svc.request(tmp_path, [rid], "tsne")  # still wanted while it waits to start
+        time.sleep(0.05)
+    job.wanted = time.monotonic() - 10 * P.ABANDONED_S  # then nobody asks any more
+    while job.finished is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert job.state == "abandoned" and st.key not in svc._jobs and svc.get(st.key) is None
+
+
 # ------------------------------------------------------------------ issue 29: a daily instrument
 def _layout_values(layout):
     """{component id: its value / data} over the whole layout tree."""

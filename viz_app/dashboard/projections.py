@@ -56,7 +56,10 @@ PARAMS = {
 CACHE_VERSION = 2
 MAX_FIT_POINTS = 20_000  # t-SNE / UMAP fit at most this many points; the rest are placed by transform
 SYNC_PCA_MAX_POINTS = 50_000  # PCA below this size is fitted inside the request (milliseconds)
-ABANDONED_S = 2.0  # a queued fit nobody polled for this long is dropped (the page polls every 0.3 s)
+# a fit nobody asked about for this long is dropped (queued) or stopped at its next progress
+# report (running t-SNE): a page polls every 0.3 s while it waits, one poll at a time, so a busy
+# server's slow answers must not look like a page gone
+ABANDONED_S = 15.0
 
 
 # ------------------------------------------------------------------ fitting
@@ -348,6 +351,10 @@ class Status:
         }
 
 
+class _Abandoned(Exception):
+    """Raised from a fit's progress report when no page has asked for the fit for ABANDONED_S."""
+
+
 @dataclass
 class _Job:
     key: str
@@ -530,6 +537,8 @@ class ProjectionService:
             job.fit_started = time.monotonic()
 
             def progress(done, total):
+                if time.monotonic() - job.wanted > ABANDONED_S:
+                    raise _Abandoned  # no page has asked for it lately: the core goes to the fits asked for
                 if job.first_report is None:  # the rate is timed from here: the neighbour search before
                     job.first_report = (time.monotonic(), int(done))  # the first iteration is not one
                 job.iterations, job.fraction = (int(done), int(total)), 0.1 + 0.9 * done / max(total, 1)
@@ -561,13 +570,15 @@ class ProjectionService:
                     pass  # read-only recordings: memory only
             self._remember(proj, job.family)
             job.state, job.phase, job.fraction = "done", "done", 1.0
+        except _Abandoned:
+            job.state = "abandoned"
         except Exception as e:  # shown in the page; the app keeps running
             job.state, job.error = "error", f"{METHODS.get(method, method)} projection failed: {e}"
         finally:
             job.finished = time.monotonic()
             with self._lock:
                 # keep failed jobs (so a broken input is not refitted on every poll); drop done ones
-                if job.state == "done":
+                if job.state in ("done", "abandoned"):
                     self._jobs.pop(job.key, None)
 
 
