@@ -468,6 +468,22 @@ def test_a_step_typed_after_arrow_keys_stays(browser, server):
     pg.context.close()
 
 
+def test_the_step_marker_is_drawn_on_load_and_after_a_tab_switch(browser, server):
+    url, root = server
+    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=10", width=1280, height=800)
+    expect_text(pg, "#step-label", "step 10 / 59")
+    for _ in range(2):
+        for gid in ("timeline-graph", "attn-heat", "mixer-heat"):
+            marker = pg.locator(f"#{gid} .step-marker")
+            sync_api.expect(marker).to_have_attribute("data-step", "10", timeout=UI_TIMEOUT)
+            sync_api.expect(marker).to_be_visible(timeout=UI_TIMEOUT)
+        pg.locator("#tabs .tab", has_text="Figure 3").click()
+        sync_api.expect(pg.locator("#fig3-graph .js-plotly-plot")).to_have_count(1, timeout=UI_TIMEOUT)
+        pg.locator("#tabs .tab", has_text="Episode").click()
+    assert pg.errors == [], pg.errors
+    pg.context.close()
+
+
 def test_an_open_dropdown_keeps_its_keys(browser, server):
     url, root = server
     pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=5", width=1280, height=800)

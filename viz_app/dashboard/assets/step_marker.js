@@ -48,4 +48,25 @@
     current = Number(step) || 0;
     markAll();
   };
+
+  /* A time plot drawn anew (the page's first load, a tab shown again: dcc.Tabs mounts a tab's
+     plots afresh) gets its marker at once, at the step on screen, not at the next step change. */
+  function shownStep() {
+    var el = document.getElementById("step-label");
+    var m = el && /step (\d+) \//.exec(el.textContent || "");
+    return m ? Number(m[1]) : current;
+  }
+  function hookNew() {
+    var fresh = GRAPHS.some(function (id) {
+      var gd = document.querySelector("#" + id + " .js-plotly-plot");
+      return gd && !gd._mcrrHooked;
+    });
+    if (fresh) { current = shownStep(); markAll(); }
+  }
+  function watch() {
+    new MutationObserver(hookNew).observe(document.body, { childList: true, subtree: true });
+    hookNew();
+  }
+  if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", watch);
+  else watch();
 })();
