@@ -470,9 +470,12 @@ def test_a_step_typed_after_arrow_keys_stays(browser, server):
 
 def test_the_step_marker_is_drawn_on_load_and_after_a_tab_switch(browser, server):
     url, root = server
-    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=10", width=1280, height=800)
+    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=10&agent=3", width=1280, height=800)
     expect_text(pg, "#step-label", "step 10 / 59")
     for _ in range(2):
+        marked = pg.locator("#timeline-graph .ytick text", has_text="▶")  # the inspected agent's row
+        sync_api.expect(marked).to_have_count(1, timeout=UI_TIMEOUT)
+        sync_api.expect(marked).to_have_text("▶ ally 3 (marine)")
         for gid in ("timeline-graph", "attn-heat", "mixer-heat"):
             marker = pg.locator(f"#{gid} .step-marker")
             sync_api.expect(marker).to_have_attribute("data-step", "10", timeout=UI_TIMEOUT)

@@ -664,11 +664,9 @@ def test_clicks_select_the_agent_everywhere(root, service):
     rows = tl["layout"]["yaxis"]["ticktext"]
     assert rows[7].startswith("▶ ") and sum(y.startswith("▶") for y in rows) == 1
     assert list(tl["layout"]["yaxis"]["tickvals"]) == list(tl["data"][0]["y"]) == list(range(view.N))
-    # an agent change alone sends the timeline's row names only (a patch), the heatmaps whole
-    patch, heat, mixer = A.episode_views(root_dir, focus, 2, "mean", None, trigger="agent")
-    ops = patch.to_plotly_json()["operations"]
-    assert [op["location"] for op in ops] == [["layout", "yaxis", "ticktext"]]
-    assert ops[0]["params"]["value"] == fg.timeline_row_names(view, 2) and ops[0]["params"]["value"][2].startswith("▶ ")
+    # an agent change alone leaves the timeline (the page relabels its rows) and sends the heatmaps
+    unchanged, heat, mixer = A.episode_views(root_dir, focus, 2, "mean", None, trigger="agent")
+    assert unchanged is no_update and fg.timeline_row_names(view, 2)[2].startswith("▶ ")
     whole = A.episode_views(root_dir, focus, 2, "mean", None)
     assert as_json(heat) == as_json(whole[1]) and as_json(mixer) == as_json(whole[2])
     # a heads change redraws the entity heatmap only; a selection change the timeline only

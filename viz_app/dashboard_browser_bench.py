@@ -6,7 +6,10 @@
 The app runs in a subprocess on a free 127.0.0.1 port over a temporary folder holding the
 synthetic 10-agent, 150-step recording of viz_app/synthetic_traces.py (its PCA projection
 fitted once beforehand, as `mcrr replay --projections pca` leaves it). Each figure is a wall
-time in the browser, from the user's action to the page showing its answer:
+time in the browser, from the user's action to the page showing its answer; for a key or a
+click, from the input event's timestamp to the animation frame that shows the answer (the
+browser's Event Timing definition; Playwright's own checks before it dispatches the input are
+not the user's wait):
 
     first_plot_ms        navigation -> the role plot drawn (its title names the step)
     step_change_p50_ms   right arrow (the slider's thumb focused) -> the role plot's and the map's titles
@@ -119,16 +122,30 @@ def _role_step(page) -> int | None:
         const m = t && /step (\\d+)/.exec(t.textContent); return m ? Number(m[1]) : null; }""")
 
 
-def _wait_role_step(page, step: int, timeout_ms: float = 30000, map_too: bool = True):
-    """Until the role plot's title names `step` (and, with map_too, the map's: both redrawn)."""
-    page.wait_for_function(
+def _wait_role_step(page, step: int, timeout_ms: float = 30000, map_too: bool = True) -> float | None:
+    """Until the role plot's title names `step` (and, with map_too, the map's: both redrawn).
+    Returns the ms from the input event armed by _arm_input (None if none was) to that frame."""
+    return page.wait_for_function(
         """([s, mapToo]) => { const t = document.querySelector('#role-graph .gtitle');
         const m = document.querySelector('#map-graph .gtitle');
-        return t && new RegExp('step ' + s + '$').test(t.textContent)
-            && (!mapToo || (m && new RegExp('step ' + s + ' ').test(m.textContent))); }""",
+        const ok = t && new RegExp('step ' + s + '$').test(t.textContent)
+            && (!mapToo || (m && new RegExp('step ' + s + ' ').test(m.textContent)));
+        return ok && { ms: window.__mcrrInputAt == null ? null : performance.now() - window.__mcrrInputAt }; }""",
         arg=[step, map_too],
         polling="raf",
         timeout=timeout_ms,
+    ).json_value()["ms"]
+
+
+def _arm_input(page, event: str) -> None:
+    """Note the timestamp of the next `event` (keydown, pointerdown) the page receives: a figure
+    runs from the user's input event to the animation frame that shows the answer (as the
+    browser's Event Timing does), so Playwright's own work before it dispatches the input (for a
+    click: scrolling, waiting for the element to be stable, 50-80 ms) is not counted."""
+    page.evaluate(
+        """(ev) => { window.__mcrrInputAt = null;
+        document.addEventListener(ev, (e) => { window.__mcrrInputAt = e.timeStamp; }, { capture: true, once: true }); }""",
+        event,
     )
 
 
@@ -152,10 +169,9 @@ def measure(url: str, quick: bool, n_steps: int) -> dict:
         page.locator("#step [role=slider]").focus()
         for _k in range(5 if quick else 30):
             want = (_role_step(page) or 0) + 1
-            t0 = time.perf_counter()
+            _arm_input(page, "keydown")
             page.keyboard.press("ArrowRight")
-            _wait_role_step(page, want)
-            times.append(1000 * (time.perf_counter() - t0))
+            times.append(_wait_role_step(page, want))
             page.wait_for_timeout(30)
         times.sort()
         out["step_change_p50_ms"] = statistics.median(times)
@@ -167,15 +183,15 @@ def measure(url: str, quick: bool, n_steps: int) -> dict:
         options = page.get_by_role("option", name=re.compile(r"\d+ \(\w+\)"))  # the agents, "ally 1 (marine)"
         options.nth(1).wait_for(timeout=30000)
         pick = options.nth(2 if options.nth(1).get_attribute("aria-selected") == "true" else 1)
-        t0 = time.perf_counter()
+        _arm_input(page, "pointerdown")
         pick.click()
-        page.wait_for_function(
-            "(old) => { const t = document.querySelector('#attn-heat .gtitle'); return t && t.textContent !== old; }",
+        out["agent_change_ms"] = page.wait_for_function(
+            """(old) => { const t = document.querySelector('#attn-heat .gtitle');
+            return t && t.textContent !== old && performance.now() - window.__mcrrInputAt; }""",
             arg=head_title,
             polling="raf",
             timeout=30000,
-        )
-        out["agent_change_ms"] = 1000 * (time.perf_counter() - t0)
+        ).json_value()
         # -- held key: 20 presses 30 ms apart, then how far behind the drawn step is
         page.wait_for_timeout(500)
         page.locator("#step [role=slider]").focus()

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import dash
 import flask
-from dash import ALL, ClientsideFunction, Input, Output, Patch, State, dcc, html, no_update
+from dash import ALL, ClientsideFunction, Input, Output, State, dcc, html, no_update
 
 from mcrr_core.replay.trace import TraceError
 
@@ -938,8 +938,8 @@ def episode_views(root, focus, agent, head, version, selection=None, trigger=Non
     agent-steps outlined), entity and mixer attention heatmaps of the inspected agent.
 
     trigger: the input that changed, when only one did. Then only what it alters is sent: an
-    agent change patches the timeline's row names (the timeline is the largest of the three),
-    a heads change leaves the timeline and the mixer heatmap, a selection change the heatmaps."""
+    agent change leaves the timeline (the page marks its row, assets/step_marker.js), a heads
+    change the timeline and the mixer heatmap, a selection change the heatmaps."""
     if not focus:
         msg = th.message_figure("select a recording")
         return msg, msg, msg
@@ -953,10 +953,8 @@ def episode_views(root, focus, agent, head, version, selection=None, trigger=Non
         return msg, msg, msg
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else view.first_alive_agent(0)
     head = guard.head_choice(head, view.n_heads)
-    if trigger == "agent":
-        rows = Patch()
-        rows["layout"]["yaxis"]["ticktext"] = fg.timeline_row_names(view, agent)
-        return rows, fg.attention_heatmap(view, agent, head or "mean"), fg.mixer_heatmap(view, agent)
+    if trigger == "agent":  # the timeline's row names are relabelled in the browser (assets/step_marker.js)
+        return no_update, fg.attention_heatmap(view, agent, head or "mean"), fg.mixer_heatmap(view, agent)
     if trigger == "head":
         return no_update, fg.attention_heatmap(view, agent, head or "mean"), no_update
     picked = [(t, i) for rid, t, i in parse_selected_points(selection) if rid == focus]

@@ -816,7 +816,7 @@ def map_legend_items(view: RecordingView) -> list[tuple[str, str, str]]:
 # ------------------------------------------------------------------ cluster timeline
 def timeline_row_names(view: RecordingView, agent: int | None) -> list[str]:
     """[N] the timeline's row names, the inspected agent's marked: all that an agent change
-    alters in the timeline (the page patches these alone)."""
+    alters in the timeline (the page relabels them itself, assets/step_marker.js)."""
     return [("▶ " if i == agent else "") + view.agent_label(i) for i in range(view.N)]
 
 

@@ -8,6 +8,29 @@
 (function () {
   var GRAPHS = ["timeline-graph", "attn-heat", "mixer-heat"];
   var current = 0;
+  var agent = null;   // the inspected agent, whose timeline row name is marked "▶ "
+
+  /* The timeline's row names mark the inspected agent (figures.timeline_row_names). An agent
+     change relabels the rows here instead of the server re-sending the timeline, whose redraw
+     costs ~50 ms: the tick texts are rewritten in place, in the figure's layout (for Plotly's
+     later redraws: zoom, resize) and in the drawn labels. Not Plotly.relayout: dcc.Graph answers
+     its relayout event by drawing its own, unmarked, figure again. */
+  function markRow(gd) {
+    var ya = gd.layout && gd.layout.yaxis;
+    if (agent === null || !ya || !Array.isArray(ya.ticktext)) return;
+    var plain = function (t) { return String(t).replace(/^\u25b6 /, ""); };
+    var names = ya.ticktext.map(function (t, i) { return i === agent ? "\u25b6 " + plain(t) : plain(t); });
+    if (names.join("\n") === ya.ticktext.join("\n")) return;
+    ya.ticktext = names;
+    var full = gd._fullLayout && gd._fullLayout.yaxis;
+    if (full) full.ticktext = names;
+    var byName = {};
+    names.forEach(function (n) { byName[plain(n)] = n; });
+    gd.querySelectorAll(".yaxislayer-above .ytick text").forEach(function (el) {
+      var n = byName[plain(el.getAttribute("data-unformatted") || el.textContent)];
+      if (n !== undefined) { el.textContent = n; el.setAttribute("data-unformatted", n); }
+    });
+  }
 
   function place(gd) {
     var fl = gd._fullLayout;
@@ -36,16 +59,18 @@
       var gd = document.querySelector("#" + id + " .js-plotly-plot");
       if (!gd) return;
       if (!gd._mcrrHooked && gd.on) {
-        gd.on("plotly_afterplot", function () { place(gd); });
+        gd.on("plotly_afterplot", function () { place(gd); if (id === "timeline-graph") markRow(gd); });
         gd._mcrrHooked = true;
       }
       place(gd);
+      if (id === "timeline-graph") markRow(gd);
     });
   }
 
-  // called by step_view.js with every step drawn
-  window.mcrrMarkStep = function (step) {
+  // called by step_view.js with every step drawn, with the inspected agent
+  window.mcrrMarkStep = function (step, inspected) {
     current = Number(step) || 0;
+    if (typeof inspected === "number") agent = inspected;
     markAll();
   };
 

@@ -237,7 +237,7 @@
   function drawStep(step, rev, ep, ag, tab, rolesWindow) {
     var nu = window.dash_clientside.no_update;
     var rolesStep = tab === "roles" && rolesWindow === "step" ? step : nu;
-    if (window.mcrrMarkStep) window.mcrrMarkStep(step);
+    if (window.mcrrMarkStep) window.mcrrMarkStep(step, ag ? ag.agent : null);
     if (!ep || !ep.T) return [nu, nu, nu, nu, rolesStep];
     var s = Math.max(0, Math.min(Number(step) || 0, ep.T - 1));
     var agent = ag ? ag.agent : null;
