@@ -598,6 +598,23 @@ def test_the_url_restores_the_view(root):
         4,
         "checkpoint",
     )
+    # with a projection service the layout carries the first step's figures: the role plot and
+    # the map drawn at once, the plots below them as placeholders with their figures in a store
+    # (drawn after the first frame: assets/deferred_figures.js), each the callbacks' own figure
+    props = A.initial_props(
+        root_dir,
+        ProjectionService(),
+        A.parse_query(
+            url.split("8050")[1], methods=tuple(A.METHODS), colours=tuple(fg.COLOUR_MODES), tabs=A.TAB_VALUES
+        ),
+    )
+    assert props["map-graph"]["figure"]["data"] and "meta" not in props["role-graph"]["figure"]["layout"]
+    later = props["deferred-figures"]["data"]
+    assert set(later) == {"timeline-graph", "attn-heat", "mixer-heat", "attn-bars", "mixer-bars"}
+    for gid in later:
+        assert props[gid]["figure"]["layout"]["meta"] == A.DEFERRED_META and not props[gid]["figure"]["data"]
+    timeline, heat, mixer = A.episode_views(root_dir, rid, 3, "2", props["version"]["data"])
+    assert as_json(later["timeline-graph"]) == as_json(timeline) and as_json(later["attn-heat"]) == as_json(heat)
     # the app reads the page's URL from the layout request's Referer
     app = A.create_app(root_dir)
     body = app.server.test_client().get("/_dash-layout", headers={"Referer": url}).get_json()

@@ -46,6 +46,7 @@ from .url_state import parse_query
 
 ASSETS = Path(__file__).parent / "assets"
 POLL_MS = 2000
+DEFERRED_META = "mcrr-deferred"  # layout.meta of a placeholder the first frame shows (deferred_figures.js)
 PLAY_MS = 100  # Play asks for a step this often (10 a second; assets/page.js)
 PROGRESS_MS = 300
 TAB_VALUES = ("episode", "fig3", "compare")
@@ -255,16 +256,24 @@ def initial_props(root, service: ProjectionService, q: dict) -> dict:
         service, root, step, proj, focus, q["colour"], q["window"], agent, head, ["attention"]
     )
     timeline, heat, mixer = episode_views(root, focus, agent, head, version)
-    for gid, fig in (
-        ("role-graph", role),
-        ("map-graph", map_fig),
-        ("attn-bars", bars),
-        ("mixer-bars", mbars),
-        ("timeline-graph", timeline),
-        ("attn-heat", heat),
-        ("mixer-heat", mixer),
-    ):
-        out[gid] = {"figure": fig}
+    out["role-graph"] = {"figure": role}
+    out["map-graph"] = {"figure": map_fig}
+    # the plots below the role plot and the map are drawn right after the page's first frame
+    # (assets/deferred_figures.js): drawn with the layout, they would hold its first paint for
+    # their ~250 ms of Plotly work
+    deferred = {
+        "attn-bars": bars,
+        "mixer-bars": mbars,
+        "timeline-graph": timeline,
+        "attn-heat": heat,
+        "mixer-heat": mixer,
+    }
+    for gid, fig in deferred.items():
+        height = (fig.get("layout") or {}).get("height") if isinstance(fig, dict) else None
+        placeholder = th.message_figure("drawing…", height=height)
+        placeholder["layout"]["meta"] = DEFERRED_META
+        out[gid] = {"figure": placeholder}
+    out["deferred-figures"] = {"data": deferred}
     out["map-legend"] = {"children": map_legend(root, focus)}
     out["step-label"] = {"children": label}
     out["step-info"] = {"children": info}
@@ -526,6 +535,8 @@ def _page(root: Path, q: dict) -> html.Div:
             # bumped (dash_clientside.set_props) when either table arrives: the step view redraws
             dcc.Store(id="tables-rev"),
             dcc.Store(id="tables-sink"),
+            dcc.Store(id="deferred-figures"),  # the first load's figures below the fold (initial_props)
+            dcc.Store(id="deferred-sink"),
             html.Div(id="play-config", style={"display": "none"}, **{"data-play-ms": str(PLAY_MS)}),
         ],
     )
@@ -1307,6 +1318,11 @@ def register_callbacks(app: dash.Dash, root: Path, service: ProjectionService) -
         Input("map-opts", "value"),
         Input("version", "data"),
     )(lambda *a: agent_store(root, *a))
+    app.clientside_callback(
+        ClientsideFunction(namespace="mcrr", function_name="drawDeferred"),
+        Output("deferred-sink", "data"),
+        Input("deferred-figures", "data"),
+    )
     # the tables reach the step view through State, with a set_props'd revision as the trigger:
     # as Inputs, a table being re-read (a live trace grows every few seconds) would hold every
     # step change until it arrived
