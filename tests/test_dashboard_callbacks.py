@@ -523,6 +523,9 @@ def test_a_replay_that_has_just_started_shows_a_message(tmp_path, service):
     out = _step(service, tmp_path, store, rid, 0)
     assert "no steps recorded yet" in str(out[0]) and out[4] == "step —"
     assert "no steps recorded yet" in str(A.episode_views(tmp_path, rid, 0, "mean", version)[0])
+    # the step view's tables say so too (not None, which would leave the previous episode drawn)
+    tables = A.episode_store(service, tmp_path, store, rid, "cluster", 8, [], version)
+    assert tables["T"] == 0 and "no steps recorded yet" in str(tables["message"])
     assert A.focus_meta(tmp_path, rid, version, 0, ["follow"], None, None)[0] == 0
 
 

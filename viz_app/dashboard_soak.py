@@ -55,6 +55,7 @@ TASKS = ("2s3z", "3s5z")
 METHOD_WEIGHTS = {"PCA": 0.5, "t-SNE": 0.35, "UMAP": 0.15}
 WARMUP_METHODS = ("t-SNE", "UMAP")
 ACTIONS = {"step": 0.4, "arrows": 0.15, "recording": 0.2, "projection": 0.1, "play": 0.08, "tab": 0.07}
+LIVE_DIR = "soak-live"  # under the recordings folder: the live replay's trace
 LIVE_REPLAY = r"""
 import sys, itertools
 from mcrr_core.learn.loading import load_trained
@@ -295,10 +296,24 @@ def _still_answers(tab: _Tab, timeout_ms: int = 60_000) -> bool:
         follow = page.locator("#follow input")
         if follow.is_checked(timeout=10_000):
             follow.click(timeout=10_000)  # a live focus recording would pull the step to its end
-        rows = page.locator("#rec-list .rec-btn:not([disabled])")
         page.wait_for_timeout(2500)  # the selection of the last clicks has come back
-        if page.locator("#rec-list .rec-btn.selected").count() == 0:
-            rows.first.click(timeout=10_000)
+        # the check is made on a recording of the checkpoint's, not the live one: that one
+        # restarts its episode every few seconds, which rightly puts the step back to 0 (the new
+        # episode's range) and, between episodes, shows no step at all
+        # one click at a time, each answered before the next (a click toggles the selection
+        # the page holds when it is sent)
+        want = page.locator(f'#rec-list .rec-btn:not([disabled]):not([title^="{LIVE_DIR}/"])').first
+        want_id = want.get_attribute("title", timeout=10_000)
+        for rid in [r.get_attribute("title") for r in page.locator("#rec-list .rec-btn.selected").all()]:
+            if rid != want_id:
+                row = page.locator(f'#rec-list .rec-btn[title="{rid}"]')
+                row.click(timeout=10_000)
+                expect(row).not_to_have_class(re.compile(r"\bselected\b"), timeout=timeout_ms)
+        if "selected" not in (want.get_attribute("class", timeout=10_000) or ""):
+            want.click(timeout=10_000)
+        expect(want).to_have_class(re.compile(r"\bselected\b"), timeout=timeout_ms)
+        expect(page.locator("#rec-list .rec-btn.selected")).to_have_count(1, timeout=timeout_ms)
+        page.wait_for_timeout(2500)  # the focus recording's tables have come
         box = page.locator("#step input[type=number]")
         box.fill("1", timeout=10_000)
         box.press("Enter", timeout=10_000)
@@ -308,11 +323,17 @@ def _still_answers(tab: _Tab, timeout_ms: int = 60_000) -> bool:
         try:
             shown = page.locator("#step-label").inner_text(timeout=5000)
             play = page.locator("#play").get_attribute("class", timeout=5000)
+            state = page.evaluate(
+                """() => ({ view: window.mcrrStepView || null,
+                    box: (document.querySelector('#step input[type=number]') || {}).value,
+                    slider: (document.querySelector('#step [role=slider]') || {getAttribute: () => null})
+                        .getAttribute('aria-valuenow') })"""
+            )
         except Exception:
-            shown = play = "?"
+            shown = play = state = "?"
         tab.errors.append(
             f"tab {tab.k}: did not answer a step change at the end ({type(e).__name__}; it shows {shown!r}, "
-            f"play button {play!r}, {len(tab.open)} callbacks in flight)"
+            f"play button {play!r}, {len(tab.open)} callbacks in flight; page state {state})"
         )
         return False
 
@@ -363,7 +384,7 @@ def run_soak(
         server_log.start()
         procs.append(server)
         live = subprocess.Popen(
-            [sys.executable, "-c", LIVE_REPLAY, str(ckpt), TASKS[1], str(root / "soak-live")],
+            [sys.executable, "-c", LIVE_REPLAY, str(ckpt), TASKS[1], str(root / LIVE_DIR)],
             env=env,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,

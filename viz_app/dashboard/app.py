@@ -901,8 +901,8 @@ def episode_store(service, root, proj, focus, colour, trail, map_opts, version=N
         stamp = file_stamp(path)
     except (TraceError, UnsafePath, OSError):
         return None
-    if view.T == 0:
-        return None
+    if view.T == 0:  # a live recording that has just started an episode: say so, not the old one
+        return {"T": 0, "message": th.message_figure(NO_STEPS)}
     colour = colour if colour in fg.COLOUR_MODES else "cluster"
     trail = int(trail or 0)
     show_dead = "dead" in (map_opts or [])

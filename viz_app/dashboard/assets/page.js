@@ -70,6 +70,10 @@
     if (!d || drawing()) return;   // called again with "mcrr-step-drawn"
     state.step = d.step;
     state.max = d.max;
+    if (state.inFlight !== null && performance.now() - state.sentAt > FLIGHT_TIMEOUT_MS) {
+      state.inFlight = null;   // lost (e.g. the recording changed under it): the keys' run is over,
+      state.target = null;     // and must not pull a step drawn later back to its old target
+    }
     if (state.inFlight !== null && d.step === state.inFlight) state.inFlight = null;
     else if (state.inFlight === null) state.target = null;   // moved by other means (typed, slider,
     // Play, a click, a live trace followed): the keys' target is void and must not pull the step back

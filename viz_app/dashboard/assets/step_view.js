@@ -234,12 +234,23 @@
     return tablesRev;
   }
 
+  // what the step view last did, for a test or a console: its calls, the step asked for, the
+  // step drawn and the episode's length (null: no tables yet)
+  var seen = window.mcrrStepView = { calls: 0, asked: null, drawn: null, T: null };
+
   function drawStep(step, rev, ep, ag, tab, rolesWindow) {
     var nu = window.dash_clientside.no_update;
+    seen.calls += 1;
+    seen.asked = step;
+    seen.T = ep && ep.T ? ep.T : null;
     var rolesStep = tab === "roles" && rolesWindow === "step" ? step : nu;
     if (window.mcrrMarkStep) window.mcrrMarkStep(step, ag ? ag.agent : null);
+    if (ep && ep.T === 0 && ep.message) {   // a live recording between episodes: no step to draw
+      return [show("role-graph", ep.message), show("map-graph", ep.message), "step —", "", rolesStep];
+    }
     if (!ep || !ep.T) return [nu, nu, nu, nu, rolesStep];
     var s = Math.max(0, Math.min(Number(step) || 0, ep.T - 1));
+    seen.drawn = s;
     var agent = ag ? ag.agent : null;
     var role = ep.role ? roleFigure(ep.role, s, agent) : (ep.role_message || nu);
     var mapFig = ep.map ? mapFigure(ep.map, s, agent, ag ? ag.attention : null, ag ? ag.agent_name : "") : nu;
