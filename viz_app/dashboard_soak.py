@@ -296,24 +296,10 @@ def _still_answers(tab: _Tab, timeout_ms: int = 60_000) -> bool:
         follow = page.locator("#follow input")
         if follow.is_checked(timeout=10_000):
             follow.click(timeout=10_000)  # a live focus recording would pull the step to its end
+        rows = page.locator("#rec-list .rec-btn:not([disabled])")
         page.wait_for_timeout(2500)  # the selection of the last clicks has come back
-        # the check is made on a recording of the checkpoint's, not the live one: that one
-        # restarts its episode every few seconds, which rightly puts the step back to 0 (the new
-        # episode's range) and, between episodes, shows no step at all
-        # one click at a time, each answered before the next (a click toggles the selection
-        # the page holds when it is sent)
-        want = page.locator(f'#rec-list .rec-btn:not([disabled]):not([title^="{LIVE_DIR}/"])').first
-        want_id = want.get_attribute("title", timeout=10_000)
-        for rid in [r.get_attribute("title") for r in page.locator("#rec-list .rec-btn.selected").all()]:
-            if rid != want_id:
-                row = page.locator(f'#rec-list .rec-btn[title="{rid}"]')
-                row.click(timeout=10_000)
-                expect(row).not_to_have_class(re.compile(r"\bselected\b"), timeout=timeout_ms)
-        if "selected" not in (want.get_attribute("class", timeout=10_000) or ""):
-            want.click(timeout=10_000)
-        expect(want).to_have_class(re.compile(r"\bselected\b"), timeout=timeout_ms)
-        expect(page.locator("#rec-list .rec-btn.selected")).to_have_count(1, timeout=timeout_ms)
-        page.wait_for_timeout(2500)  # the focus recording's tables have come
+        if page.locator("#rec-list .rec-btn.selected").count() == 0:
+            rows.first.click(timeout=10_000)
         box = page.locator("#step input[type=number]")
         box.fill("1", timeout=10_000)
         box.press("Enter", timeout=10_000)

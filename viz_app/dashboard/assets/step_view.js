@@ -91,7 +91,7 @@
       var mx = [], my = [], mt = [], w0 = m.attention_width[0], w1 = m.attention_width[1];
       for (k = 0; k < m.attention_top_k; k++) {
         var a = lines[k];
-        if (!a) { data.push(merged(tr.attention, { x: [], y: [] })); continue; }
+        if (!a || !pos[a[0]]) { data.push(merged(tr.attention, { x: [], y: [] })); continue; }
         v = a[0];
         data.push(merged(tr.attention, {
           x: [pos[agent][0], pos[v][0]], y: [pos[agent][1], pos[v][1]], line: { width: w0 + w1 * a[1] }
@@ -238,6 +238,10 @@
   // step drawn and the episode's length (null: no tables yet)
   var seen = window.mcrrStepView = { calls: 0, asked: null, drawn: null, T: null };
 
+  function recordingOf(key) {
+    return String(key || "").split("|").slice(0, 2).join("|");
+  }
+
   function drawStep(step, rev, ep, ag, tab, rolesWindow) {
     var nu = window.dash_clientside.no_update;
     seen.calls += 1;
@@ -249,6 +253,9 @@
       return [show("role-graph", ep.message), show("map-graph", ep.message), "step —", "", rolesStep];
     }
     if (!ep || !ep.T) return [nu, nu, nu, nu, rolesStep];
+    // the two tables arrive apart: the agent's are drawn only with the episode of the same
+    // recording file (keys "recording|file stamp|...": step_data.py), never with another's
+    if (ag && recordingOf(ag.key) !== recordingOf(ep.key)) ag = null;
     var s = Math.max(0, Math.min(Number(step) || 0, ep.T - 1));
     seen.drawn = s;
     var agent = ag ? ag.agent : null;
