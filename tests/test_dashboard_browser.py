@@ -447,12 +447,18 @@ def test_page_wide_keys(browser, server):
     pg.context.close()
 
 
+def _mmm_page_at(browser, server, step: int, query: str = ""):
+    """A 1280x800 page on the MMM source recording at `step`, once that step is drawn."""
+    url, root = server
+    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step={step}{query}", width=1280, height=800)
+    expect_text(pg, "#step-label", f"step {step} / 59")
+    return pg
+
+
 def test_a_step_typed_after_arrow_keys_stays(browser, server):
     """The arrow keys' target is void once the step moves by other means: an ArrowLeft at step 0
     (nothing to do) and then a typed step must leave the typed step on screen."""
-    url, root = server
-    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=1", width=1280, height=800)
-    expect_text(pg, "#step-label", "step 1 / 59")
+    pg = _mmm_page_at(browser, server, 1)
     pg.locator("#export-csv").focus()
     pg.keyboard.press("ArrowLeft")
     expect_text(pg, "#step-label", "step 0 / 59")
@@ -469,9 +475,7 @@ def test_a_step_typed_after_arrow_keys_stays(browser, server):
 
 
 def test_the_step_marker_is_drawn_on_load_and_after_a_tab_switch(browser, server):
-    url, root = server
-    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=10&agent=3", width=1280, height=800)
-    expect_text(pg, "#step-label", "step 10 / 59")
+    pg = _mmm_page_at(browser, server, 10, "&agent=3")
     for _ in range(2):
         marked = pg.locator("#timeline-graph .ytick text", has_text="▶")  # the inspected agent's row
         sync_api.expect(marked).to_have_count(1, timeout=UI_TIMEOUT)
@@ -488,9 +492,7 @@ def test_the_step_marker_is_drawn_on_load_and_after_a_tab_switch(browser, server
 
 
 def test_an_open_dropdown_keeps_its_keys(browser, server):
-    url, root = server
-    pg = _new_page(browser, f"{url}?rec={_rid(root, 'mcrr-mmm-MMM-s0')}&step=5", width=1280, height=800)
-    expect_text(pg, "#step-label", "step 5 / 59")
+    pg = _mmm_page_at(browser, server, 5)
     for dropdown in ("#focus", "#agent"):
         pg.locator(dropdown).click()
         sync_api.expect(pg.locator(".dash-dropdown-content")).to_have_count(1, timeout=UI_TIMEOUT)

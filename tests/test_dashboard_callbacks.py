@@ -159,15 +159,15 @@ def test_time_left_is_timed_from_the_first_iteration(service, monkeypatch):
 
 
 def test_umap_compilation_is_announced_only_before_numba_has_compiled_it(tmp_path, monkeypatch):
-    import hashlib
     import importlib.util
+
+    from numba.core.caching import _CacheLocator
 
     from viz_app.dashboard.projections import umap_compiled
 
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     assert not umap_compiled()
-    folder = os.path.dirname(os.path.abspath(importlib.util.find_spec("umap").origin))
-    sub = tmp_path / f"{os.path.basename(folder)}_{hashlib.sha1(folder.encode()).hexdigest()}"
+    sub = tmp_path / _CacheLocator.get_suitable_cache_subpath(importlib.util.find_spec("umap").origin)
     sub.mkdir()
     (sub / "umap_.fuzzy_simplicial_set-1.py311.nbi").write_bytes(b"")
     assert umap_compiled()

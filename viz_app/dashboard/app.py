@@ -39,7 +39,7 @@ from . import roles_tab
 from . import server_guard as guard
 from . import step_data as sd
 from . import theme as th
-from .data import RecordingRow, UnsafePath, file_stamp, load_view, resolve_id, scan_recordings
+from .data import RecordingRow, RecordingView, UnsafePath, file_stamp, load_view, resolve_id, scan_recordings
 from .projections import METHODS, ProjectionService
 from .selection import describe_selection, parse_selected_points, selection_csv
 from .url_state import parse_query
@@ -889,18 +889,27 @@ def _cached(key, build):
     return out
 
 
-def episode_store(service, root, proj, focus, colour, trail, map_opts, version=None):
-    """The focus recording's per-step tables of the role plot and the map (step_data.episode_data),
-    from which assets/step_view.js draws every step without a server round trip. None (nothing to
-    draw) for no or an unreadable recording: the page then keeps its message figures."""
+def _focus_view(root, focus) -> tuple[RecordingView, str] | None:
+    """The focus recording's view and its file's identity ("id|(mtime_ns, size)": both stores
+    carry it as "recording", so the page never draws one recording's agent tables with another's
+    episode), or None for no or an unreadable recording."""
     if not focus:
         return None
     try:
         path = resolve_id(root, focus)
-        view = load_view(path)
-        stamp = file_stamp(path)
+        return load_view(path), f"{focus}|{file_stamp(path)}"
     except (TraceError, UnsafePath, OSError):
         return None
+
+
+def episode_store(service, root, proj, focus, colour, trail, map_opts, version=None):
+    """The focus recording's per-step tables of the role plot and the map (step_data.episode_data),
+    from which assets/step_view.js draws every step without a server round trip. None (nothing to
+    draw) for no or an unreadable recording: the page then keeps its message figures."""
+    got_view = _focus_view(root, focus)
+    if got_view is None:
+        return None
+    view, rec = got_view
     if view.T == 0:  # a live recording that has just started an episode: say so, not the old one
         return {"T": 0, "message": th.message_figure(NO_STEPS)}
     colour = colour if colour in fg.COLOUR_MODES else "cluster"
@@ -908,40 +917,36 @@ def episode_store(service, root, proj, focus, colour, trail, map_opts, version=N
     show_dead = "dead" in (map_opts or [])
     got = _projected(service, root, proj, focus)
     shown = (proj or {}).get("shown"), (proj or {}).get("method")
-    key = f"{focus}|{stamp}|{shown}|{colour}|{trail}|{int(show_dead)}"
+    key = f"{rec}|{shown}|{colour}|{trail}|{int(show_dead)}"
 
     def build():
         map_layout = fg.map_figure(view, 0)["layout"]
         if isinstance(got, str):
             msg = th.message_figure(got, title="Role evolution", error="failed" in got or "refused" in got)
-            return sd.episode_data(view, None, None, msg, colour, trail, "", show_dead, map_layout, key)
-        _, coords, p, note = got
-        method = METHODS.get(p.method, p.method)
-        role_layout = fg.role_figure(
-            view, coords, 0, colour, 0, extent=p.extent, method=method, note=note, explained=p.explained
-        )["layout"]
-        return sd.episode_data(view, coords, role_layout, None, colour, trail, method, show_dead, map_layout, key)
+            tables = sd.episode_data(view, None, None, msg, colour, trail, "", show_dead, map_layout, key)
+        else:
+            _, coords, p, note = got
+            method = METHODS.get(p.method, p.method)
+            role_layout = fg.role_figure(
+                view, coords, 0, colour, 0, extent=p.extent, method=method, note=note, explained=p.explained
+            )["layout"]
+            tables = sd.episode_data(view, coords, role_layout, None, colour, trail, method, show_dead, map_layout, key)
+        return {**tables, "recording": rec}
 
     return _cached(("episode", key), build)
 
 
 def agent_store(root, focus, agent, head, map_opts, version=None):
     """The inspected agent's per-step attention lines and bar figures (step_data.agent_data)."""
-    if not focus:
+    got_view = _focus_view(root, focus)
+    if got_view is None or got_view[0].T == 0:
         return None
-    try:
-        path = resolve_id(root, focus)
-        view = load_view(path)
-        stamp = file_stamp(path)
-    except (TraceError, UnsafePath, OSError):
-        return None
-    if view.T == 0:
-        return None
+    view, rec = got_view
     agent = agent if isinstance(agent, int) and 0 <= agent < view.N else view.first_alive_agent(0)
     head = guard.head_choice(head, view.n_heads)
     lines = "attention" in (map_opts or [])
-    key = f"{focus}|{stamp}|{agent}|{head}|{int(lines)}"
-    return _cached(("agent", key), lambda: sd.agent_data(view, agent, head, lines, key))
+    key = f"{rec}|{agent}|{head}|{int(lines)}"
+    return _cached(("agent", key), lambda: {**sd.agent_data(view, agent, head, lines, key), "recording": rec})
 
 
 def episode_views(root, focus, agent, head, version, selection=None, trigger=None):

@@ -178,15 +178,16 @@ def numba_cache_dir() -> str:
 
 def umap_compiled() -> bool:
     """Whether numba's cache already holds compiled functions (index files *.nbi) of this
-    install of umap-learn: numba files them under "<package folder>_<sha1 of its path>"."""
+    install of umap-learn, in the folder numba's own cache locator names for it."""
     import importlib.util
     from pathlib import Path
 
     spec = importlib.util.find_spec("umap")
     if spec is None or not spec.origin:
         return False
-    folder = os.path.dirname(os.path.abspath(spec.origin))
-    sub = f"{os.path.basename(folder)}_{hashlib.sha1(folder.encode()).hexdigest()}"
+    from numba.core.caching import _CacheLocator
+
+    sub = _CacheLocator.get_suitable_cache_subpath(spec.origin)
     return any((Path(numba_cache_dir()) / sub).glob("*.nbi"))
 
 

@@ -238,10 +238,6 @@
   // step drawn and the episode's length (null: no tables yet)
   var seen = window.mcrrStepView = { calls: 0, asked: null, drawn: null, T: null };
 
-  function recordingOf(key) {
-    return String(key || "").split("|").slice(0, 2).join("|");
-  }
-
   function drawStep(step, rev, ep, ag, tab, rolesWindow) {
     var nu = window.dash_clientside.no_update;
     seen.calls += 1;
@@ -254,8 +250,8 @@
     }
     if (!ep || !ep.T) return [nu, nu, nu, nu, rolesStep];
     // the two tables arrive apart: the agent's are drawn only with the episode of the same
-    // recording file (keys "recording|file stamp|...": step_data.py), never with another's
-    if (ag && recordingOf(ag.key) !== recordingOf(ep.key)) ag = null;
+    // recording file (their "recording", app._focus_view), never with another's
+    if (ag && ag.recording !== ep.recording) ag = null;
     var s = Math.max(0, Math.min(Number(step) || 0, ep.T - 1));
     seen.drawn = s;
     var agent = ag ? ag.agent : null;
